@@ -1,0 +1,1 @@
+"""Processing presets (YAML overrides of the code defaults)."""

@@ -1,0 +1,5 @@
+"""seafloor: meshing."""
+
+import logging
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())

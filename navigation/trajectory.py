@@ -1,0 +1,106 @@
+"""Trajectories: stamped poses with optional 6x6 covariances, and TUM text I/O.
+
+A `Trajectory` holds `world_T_x` poses (x is whatever the producer says: the body or the left camera). Covariances
+are in the tangent space of GTSAM's Pose3 (rotation first, then translation, in the pose's own frame), 6x6 each.
+TUM rows are `stamp tx ty tz qx qy qz qw` (evo, TUM RGB-D benchmark).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipeline.atomic import atomic_open
+from pipeline.errors import SensorDataError
+
+
+@dataclass
+class Trajectory:
+    stamp_s: np.ndarray  # (N,) UTC epoch s
+    world_T_x: np.ndarray  # (N, 4, 4)
+    covariance: np.ndarray | None = None  # (N, 6, 6) Pose3 tangent (rot, trans), or None
+    ids: np.ndarray | None = None  # (N,) integer pose ids (ACFR pose files), or None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.stamp_s = np.asarray(self.stamp_s, dtype=float)
+        self.world_T_x = np.asarray(self.world_T_x, dtype=float)
+        n = len(self.stamp_s)
+        if self.world_T_x.shape != (n, 4, 4):
+            raise ValueError(f"world_T_x must have shape ({n}, 4, 4), got {self.world_T_x.shape}")
+        if self.covariance is not None and np.shape(self.covariance) != (n, 6, 6):
+            raise ValueError(f"covariance must have shape ({n}, 6, 6), got {np.shape(self.covariance)}")
+
+    def __len__(self) -> int:
+        return len(self.stamp_s)
+
+    @property
+    def positions_xyz(self) -> np.ndarray:
+        return self.world_T_x[:, :3, 3]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        return self.world_T_x[:, :3, :3]
+
+    @property
+    def quat_xyzw(self) -> np.ndarray:
+        return Rotation.from_matrix(self.rotations).as_quat()
+
+    @classmethod
+    def from_positions_quats(cls, stamp_s: np.ndarray, positions_xyz: np.ndarray, quat_xyzw: np.ndarray,
+                             **kwargs) -> "Trajectory":
+        T = np.tile(np.eye(4), (len(stamp_s), 1, 1))
+        T[:, :3, :3] = Rotation.from_quat(np.asarray(quat_xyzw)).as_matrix()
+        T[:, :3, 3] = positions_xyz
+        return cls(np.asarray(stamp_s, dtype=float), T, **kwargs)
+
+    def transformed(self, x_T_y: np.ndarray) -> "Trajectory":
+        """Poses world_T_y = world_T_x @ x_T_y (e.g. body -> left camera). Covariances are dropped unless x_T_y = I."""
+        cov = self.covariance if np.allclose(x_T_y, np.eye(4)) else None
+        return Trajectory(self.stamp_s.copy(), self.world_T_x @ x_T_y, cov, self.ids, dict(self.meta))
+
+    def subset(self, index: np.ndarray) -> "Trajectory":
+        cov = None if self.covariance is None else self.covariance[index]
+        ids = None if self.ids is None else self.ids[index]
+        return Trajectory(self.stamp_s[index], self.world_T_x[index], cov, ids, dict(self.meta))
+
+
+def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:
+    """Write `stamp tx ty tz qx qy qz qw` rows (atomically)."""
+    q = traj.quat_xyzw
+    p = traj.positions_xyz
+    with atomic_open(path, "w") as f:
+        f.write("# stamp_s tx ty tz qx qy qz qw  (world = local NED of the dive origin, m)\n")
+        for t, (x, y, z), (qx, qy, qz, qw) in zip(traj.stamp_s, p, q):
+            f.write(f"{t:.6f} {x:.6f} {y:.6f} {z:.6f} {qx:.9f} {qy:.9f} {qz:.9f} {qw:.9f}\n")
+
+
+def read_tum(path: str | os.PathLike) -> Trajectory:
+    """Read a TUM trajectory; '#' comments and blank lines are skipped, anything else malformed is an error."""
+    rows = []
+    try:
+        lines = open(path, encoding="utf-8").read().splitlines()
+    except FileNotFoundError:
+        raise SensorDataError(f"{path}: no such TUM trajectory file") from None
+    for lineno, line in enumerate(lines, 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.replace(",", " ").split()
+        if len(parts) != 8:
+            raise SensorDataError(f"{path}:{lineno}: has {len(parts)} values, expected 8 (stamp tx ty tz qx qy qz qw)")
+        try:
+            rows.append([float(v) for v in parts])
+        except ValueError:
+            raise SensorDataError(f"{path}:{lineno}: non-numeric value in {s!r}") from None
+    if not rows:
+        raise SensorDataError(f"{path}: no poses")
+    a = np.asarray(rows)
+    norms = np.linalg.norm(a[:, 4:8], axis=1)
+    if np.any(np.abs(norms - 1) > 1e-3):
+        bad = int(np.argmax(np.abs(norms - 1) > 1e-3))
+        raise SensorDataError(f"{path}: quaternion of pose {bad} has norm {norms[bad]:.4f}, expected 1")
+    return Trajectory.from_positions_quats(a[:, 0], a[:, 1:4], a[:, 4:8] / norms[:, None])

@@ -1,0 +1,157 @@
+"""The schema of `dive.yaml`: which formats and files a dive has, its origin, clock offsets and lever arms.
+
+Example (written by `seafloor init` for a real ACFR dive, and by `seafloor simulate`):
+
+    version: 1
+    name: r20240512_031500_demo
+    vehicle: sirius
+    origin: {latitude_deg: -33.8400, longitude_deg: 151.2600}
+    nav: {format: acfr_raw, files: [dRAWLOGS_cv/combined.RAW.auv]}
+    images: {format: acfr, folder: i20240512_031500_cv, bayer: RGGB}
+    calibration: {format: acfr_calib, file: calib/stereo.calib}
+    time_offsets_s: {dvl: 0.0, depth: 0.0, attitude: 0.0, usbl: 0.0, images: 0.0}
+    lever_arms:            # body_T_sensor: [x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg] in body axes
+      body_T_dvl: [0.0, 0.0, 0.3, 0, 0, 0]
+      body_T_cam_left: [0.5, -0.035, 0.4, 0, 0, 90]
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from pipeline.dataclass_yaml import from_dict, to_dict
+from pipeline.errors import ConfigError, DiveLayoutError
+
+
+@dataclass(frozen=True)
+class Origin:
+    latitude_deg: float
+    """WGS84 latitude of the local NED frame's origin."""
+    longitude_deg: float
+    """WGS84 longitude of the origin."""
+
+
+@dataclass(frozen=True)
+class NavSource:
+    format: Literal["acfr_raw", "native"] = "acfr_raw"
+    """acfr_raw: ACFR `*.RAW.auv` logs; native: seafloor's CSV folder (docs/native-format.md)."""
+    files: tuple[str, ...] = ()
+    """Log files (acfr_raw) or the folder of CSVs (native), relative to the dive folder."""
+    attitude_source: str = "auto"
+    """Which attitude stream to use: PHINS_COMPASS, 3DM, RDI, or auto (the best one present)."""
+
+
+@dataclass(frozen=True)
+class ImageSource:
+    format: Literal["acfr", "native"] = "acfr"
+    """acfr: `PR_YYYYMMDD_HHMMSS_mmm_LC16.tif`/`RC16` names; native: an images.csv listing the pairs."""
+    folder: str = "images"
+    """Image folder, relative to the dive folder."""
+    bayer: Literal["RGGB", "BGGR", "GRBG", "GBRG", "none"] = "RGGB"
+    """Bayer pattern of the left (colour) camera; none for already demosaiced images."""
+    max_pair_dt_s: float = 0.01
+    """A left and a right image further apart in time than this are not a pair."""
+
+
+@dataclass(frozen=True)
+class CalibrationSource:
+    format: Literal["acfr_calib", "opencv_yaml"] = "acfr_calib"
+    """acfr_calib: ACFR `.calib` (55/57/100 numbers); opencv_yaml: OpenCV FileStorage stereo YAML."""
+    file: str = "calib/stereo.calib"
+    """Calibration file, relative to the dive folder."""
+
+
+@dataclass(frozen=True)
+class TimeOffsets:
+    dvl: float = 0.0
+    """Seconds added to DVL stamps to bring them to UTC."""
+    depth: float = 0.0
+    """Seconds added to depth stamps."""
+    attitude: float = 0.0
+    """Seconds added to attitude stamps."""
+    usbl: float = 0.0
+    """Seconds added to USBL stamps."""
+    images: float = 0.0
+    """Seconds added to image stamps."""
+
+
+LeverArm = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class LeverArms:
+    """body_T_sensor per sensor as [x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg] (body axes: x fwd, y stbd, z down)."""
+
+    body_T_dvl: LeverArm = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """DVL position and mounting; its velocities are rotated into body axes with it."""
+    body_T_depth: LeverArm = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """Pressure sensor position (its angles are ignored)."""
+    body_T_attitude: LeverArm = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """Attitude sensor mounting (its angles are removed from the readings)."""
+    body_T_usbl: LeverArm = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    """USBL transponder position."""
+    body_T_cam_left: LeverArm = (0.0, 0.0, 0.0, 0.0, 0.0, 90.0)
+    """Left camera: a down-looking camera with the image top to the bow has yaw 90 deg."""
+
+
+@dataclass(frozen=True)
+class DiveSpec:
+    origin: Origin
+    """Origin of the dive's local NED frame."""
+    version: int = 1
+    """Schema version of dive.yaml."""
+    name: str = "dive"
+    """Human name of the dive."""
+    vehicle: str = "unknown"
+    """Vehicle name (e.g. sirius)."""
+    nav: NavSource = field(default_factory=NavSource)
+    """Navigation logs."""
+    images: ImageSource = field(default_factory=ImageSource)
+    """Stereo images."""
+    calibration: CalibrationSource = field(default_factory=CalibrationSource)
+    """Stereo calibration."""
+    time_offsets_s: TimeOffsets = field(default_factory=TimeOffsets)
+    """Clock offsets per sensor."""
+    lever_arms: LeverArms = field(default_factory=LeverArms)
+    """Sensor positions and mountings in the body frame."""
+    truth: str | None = None
+    """Folder of ground truth (simulated dives only), relative to the dive folder."""
+    notes: str = ""
+    """Free text."""
+
+
+def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
+    import yaml
+
+    path = Path(path)
+    if not path.exists():
+        raise DiveLayoutError(f"{path}: no dive.yaml (run `seafloor init {path.parent}` to write one)")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark else ""
+        raise DiveLayoutError(f"{path}{line}: not valid YAML ({getattr(e, 'problem', e)})") from None
+    if not isinstance(data, dict):
+        raise DiveLayoutError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    if "origin" not in data:
+        raise DiveLayoutError(f"{path}: missing key 'origin' (latitude_deg, longitude_deg)")
+    try:
+        return from_dict(DiveSpec, data)
+    except ConfigError as e:
+        line = _line_of_key(path, str(e).split(":")[0].split(".")[-1])
+        raise DiveLayoutError(f"{path}{line}: {e}") from None
+
+
+def _line_of_key(path: Path, key: str) -> str:
+    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if line.strip().startswith(f"{key}:"):
+            return f":{i}"
+    return ""
+
+
+def dump_dive_spec(spec: DiveSpec) -> dict:
+    return to_dict(spec)

@@ -1,0 +1,5 @@
+"""seafloor: simulation."""
+
+import logging
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())
