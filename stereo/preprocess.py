@@ -1,0 +1,224 @@
+"""Image preprocessing, the first step of the Sirius pipeline: raw 16-bit to float, Bayer demosaicing, and lighting /
+colour compensation learned over the dive's images.
+
+ACFR stores the left (colour) camera as a raw 16-bit RGGB Bayer mosaic and the right camera as 16-bit grey.
+`load_raw_image` returns float32 in [0, 1]: (H, W, 3) RGB for a Bayer image, (H, W) for grey.
+
+`ColourModel` compensates the lighting cone / vignetting and the wavelength-dependent attenuation of water:
+  1. an altitude model per channel, log(mean_c) = a_c - b_c * altitude_m (light travels ~2 x altitude), fitted by
+     least squares over the images' means;
+  2. a per-pixel, per-channel mean and standard deviation of the altitude-normalised images (grey-world style,
+     the "mean/variance normalisation" of Johnson-Roberson et al. 2010), kept on a coarse grid;
+  3. apply(): corrected = target_mean + target_std * (I / exp(a_c - b_c h) - mean_pc) / std_pc, clipped to [0, 1].
+So every channel ends with the same mean and spread at every pixel: the colour cast, the vignetting and the
+altitude-dependent darkening are removed together.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+# OpenCV names a Bayer pattern after the 2x2 block starting at pixel (1, 1), not (0, 0): a sensor whose first row
+# starts R G (RGGB) is OpenCV's "BayerBG". Verified by tests/stereo/test_preprocess.py on a synthetic mosaic.
+_BAYER_TO_RGB = {"rggb": "COLOR_BayerBG2RGB", "bggr": "COLOR_BayerRG2RGB", "grbg": "COLOR_BayerGB2RGB",
+                 "gbrg": "COLOR_BayerGR2RGB"}
+
+
+def to_float(image: np.ndarray) -> np.ndarray:
+    """uint8 / uint16 / float image -> float32 in [0, 1]."""
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / 255.0
+    if image.dtype == np.uint16:
+        return image.astype(np.float32) / 65535.0
+    return np.clip(image.astype(np.float32), 0.0, 1.0)
+
+
+def demosaic(raw: np.ndarray, bayer: str = "rggb") -> np.ndarray:
+    """Demosaic a single-channel Bayer mosaic (uint8/uint16/float) into (H, W, 3) float32 RGB in [0, 1]."""
+    import cv2
+
+    code = _BAYER_TO_RGB.get(bayer.lower())
+    if code is None:
+        raise ValueError(f"unknown Bayer pattern {bayer!r}; expected one of {sorted(_BAYER_TO_RGB)}")
+    if raw.ndim != 2:
+        raise ValueError(f"a Bayer mosaic must be 2-D, got shape {raw.shape}")
+    if raw.dtype not in (np.uint8, np.uint16):
+        # cvtColor's Bayer path takes 8/16-bit only: quantise floats to 16 bit
+        raw = np.round(np.clip(raw, 0, 1) * 65535).astype(np.uint16)
+    rgb = cv2.cvtColor(raw, getattr(cv2, code))
+    return to_float(rgb)
+
+
+def load_raw_image(path: str | Path, bayer: str | None) -> np.ndarray:
+    """Read an image file as float32 in [0, 1].
+
+    Args:
+        path: a 16-bit (or 8-bit) TIFF/PNG/JPEG.
+        bayer: the mosaic pattern of a raw colour camera ("rggb" for ACFR's left camera), or None for an image that is
+            already grey or colour. A colour file read with bayer=None is returned as RGB.
+    Returns:
+        (H, W, 3) RGB when demosaiced or colour, (H, W) for grey.
+    """
+    import cv2
+
+    from pipeline.errors import SensorDataError
+
+    path = Path(path)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SensorDataError(f"{path}: cannot read the image (missing or not an image file)")
+    if bayer:
+        if img.ndim != 2:
+            raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
+        return demosaic(img, bayer)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    return to_float(img)
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) RGB or (H, W) float -> (H, W) float32 luminance."""
+    if image.ndim == 2:
+        return image.astype(np.float32, copy=False)
+    return (image[..., 0] * 0.299 + image[..., 1] * 0.587 + image[..., 2] * 0.114).astype(np.float32)
+
+
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    return np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+@dataclass
+class ColourModel:
+    """Per-pixel, per-channel mean/variance normalisation plus a per-channel altitude attenuation model.
+
+    Fields (arrays on a coarse grid, (gh, gw, C)):
+        mean, std: statistics of the altitude-normalised images at each grid pixel and channel.
+        log_gain, atten_per_m: (C,) the altitude model log(mean_c) = log_gain_c - atten_per_m_c * altitude_m.
+        ref_altitude_m: the altitude used when apply() is given None.
+        image_shape: (H, W) of the images it was fitted on (apply() rescales the grid to any size).
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    log_gain: np.ndarray
+    atten_per_m: np.ndarray
+    ref_altitude_m: float
+    image_shape: tuple[int, int]
+    target_mean: float = 0.45
+    target_std: float = 0.15
+    n_images: int = 0
+
+    @property
+    def n_channels(self) -> int:
+        return int(self.mean.shape[2])
+
+    @classmethod
+    def fit(cls, images_iter: Iterable[np.ndarray], altitudes: Iterable[float | None] | None = None,
+            grid_width_px: int = 64, target_mean: float = 0.45, target_std: float = 0.15,
+            min_std: float = 1e-3) -> "ColourModel":
+        """Learn the model from the dive's images (streamed: only the coarse sums are kept in memory).
+
+        Args:
+            images_iter: float images in [0, 1], (H, W, 3) or (H, W), all the same shape.
+            altitudes: altitude (m) of each image, or None/NaN where unknown. None: no altitude model.
+            grid_width_px: width of the statistics grid; the height follows the aspect ratio.
+        """
+        import cv2
+
+        alts_iter = iter(altitudes) if altitudes is not None else None
+        small: list[np.ndarray] = []
+        alts: list[float] = []
+        shape: tuple[int, int] | None = None
+        for img in images_iter:
+            img = np.asarray(img, dtype=np.float32)
+            if shape is None:
+                shape = img.shape[:2]
+            elif img.shape[:2] != shape:
+                raise ValueError(f"ColourModel.fit: image of shape {img.shape[:2]}, expected {shape} like the first")
+            h, w = shape
+            gw = min(grid_width_px, w)
+            gh = max(1, round(gw * h / w))
+            s = cv2.resize(img, (gw, gh), interpolation=cv2.INTER_AREA)
+            if s.ndim == 2:
+                s = s[..., None]
+            small.append(s.astype(np.float64))
+            a = next(alts_iter, None) if alts_iter is not None else None
+            alts.append(np.nan if a is None else float(a))
+        if not small:
+            raise ValueError("ColourModel.fit: no images")
+        stack = np.stack(small)  # (N, gh, gw, C), tiny
+        alt = np.asarray(alts, dtype=float)
+        C = stack.shape[3]
+        means = np.maximum(stack.mean(axis=(1, 2)), 1e-6)  # (N, C)
+        ok = np.isfinite(alt)
+        log_gain = np.log(means).mean(axis=0)
+        atten = np.zeros(C)
+        ref_alt = float(np.median(alt[ok])) if ok.any() else 0.0
+        if ok.sum() >= 3 and np.ptp(alt[ok]) > 0.05:
+            A = np.column_stack([np.ones(ok.sum()), -alt[ok]])
+            coef, *_ = np.linalg.lstsq(A, np.log(means[ok]), rcond=None)
+            log_gain, atten = coef[0], coef[1]
+        gains = np.exp(log_gain[None, :] - atten[None, :] * np.where(ok, alt, ref_alt)[:, None])  # (N, C)
+        norm = stack / gains[:, None, None, :]
+        mean = norm.mean(axis=0)
+        std = np.maximum(norm.std(axis=0), min_std)
+        if len(stack) == 1:
+            std = np.full_like(mean, max(float(norm.std()), min_std))
+        logger.debug("ColourModel.fit: %d images, altitude attenuation per channel %s /m", len(stack), atten)
+        return cls(mean.astype(np.float32), std.astype(np.float32), np.asarray(log_gain, float),
+                   np.asarray(atten, float), ref_alt, (int(shape[0]), int(shape[1])), target_mean, target_std,
+                   len(stack))
+
+    def gain(self, altitude_m: float | None) -> np.ndarray:
+        """(C,) expected mean intensity of each channel at this altitude."""
+        h = self.ref_altitude_m if altitude_m is None or not np.isfinite(altitude_m) else float(altitude_m)
+        return np.exp(self.log_gain - self.atten_per_m * h)
+
+    def apply(self, image: np.ndarray, altitude_m: float | None = None) -> np.ndarray:
+        """Correct one float image in [0, 1] (any resolution with the fitted aspect ratio) -> float32 in [0, 1]."""
+        import cv2
+
+        img = np.asarray(image, dtype=np.float32)
+        grey_in = img.ndim == 2
+        c = 1 if grey_in else img.shape[2]
+        if c != self.n_channels:
+            raise ValueError(f"ColourModel has {self.n_channels} channels, image has {c}")
+        h, w = img.shape[:2]
+        mean = cv2.resize(self.mean, (w, h), interpolation=cv2.INTER_LINEAR)
+        std = cv2.resize(self.std, (w, h), interpolation=cv2.INTER_LINEAR)
+        if mean.ndim == 2:
+            mean, std = mean[..., None], std[..., None]
+        x = img[..., None] if grey_in else img
+        g = self.gain(altitude_m).astype(np.float32)
+        out = self.target_mean + self.target_std * (x / g - mean) / std
+        out = np.clip(out, 0.0, 1.0).astype(np.float32)
+        return out[..., 0] if grey_in else out
+
+    def save(self, path: str | Path) -> None:
+        """Write the model as .npz, atomically."""
+        from pipeline.atomic import atomic_path
+
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, mean=self.mean, std=self.std, log_gain=self.log_gain, atten_per_m=self.atten_per_m,
+                         ref_altitude_m=self.ref_altitude_m, image_shape=np.asarray(self.image_shape),
+                         target_mean=self.target_mean, target_std=self.target_std, n_images=self.n_images)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ColourModel":
+        from pipeline.errors import SensorDataError
+
+        try:
+            with np.load(path) as z:
+                return cls(z["mean"], z["std"], z["log_gain"], z["atten_per_m"], float(z["ref_altitude_m"]),
+                           tuple(int(v) for v in z["image_shape"]), float(z["target_mean"]),
+                           float(z["target_std"]), int(z["n_images"]))
+        except (OSError, KeyError, ValueError) as e:
+            raise SensorDataError(f"{path}: not a colour model .npz ({e})") from e
