@@ -1,0 +1,2 @@
+# Quicker, coarser processing for a first look between dives.
+{}

@@ -1,0 +1,120 @@
+"""The `seafloor` command: parse arguments, set up logging, dispatch to a command module, map errors to exit codes.
+
+Command modules live in `pipeline/commands/<name>.py` and define NAME, HELP, add_arguments(parser) and run(args).
+They import nothing heavy at module level, so `seafloor --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from pathlib import Path
+
+from pipeline.errors import SeafloorError
+
+logger = logging.getLogger("seafloor")
+
+# In the order `seafloor --help` lists them.
+COMMANDS = ["demo", "process", "init", "check", "simulate", "plan", "compare", "calibrate", "stages"]
+
+
+def _command_modules() -> list:
+    mods = []
+    for name in COMMANDS:
+        try:
+            mods.append(importlib.import_module(f"pipeline.commands.{name}"))
+        except ModuleNotFoundError as e:
+            if e.name != f"pipeline.commands.{name}":
+                raise
+    return mods
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("seafloor")
+    except PackageNotFoundError:
+        v = "unknown"
+    parser = argparse.ArgumentParser(
+        prog="seafloor",
+        description="AUV stereo survey processing: navigation, SLAM, 3D seafloor models and maps.",
+    )
+    parser.add_argument("--version", action="version", version=f"seafloor {v}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug output on the console")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in _command_modules():
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def configure_logging(verbose: bool = False, quiet: bool = False, log_dir: str | os.PathLike | None = None) -> None:
+    """Console at INFO (DEBUG with -v, WARNING with -q); the full DEBUG log in `log_dir/seafloor.log`, appended."""
+    root = logging.getLogger()
+    root.setLevel(logging.DEBUG)
+    for h in list(root.handlers):
+        if getattr(h, "_seafloor", False):
+            root.removeHandler(h)
+    console = logging.StreamHandler(sys.stderr)
+    console.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
+    console.setFormatter(logging.Formatter("%(message)s"))
+    console._seafloor = True  # type: ignore[attr-defined]
+    root.addHandler(console)
+    if log_dir is not None:
+        add_log_file(log_dir)
+    for noisy in ("matplotlib", "PIL", "distributed", "rasterio", "fiona", "asyncio", "tornado", "numba"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def add_log_file(log_dir: str | os.PathLike) -> Path:
+    root = logging.getLogger()
+    path = Path(log_dir) / "seafloor.log"
+    for h in root.handlers:
+        if isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path.resolve():
+            return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fh = logging.FileHandler(path, encoding="utf-8")
+    fh.setLevel(logging.DEBUG)
+    fh.setFormatter(logging.Formatter("%(asctime)s %(process)d %(levelname)s %(name)s: %(message)s"))
+    fh._seafloor = True  # type: ignore[attr-defined]
+    root.addHandler(fh)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    configure_logging(args.verbose, args.quiet)
+    try:
+        rc = args._run(args)
+        return int(rc or 0)
+    except SeafloorError as e:
+        logger.debug("error", exc_info=True)
+        print(f"seafloor: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("seafloor: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - the log gets the traceback, the console one line
+        logger.debug("unexpected error", exc_info=True)
+        has_file = any(isinstance(h, logging.FileHandler) for h in logging.getLogger().handlers)
+        print(f"seafloor: internal error: {type(e).__name__}: {e}"
+              + (" (traceback in the log)" if has_file else ""), file=sys.stderr)
+        if not has_file or os.environ.get("SEAFLOOR_TRACEBACK"):
+            import traceback
+
+            traceback.print_exc()
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per `seafloor` subcommand (NAME, HELP, add_arguments, run)."""

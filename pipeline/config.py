@@ -1,0 +1,118 @@
+"""The processing configuration: one typed section per package, layered from presets, the dive and `--set`.
+
+Layers (later wins): code defaults < `configs/<preset>.yaml` < `<dive>/config.yaml` < `--set section.key=value`.
+Unknown keys are an error with a "did you mean" (OpenSfM and hloc would silently ignore them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from pipeline.dataclass_yaml import from_dict, merge, to_dict
+from pipeline.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+# section name -> (module, class); each package owns its section.
+SECTIONS = {
+    "nav": ("navigation.config", "NavConfig"),
+    "stereo": ("stereo.config", "StereoConfig"),
+    "mesh": ("meshing.config", "MeshConfig"),
+}
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    workers: int = 0
+    """Dask worker processes for per-pair and per-cell work; 0 = one per core, 1 = serial in this process."""
+    scheduler: str = ""
+    """Address of an existing Dask scheduler (tcp://HOST:PORT); empty = start a local cluster."""
+    memory_limit_per_worker: str = "auto"
+    """Dask worker memory limit (e.g. 4GB); auto shares the machine's memory between workers."""
+
+
+@lru_cache(maxsize=1)
+def config_class() -> type:
+    """The top-level Config dataclass, built from the sections whose packages are installed."""
+    fields: list[tuple[str, type, Any]] = [("run", RunConfig, field(default_factory=RunConfig))]
+    for name, (module, cls_name) in SECTIONS.items():
+        try:
+            cls = getattr(importlib.import_module(module), cls_name)
+        except (ImportError, AttributeError):
+            continue
+        fields.append((name, cls, field(default_factory=cls)))
+    return dataclasses.make_dataclass("Config", fields, frozen=True)
+
+
+def parse_set(items: list[str] | None) -> dict:
+    """`["nav.usbl_mode=all", "mesh.voxel_size_m=0.01"]` -> nested dict (values parsed as YAML scalars)."""
+    import yaml
+
+    out: dict = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw) if raw != "" else ""
+        except yaml.YAMLError:
+            value = raw
+        node = out
+        parts = key.strip().split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def _read_yaml(path: Path) -> dict:
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        raise ConfigError(f"{path}{f':{mark.line + 1}' if mark else ''}: not valid YAML") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections")
+    return data
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def load_config(preset: str | None = "default", dive_root: str | os.PathLike | None = None,
+                overrides: list[str] | None = None) -> Any:
+    """Build the Config from its layers; every layer is validated on its own so errors name their source."""
+    cls = config_class()
+    layers: list[tuple[str, dict]] = []
+    if preset:
+        path = CONFIG_DIR / f"{preset}.yaml"
+        if not path.exists():
+            raise ConfigError(f"preset {preset!r} not found; available: {', '.join(preset_names())}")
+        layers.append((str(path), _read_yaml(path)))
+    if dive_root is not None and (Path(dive_root) / "config.yaml").exists():
+        path = Path(dive_root) / "config.yaml"
+        layers.append((str(path), _read_yaml(path)))
+    layers.append(("--set", parse_set(overrides)))
+    merged: dict = {}
+    for source, data in layers:
+        try:
+            from_dict(cls, data)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+        merged = merge(merged, data)
+    return from_dict(cls, merged)
+
+
+def section_dict(cfg: Any, section: str | None) -> dict:
+    if section is None:
+        return {}
+    return to_dict(getattr(cfg, section, None)) if hasattr(cfg, section) else {}

@@ -1,0 +1,57 @@
+"""Running the stages of a dive: config layers, logging to the products folder, the Dask client."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import time
+from collections.abc import Iterator
+from typing import Any
+
+from pipeline.config import load_config
+from pipeline.dive import Dive
+
+logger = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+    """A dask.distributed Client: on `scheduler` if given, else a local cluster of worker processes; None = serial."""
+    scheduler = scheduler or cfg.run.scheduler or None
+    n = workers if workers is not None else (cfg.run.workers or os.cpu_count() or 1)
+    if not scheduler and n <= 1:
+        yield None
+        return
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        logger.info("dask: connecting to %s", scheduler)
+        with Client(scheduler, timeout="30s") as client:
+            yield client
+        return
+    # Separate worker processes (spawned, not forked: OpenCV threads and fork deadlock), one thread each.
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                      memory_limit=cfg.run.memory_limit_per_worker, silence_logs=logging.WARNING) as cluster, \
+            Client(cluster) as client:
+        logger.info("dask: local cluster with %d worker processes", n)
+        yield client
+
+
+def process_dive(dive_path: str, *, out: str | None = None, preset: str = "default", overrides: list[str] = (),
+                 start: str | None = None, stop: str | None = None, force: bool = False,
+                 scheduler: str | None = None, workers: int | None = None) -> list[dict]:
+    from pipeline.cli import add_log_file
+    from pipeline.stages import all_stages, run_stages, select
+
+    dive = Dive(dive_path, out)
+    dive.products.mkdir(parents=True, exist_ok=True)
+    log_path = add_log_file(dive.logs_dir)
+    cfg = load_config(preset, dive.root, list(overrides))
+    stages = select(all_stages(), start, stop)
+    logger.info("seafloor process %s -> %s (%d stages; log %s)", dive.root, dive.products, len(stages), log_path)
+    t0 = time.perf_counter()
+    with dask_client(cfg, scheduler, workers) as client:
+        summaries = run_stages(dive, cfg, stages, force=force, client=client)
+    logger.info("all stages done in %.1f s; products in %s", time.perf_counter() - t0, dive.products)
+    return summaries

@@ -1,0 +1,265 @@
+"""The stage framework: an explicit ordered list of small functions over a Dive, each skipped when fresh.
+
+A stage is fresh when its report records the same fingerprint (its config section, the seafloor version and the
+content of its declared inputs) and all its declared outputs exist. Per-item work goes through `Context.map`, which
+runs on Dask when a client is present and serially otherwise; items whose output is already on disk are skipped by
+the stage itself, so an interrupted stage resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import logging
+import os
+import resource
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline.atomic import atomic_write_text
+from pipeline.config import section_dict
+from pipeline.dive import Dive
+from pipeline.errors import ConfigError, StageError
+
+logger = logging.getLogger(__name__)
+
+VERSION = "0.1.0"
+
+# Modules that contribute stages. Each defines STAGES = [(name, fn, inputs, outputs, section)].
+STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
+                 "pipeline.stages_report"]
+# The pipeline order (issue 7); a stage not named here runs after the named ones of its module.
+ORDER = ["check", "colour_model", "dead_reckoning", "slam_initial", "stereo_pairs", "loop_closures", "bundle_adjust",
+         "pair_meshes", "fuse", "texture", "lod", "ortho", "report"]
+
+
+@dataclass
+class Stage:
+    name: str
+    fn: Callable[["Context"], dict]
+    inputs: Sequence[str] = ()
+    """Product paths (relative to products/) or raw paths prefixed with 'raw:'; folders are hashed whole."""
+    outputs: Sequence[str] = ()
+    section: str | None = None
+    """Config section whose values enter the fingerprint."""
+
+
+@dataclass
+class Context:
+    dive: Dive
+    cfg: Any
+    force: bool = False
+    client: Any = None
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("seafloor.stage"))
+    stage: str = ""
+
+    def map(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item") -> list:
+        """[fn(item, *args) for item in items], on the Dask cluster when there is one, with a progress bar."""
+        from tqdm import tqdm
+
+        items = list(items)
+        if not items:
+            return []
+        bar = tqdm(total=len(items), desc=desc or self.stage, unit=unit, leave=False, dynamic_ncols=True,
+                   disable=None)
+        try:
+            if self.client is None:
+                out = []
+                for it in items:
+                    out.append(fn(it, *args))
+                    bar.update(1)
+                return out
+            from dask.distributed import as_completed
+
+            # Scatter shared arguments once instead of pickling them into every task.
+            shared = [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
+            futures = self.client.map(fn, items, *[[a] * len(items) for a in shared], pure=False)
+            index = {f.key: k for k, f in enumerate(futures)}
+            results: list[Any] = [None] * len(items)
+            for fut in as_completed(futures):
+                results[index[fut.key]] = fut.result()
+                bar.update(1)
+            return results
+        finally:
+            bar.close()
+
+
+def _is_big(a: Any) -> bool:
+    import sys
+
+    try:
+        import numpy as np
+
+        if isinstance(a, np.ndarray):
+            return a.nbytes > 1_000_000
+    except ImportError:
+        pass
+    return sys.getsizeof(a) > 1_000_000
+
+
+def _load_module_stages(module_name: str) -> list[Stage]:
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as e:
+        if e.name == module_name:
+            logger.debug("stage module %s not present", module_name)
+            return []
+        raise
+    return [Stage(*row) if not isinstance(row, Stage) else row for row in getattr(module, "STAGES", [])]
+
+
+def all_stages() -> list[Stage]:
+    stages: list[Stage] = []
+    for module_name in STAGE_MODULES:
+        stages.extend(_load_module_stages(module_name))
+    position = {name: k for k, name in enumerate(ORDER)}
+    # Stable sort: named stages by ORDER, others keep their place after the named stage before them.
+    keyed, last = [], -1.0
+    for k, s in enumerate(stages):
+        last = position.get(s.name, last + 1e-3)
+        keyed.append((last, k, s))
+    stages = [s for _, _, s in sorted(keyed, key=lambda t: (t[0], t[1]))]
+    names = [s.name for s in stages]
+    dupes = {n for n in names if names.count(n) > 1}
+    if dupes:
+        raise StageError(f"duplicate stage names: {sorted(dupes)}")
+    return stages
+
+
+def select(stages: list[Stage], start: str | None, stop: str | None) -> list[Stage]:
+    names = [s.name for s in stages]
+    for n in (start, stop):
+        if n and n not in names:
+            import difflib
+
+            close = difflib.get_close_matches(n, names, n=1)
+            hint = f"; did you mean {close[0]}?" if close else ""
+            raise ConfigError(f"no stage named {n!r}{hint} (stages: {', '.join(names)})")
+    i = names.index(start) if start else 0
+    j = names.index(stop) + 1 if stop else len(names)
+    if i >= j:
+        raise ConfigError(f"--from {start} comes after --to {stop}")
+    return stages[i:j]
+
+
+# --- fingerprints -------------------------------------------------------------------------------------------
+
+class HashCache:
+    """Content hashes of product files, memoised on (size, mtime_ns) so unchanged files are not re-read."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self.data: dict[str, list] = json.loads(path.read_text()) if path.exists() else {}
+        except json.JSONDecodeError:
+            self.data = {}
+        self.dirty = False
+
+    def file_hash(self, p: Path) -> str:
+        st = p.stat()
+        key = str(p)
+        hit = self.data.get(key)
+        if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
+            return hit[2]
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        digest = h.hexdigest()
+        self.data[key] = [st.st_size, st.st_mtime_ns, digest]
+        self.dirty = True
+        return digest
+
+    def save(self) -> None:
+        if self.dirty:
+            atomic_write_text(self.path, json.dumps(self.data))
+            self.dirty = False
+
+
+def _paths_under(p: Path) -> Iterable[Path]:
+    if p.is_dir():
+        for q in sorted(p.rglob("*")):
+            if q.is_file() and not q.name.startswith("."):
+                yield q
+    elif p.exists():
+        yield p
+
+
+def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
+    h = hashlib.sha256()
+    h.update(f"{VERSION}|{stage.name}".encode())
+    h.update(json.dumps(section_dict(cfg, stage.section), sort_keys=True, default=str).encode())
+    for rel in stage.inputs:
+        if rel.startswith("raw:"):
+            # Raw inputs are read-only and large (images): size and mtime identify them.
+            base = dive.raw(rel[4:])
+            for q in _paths_under(base):
+                st = q.stat()
+                h.update(f"{q.relative_to(dive.root)}|{st.st_size}|{st.st_mtime_ns}".encode())
+        else:
+            base = dive.products / rel
+            if not base.exists():
+                h.update(f"{rel}|missing".encode())
+            for q in _paths_under(base):
+                h.update(f"{q.relative_to(dive.products)}|{cache.file_hash(q)}".encode())
+    return h.hexdigest()
+
+
+def is_fresh(dive: Dive, stage: Stage, fp: str) -> bool:
+    report = dive.load_report(stage.name)
+    if not report or report.get("fingerprint") != fp or report.get("status") != "done":
+        return False
+    return all((dive.products / o).exists() for o in stage.outputs)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False, client: Any = None) -> list[dict]:
+    """Run `stages` in order, skipping fresh ones; returns one summary dict per stage."""
+    cache = HashCache(dive.products / ".cache" / "hashes.json")
+    summaries = []
+    for stage in stages:
+        fp = fingerprint(dive, stage, cfg, cache)
+        if not force and is_fresh(dive, stage, fp):
+            logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
+            summaries.append({"stage": stage.name, "skipped": True})
+            continue
+        for rel in stage.inputs:
+            if not rel.startswith("raw:") and not (dive.products / rel).exists():
+                raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
+                                 f"(run the stage that makes it first, or drop --from)")
+        ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
+                      log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name)
+        logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
+        t0 = time.perf_counter()
+        cpu0 = time.process_time()
+        result = stage.fn(ctx) or {}
+        wall = time.perf_counter() - t0
+        report = {
+            "stage": stage.name,
+            "status": "done",
+            "version": VERSION,
+            "fingerprint": fp,
+            "wall_time_s": round(wall, 3),
+            "cpu_time_s": round(time.process_time() - cpu0, 3),
+            "peak_rss_mb": round(_peak_rss_mb(), 1),
+            "config": section_dict(cfg, stage.section),
+            "result": result,
+            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        missing = [o for o in stage.outputs if not (dive.products / o).exists()]
+        if missing:
+            raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
+        dive.save_report(stage.name, report)
+        cache.save()
+        summary = result.get("summary") if isinstance(result, dict) else None
+        logger.info("%s: %s in %.1f s", stage.name, summary or "done", wall)
+        summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
+    cache.save()
+    return summaries
