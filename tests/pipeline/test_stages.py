@@ -1,0 +1,99 @@
+"""The stage framework: skip-if-fresh, reruns on changed inputs or settings, --from/--to, Context.map."""
+
+import json
+
+import pytest
+
+from pipeline.atomic import atomic_write_text
+from pipeline.config import load_config
+from pipeline.dive import Dive
+from pipeline.errors import ConfigError, StageError
+from pipeline.stages import Context, Stage, run_stages, select
+
+CALLS: list[str] = []
+
+
+def _make_a(ctx):
+    CALLS.append("a")
+    n = ctx.cfg.run.workers
+    atomic_write_text(ctx.dive.product("a/out.txt"), f"a{n}")
+    return {"summary": "wrote a"}
+
+
+def _make_b(ctx):
+    CALLS.append("b")
+    text = ctx.dive.require("a/out.txt").read_text()
+    atomic_write_text(ctx.dive.product("b.txt"), text + "b")
+    return {"n": 1}
+
+
+def _square(x, offset):
+    return x * x + offset
+
+
+STAGES = [Stage("a", _make_a, ["raw:raw.txt"], ["a/out.txt"], "run"), Stage("b", _make_b, ["a/out.txt"], ["b.txt"])]
+
+
+@pytest.fixture
+def dive(tmp_path):
+    (tmp_path / "dive.yaml").write_text("origin: {latitude_deg: 0, longitude_deg: 0}\n")
+    (tmp_path / "raw.txt").write_text("raw")
+    CALLS.clear()
+    return Dive(tmp_path)
+
+
+def test_fresh_stages_are_skipped(dive):
+    cfg = load_config("default")
+    run_stages(dive, cfg, STAGES)
+    assert CALLS == ["a", "b"]
+    report = json.loads((dive.products / "reports" / "b.json").read_text())
+    assert report["status"] == "done" and report["result"] == {"n": 1} and report["wall_time_s"] >= 0
+    run_stages(dive, cfg, STAGES)
+    assert CALLS == ["a", "b"]  # nothing ran again
+    run_stages(dive, cfg, STAGES, force=True)
+    assert CALLS == ["a", "b", "a", "b"]
+
+
+def test_changed_settings_rerun_only_what_depends_on_them(dive):
+    run_stages(dive, load_config("default"), STAGES)
+    CALLS.clear()
+    run_stages(dive, load_config("default", None, ["run.workers=3"]), STAGES)
+    assert CALLS == ["a", "b"]  # a's section changed, so its output changed, so b reran
+    CALLS.clear()
+    cfg = load_config("default", None, ["run.workers=3"])
+    (dive.products / "b.txt").unlink()
+    run_stages(dive, cfg, STAGES)
+    assert CALLS == ["b"]  # a missing output makes a stage stale
+
+
+def test_identical_upstream_output_keeps_downstream_fresh(dive):
+    cfg = load_config("default")
+    run_stages(dive, cfg, STAGES)
+    CALLS.clear()
+    run_stages(dive, cfg, STAGES[:1], force=True)  # rewrites a/out.txt with the same content
+    run_stages(dive, cfg, STAGES)
+    assert CALLS == ["a"]
+
+
+def test_missing_input_is_a_clear_error(dive):
+    with pytest.raises(StageError, match="input .*a/out.txt is missing"):
+        run_stages(dive, load_config("default"), STAGES[1:])
+
+
+def test_select_from_to():
+    assert [s.name for s in select(STAGES, "b", None)] == ["b"]
+    assert [s.name for s in select(STAGES, None, "a")] == ["a"]
+    with pytest.raises(ConfigError, match="did you mean"):
+        select(STAGES, "aa", None)
+
+
+def test_context_map_serial_and_on_dask(dive):
+    from dask.distributed import Client, LocalCluster
+
+    ctx = Context(dive, load_config("default"))
+    expected = [x * x + 1 for x in range(20)]
+    assert ctx.map(_square, range(20), 1) == expected
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        ctx.client = client
+        assert ctx.map(_square, range(20), 1) == expected
