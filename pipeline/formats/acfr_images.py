@@ -59,24 +59,46 @@ def is_acfr_image_name(name: str) -> bool:
     return True
 
 
+_SIDE_RES = (
+    (re.compile(r"(?:^|[_\-.])(L|R)C\d*\.\w+$"), None),  # ..._LC16.tif
+    (re.compile(r"(?:^|[_\-.])(L|R)\.\w+$", re.I), None),  # ..._L.png
+    (re.compile(r"(left|right)", re.I), {"left": "L", "right": "R"}),
+)
+
+
+def image_side(name: str) -> Side:
+    """"L" or "R" of an image name: ACFR `_LC16`/`_RC16`, else a `_L.`/`_R.` suffix, else 'left'/'right' in it."""
+    base = str(name).replace("\\", "/").rsplit("/", 1)[-1]
+    for rx, mapping in _SIDE_RES:
+        m = rx.search(base)
+        if m:
+            g = m.group(1)
+            return (mapping[g.lower()] if mapping else g.upper())  # type: ignore[return-value]
+    raise ValueError(f"{name!r}: cannot tell the left from the right camera (expected _LC16/_RC16, _L/_R or "
+                     "left/right in the name)")
+
+
 def pair_images(names: Iterable[str], max_dt_s: float = 0.01,
                 stamps_s: dict[str, float] | None = None) -> tuple[ImagePairs, list[str]]:
     """Pair left and right images by time: each left takes the nearest right within `max_dt_s`, one-to-one.
 
     Args:
-        names: image names (ACFR names, or any names when `stamps_s` gives their times); non-image names raise.
+        names: image names: ACFR names, or any names with a side marker when `stamps_s` gives their times.
         max_dt_s: largest left/right time difference of a pair.
-        stamps_s: optional name -> stamp (s) overriding the time parsed from the name (e.g. VIS logger times).
+        stamps_s: optional name -> stamp (s) overriding the time parsed from the name (e.g. VIS image times).
 
     Returns:
         (pairs sorted by the left image's time, unpaired names sorted by time).
+    Raises:
+        ValueError naming an image whose time or side cannot be found.
     """
     lefts: list[tuple[float, str]] = []
     rights: list[tuple[float, str]] = []
     for n in names:
-        t, side = parse_acfr_image_name(n)
         if stamps_s is not None and n in stamps_s:
-            t = stamps_s[n]
+            t, side = float(stamps_s[n]), image_side(n)
+        else:
+            t, side = parse_acfr_image_name(n)
         (lefts if side == "L" else rights).append((t, n))
     lefts.sort()
     rights.sort()
