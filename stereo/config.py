@@ -1,0 +1,137 @@
+"""Typed configuration of the stereo stages (section `stereo` of the pipeline Config)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    pattern_cols: int = 9
+    """Inner corners of the chessboard along its rows."""
+    pattern_rows: int = 6
+    """Inner corners of the chessboard along its columns."""
+    square_size_m: float = 0.025
+    """Edge of one chessboard square."""
+    max_view_rms_px: float = 1.0
+    """Views whose stereo reprojection RMS exceeds this (and 3x the median) are rejected and the calibration redone."""
+    fix_k3: bool = True
+    """Keep k3 = 0 (a 4-parameter radial/tangential model); enough for most AUV lenses and more stable."""
+    rectify_alpha: float = 0.0
+    """Free scaling of the rectified images (cv2.stereoRectify alpha): 0 keeps only valid pixels, 1 keeps all."""
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    max_width_px: int = 680
+    """Features are extracted on images downscaled to at most this width (1360 -> 680: scale 0.5)."""
+    n_features: int = 4000
+    """Most SIFT keypoints per image (0: unlimited)."""
+    contrast_threshold: float = 0.02
+    """SIFT contrast threshold (OpenCV default 0.04; lower finds more features on low-contrast seafloor)."""
+    clahe_clip: float = 2.0
+    """CLAHE contrast limit applied before SIFT (0: off); evens out the light cone for the detector."""
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    epipolar_band_px: float = 2.0
+    """Largest |v_left - v_right| of a stereo match in rectified coordinates, at feature scale."""
+    min_disparity_px: float = 1.0
+    """Smallest rectified disparity at feature scale (points beyond are too far to be useful)."""
+    max_disparity_px: float = 400.0
+    """Largest rectified disparity at feature scale."""
+    ratio: float = 0.8
+    """Lowe ratio test: best / second-best descriptor distance among the candidates."""
+    mutual: bool = True
+    """Keep only mutual (left-right consistent) best matches."""
+    sigma_px: float = 0.5
+    """Standard deviation of a keypoint position at feature scale; sets the point covariances."""
+    min_depth_m: float = 0.2
+    """Triangulated points closer than this are dropped."""
+    max_depth_m: float = 20.0
+    """Triangulated points further than this are dropped."""
+
+
+@dataclass(frozen=True)
+class RelativePoseConfig:
+    ratio: float = 0.8
+    """Lowe ratio test for matches between the left images of two pairs."""
+    ransac_iterations: int = 500
+    """RANSAC iterations (3-point Kabsch hypotheses)."""
+    ransac_threshold_sigma: float = 3.0
+    """A correspondence is an inlier when its Mahalanobis residual (point covariances) is below this."""
+    ransac_threshold_floor_m: float = 0.005
+    """Lower bound on the metric inlier threshold, for points with optimistic covariances."""
+    min_inliers: int = 20
+    """Fewest inliers to accept a relative pose."""
+    min_inlier_ratio: float = 0.2
+    """Fewest inliers as a fraction of the matches."""
+    min_spread_m: float = 0.05
+    """Inliers must spread at least this much (second principal axis, 1 sigma) to constrain rotation."""
+    max_rms_sigma: float = 2.0
+    """Accepted only when the refined inlier residual RMS (Mahalanobis) is below this."""
+    huber_sigma: float = 2.5
+    """Scale of the redescending (Geman-McClure) M-estimator in the refinement, in Mahalanobis units."""
+    refine_iterations: int = 15
+    """Gauss-Newton / IRLS iterations of the refinement."""
+    seed: int = 0
+    """RANSAC random seed (results are reproducible)."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    min_index_gap: int = 10
+    """Pairs closer than this in sequence are neighbours, not loop-closure candidates."""
+    footprint_overlap: float = 0.4
+    """Candidate when the footprints' centres are closer than (1 - overlap) x footprint width (plus uncertainty)."""
+    gate_sigma: float = 3.0
+    """Mahalanobis gate on the footprint separation given the trajectory's position covariances."""
+    max_candidates_per_pair: int = 3
+    """At most this many candidates per pair and iteration (the nearest ones)."""
+    max_iterations: int = 4
+    """Propose / verify / optimise rounds at most (stops earlier when no new closure is accepted)."""
+    prior_gate_sigma: float = 5.0
+    """A verified pose must agree with the trajectory's prediction within this Mahalanobis distance."""
+    visual_odometry: bool = False
+    """Also add relative poses between consecutive pairs."""
+    camera_fov_deg: tuple[float, float] = (42.0, 34.0)
+    """Field of view (horizontal, vertical) used for footprints when no calibration is given."""
+
+
+@dataclass(frozen=True)
+class BundleConfig:
+    enabled: bool = True
+    """Refine the SLAM trajectory by stereo bundle adjustment over SIFT feature tracks."""
+    sigma_px: float = 0.7
+    """Stereo measurement noise (rectified pixels at feature scale)."""
+    huber_k: float = 1.345
+    """Huber threshold of the projection factors (in sigmas)."""
+    max_landmarks: int = 200000
+    """Most landmarks in the problem (tracks beyond are dropped, longest first kept); bounds memory."""
+    min_track_length: int = 2
+    """Fewest pairs a track must be seen in."""
+    max_iterations: int = 30
+    """Levenberg-Marquardt iterations."""
+    nav_prior_scale: float = 1.0
+    """Scale on the navigation (pose-graph) factors kept in the bundle; >1 trusts navigation less."""
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    bayer: str = "rggb"
+    """Bayer pattern of the left (colour) camera's raw images; empty for images already in colour or grey."""
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    """Chessboard calibration (`seafloor calibrate`)."""
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    """SIFT feature extraction."""
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    """Stereo matching in the epipolar band and triangulation."""
+    relative_pose: RelativePoseConfig = field(default_factory=RelativePoseConfig)
+    """6-DOF relative pose between two stereo pairs."""
+    loops: LoopConfig = field(default_factory=LoopConfig)
+    """Loop-closure proposal and the propose / verify / optimise loop."""
+    bundle: BundleConfig = field(default_factory=BundleConfig)
+    """Stereo bundle adjustment (the refined trajectory nav/slam.tum)."""
+    colour_model_images: int = 200
+    """Images sampled evenly over the dive to learn the colour model."""

@@ -1,0 +1,71 @@
+"""SIFT keypoints and descriptors (OpenCV), extracted at a reduced resolution (680 px wide by default)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereo.config import FeatureConfig
+
+
+@dataclass
+class Features:
+    uv_px: np.ndarray  # (N, 2) float64 keypoint positions at feature scale (pixel centres at integers)
+    descriptors: np.ndarray  # (N, 128) float32
+    scale: float  # feature image size / original image size
+    size_px: np.ndarray | None = None  # (N,) keypoint diameter at feature scale
+
+    def __len__(self) -> int:
+        return len(self.uv_px)
+
+    def uv_full_px(self) -> np.ndarray:
+        """Keypoint positions in the original, full-resolution image."""
+        return (self.uv_px + 0.5) / self.scale - 0.5
+
+
+def feature_scale(width_px: int, cfg: FeatureConfig) -> float:
+    return min(1.0, cfg.max_width_px / float(width_px)) if cfg.max_width_px > 0 else 1.0
+
+
+def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig) -> np.ndarray:
+    """Float [0, 1] (grey or RGB) or uint8 -> the uint8 grey image SIFT sees, resized by `scale`."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = img.astype(np.float32)
+        img = img[..., 0] * 0.299 + img[..., 1] * 0.587 + img[..., 2] * 0.114
+    if img.dtype != np.uint8:
+        f = img.astype(np.float32)
+        if f.max() > 1.5:
+            f = f / (65535.0 if f.max() > 255 else 255.0)
+        img = np.round(np.clip(f, 0, 1) * 255).astype(np.uint8)
+    if scale != 1.0:
+        h, w = img.shape
+        img = cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+    if cfg.clahe_clip > 0:
+        img = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)).apply(img)
+    return img
+
+
+def extract(image: np.ndarray, cfg: FeatureConfig = FeatureConfig(), scale: float | None = None) -> Features:
+    """SIFT features of one image.
+
+    Args:
+        image: (H, W) or (H, W, 3), float in [0, 1] or uint8/uint16, original resolution.
+        scale: resize factor; default from cfg.max_width_px.
+    """
+    import cv2
+
+    if scale is None:
+        scale = feature_scale(image.shape[1], cfg)
+    img = to_detector_image(image, scale, cfg)
+    sift = cv2.SIFT_create(nfeatures=cfg.n_features, contrastThreshold=cfg.contrast_threshold)
+    kps, desc = sift.detectAndCompute(img, None)
+    if desc is None or len(kps) == 0:
+        return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), scale, np.zeros(0))
+    uv = np.array([k.pt for k in kps], dtype=np.float64)
+    size = np.array([k.size for k in kps], dtype=np.float64)
+    # RootSIFT-free plain SIFT: the contract stores OpenCV's descriptors as float32
+    return Features(uv, desc.astype(np.float32), scale, size)

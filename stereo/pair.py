@@ -1,0 +1,80 @@
+"""One stereo pair end to end: SIFT on both images, epipolar-band matching, triangulation.
+
+The result carries exactly the per-pair product's fields (products/stereo/pairs/<left_stem>.npz, docs/stereo.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereo.camera import StereoCalibration
+from stereo.config import StereoConfig
+from stereo.features import extract, feature_scale
+from stereo.matching import match_stereo
+from stereo.rectify import Rectification, rectify
+from stereo.triangulation import triangulate_rectified
+
+
+@dataclass
+class StereoPoints:
+    points_cam_m: np.ndarray  # (N, 3) left camera frame (original, unrectified), m
+    points_cov_m2: np.ndarray  # (N, 3, 3)
+    uv_left_px: np.ndarray  # (N, 2) full-resolution original (distorted) left image
+    descriptors: np.ndarray  # (N, 128) float32, SIFT of the left keypoint
+    stamp_s: float
+    feature_scale: float
+    uv_rect_left_px: np.ndarray | None = None  # (N, 2) rectified left, at feature scale (bundle adjustment)
+    uv_rect_right_px: np.ndarray | None = None  # (N, 2) rectified right, at feature scale
+    n_left: int = 0  # keypoints found in each image
+    n_right: int = 0
+
+    def __len__(self) -> int:
+        return len(self.points_cam_m)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        d = {"points_cam_m": self.points_cam_m, "points_cov_m2": self.points_cov_m2, "uv_left_px": self.uv_left_px,
+             "descriptors": self.descriptors, "stamp_s": np.float64(self.stamp_s),
+             "feature_scale": np.float64(self.feature_scale), "n_left": np.int64(self.n_left),
+             "n_right": np.int64(self.n_right)}
+        if self.uv_rect_left_px is not None:
+            d["uv_rect_left_px"] = self.uv_rect_left_px
+            d["uv_rect_right_px"] = self.uv_rect_right_px
+        return d
+
+    @classmethod
+    def from_arrays(cls, z) -> "StereoPoints":
+        return cls(np.asarray(z["points_cam_m"], float), np.asarray(z["points_cov_m2"], float),
+                   np.asarray(z["uv_left_px"], float), np.asarray(z["descriptors"], np.float32),
+                   float(z["stamp_s"]), float(z["feature_scale"]),
+                   np.asarray(z["uv_rect_left_px"], float) if "uv_rect_left_px" in z else None,
+                   np.asarray(z["uv_rect_right_px"], float) if "uv_rect_right_px" in z else None,
+                   int(z["n_left"]) if "n_left" in z else 0, int(z["n_right"]) if "n_right" in z else 0)
+
+
+def feature_rectification(calib: StereoCalibration, cfg: StereoConfig) -> tuple[float, Rectification]:
+    """The feature scale and the rectification of the calibration scaled to it."""
+    s = feature_scale(calib.image_size[0], cfg.features)
+    return s, rectify(calib.scaled(s) if s != 1.0 else calib, cfg.calibration.rectify_alpha)
+
+
+def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, cfg: StereoConfig = StereoConfig(),
+                 stamp_s: float = 0.0, rect: Rectification | None = None) -> StereoPoints:
+    """Features, stereo matches and triangulated points of one pair of original (unrectified) images."""
+    if left.shape[1] != calib.image_size[0] or left.shape[0] != calib.image_size[1]:
+        raise ValueError(f"left image is {left.shape[1]}x{left.shape[0]}, the calibration is for "
+                         f"{calib.image_size[0]}x{calib.image_size[1]}")
+    if rect is None:
+        s, rect = feature_rectification(calib, cfg)
+    else:
+        s = rect.calib.image_size[0] / calib.image_size[0]
+    fl = extract(left, cfg.features, s)
+    fr = extract(right, cfg.features, s)
+    il, ir, rl, rr = match_stereo(fl.uv_px, fl.descriptors, fr.uv_px, fr.descriptors, rect, cfg.matching)
+    pts, cov = triangulate_rectified(rl, rr, rect, cfg.matching.sigma_px)
+    z = pts[:, 2] if len(pts) else np.zeros(0)
+    ok = np.isfinite(z) & (z >= cfg.matching.min_depth_m) & (z <= cfg.matching.max_depth_m)
+    il = il[ok]
+    return StereoPoints(pts[ok], cov[ok], fl.uv_full_px()[il], fl.descriptors[il], float(stamp_s), s, rl[ok], rr[ok],
+                        len(fl), len(fr))

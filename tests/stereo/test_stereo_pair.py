@@ -1,0 +1,92 @@
+"""Per-pair stereo: matching in the epipolar band, triangulation and its covariance, against truth."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereo.camera import StereoCalibration
+from stereo.config import MatchingConfig, StereoConfig
+from stereo.matching import match_descriptors
+from stereo.pair import process_pair
+from stereo.rectify import rectify
+from stereo.triangulation import triangulate_rectified
+
+
+def _middlebury(shared_data):
+    from stereo.preprocess import load_raw_image
+
+    d = shared_data("middlebury_motorcycle")
+    left = load_raw_image(d / "motorcycle_left.png", None)
+    right = load_raw_image(d / "motorcycle_right.png", None)
+    f, cx, cy, doffs, B = 994.978, 311.193, 254.877, 31.086, 0.193001
+    K1 = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
+    K2 = K1.copy()
+    K2[0, 2] = cx + doffs
+    calib = StereoCalibration((left.shape[1], left.shape[0]), K1, np.zeros(5), K2, np.zeros(5), np.eye(3),
+                              [-B, 0, 0])
+    disp = np.load(d / "motorcycle_disp.npz")["arr_0"]
+    return left, right, calib, disp, (f, doffs, B)
+
+
+def test_middlebury_depth_within_1_percent(shared_data):
+    left, right, calib, disp, (f, doffs, B) = _middlebury(shared_data)
+    sp = process_pair(left, right, calib, StereoConfig())
+    assert len(sp) > 800
+    u, v = np.round(sp.uv_left_px.T).astype(int)
+    d_gt = disp[v, u]
+    ok = np.isfinite(d_gt)
+    z_gt = B * f / (d_gt[ok] + doffs)
+    rel = np.abs(sp.points_cam_m[ok, 2] - z_gt) / z_gt
+    assert ok.sum() > 800
+    assert np.median(rel) < 0.01, np.median(rel)
+    # the contract's arrays
+    assert sp.points_cov_m2.shape == (len(sp), 3, 3) and sp.descriptors.shape == (len(sp), 128)
+    assert sp.descriptors.dtype == np.float32
+
+
+def test_ratio_and_mutual_checks():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(50, 128)).astype(np.float32)
+    b = np.vstack([a[:30] + 0.05 * rng.normal(size=(30, 128)), rng.normal(size=(40, 128))]).astype(np.float32)
+    ia, ib, _ = match_descriptors(a, b, 0.8, True)
+    assert set(zip(ia.tolist(), ib.tolist())) == {(i, i) for i in range(30)}
+    # a duplicated target fails the ratio test
+    b2 = np.vstack([b, b[:5]])
+    ia2, _, _ = match_descriptors(a, b2, 0.8, True)
+    assert not set(range(5)) & set(ia2.tolist())
+
+
+def _synthetic_rig():
+    K = np.array([[800.0, 0, 330], [0, 800, 250], [0, 0, 1]])
+    rvec = np.array([0.01, -0.02, 0.005])
+    import cv2
+
+    R = cv2.Rodrigues(rvec)[0]
+    dist = np.array([-0.1, 0.05, 0.001, -0.001, 0.0])
+    return StereoCalibration((680, 512), K, dist, K * [[1.01], [1.01], [1]], dist * 0.5, R, [-0.12, 0.002, 0.001])
+
+
+def test_triangulation_recovers_points_through_distortion_and_rectification():
+    import cv2
+
+    calib = _synthetic_rig()
+    rect = rectify(calib)
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(-0.8, 0.8, 200), rng.uniform(-0.6, 0.6, 200), rng.uniform(1.5, 3.0, 200)])
+    uvl = cv2.projectPoints(P, np.zeros(3), np.zeros(3), calib.K_left, calib.dist_left)[0].reshape(-1, 2)
+    uvr = cv2.projectPoints(P, cv2.Rodrigues(calib.right_R_left)[0], calib.right_t_left_m, calib.K_right,
+                            calib.dist_right)[0].reshape(-1, 2)
+    rl, rr = rect.rectify_points(uvl, "left"), rect.rectify_points(uvr, "right")
+    assert np.abs(rl[:, 1] - rr[:, 1]).max() < 0.05  # rows are epipolar lines
+    pts, cov = triangulate_rectified(rl, rr, rect, 0.5)
+    assert np.abs(pts - P).max() < 1e-3
+    assert np.allclose(rect.unrectify_points_left(rl), uvl, atol=1e-3)
+    # covariance matches Monte Carlo of the pixel noise
+    i = 7
+    noise = rng.normal(scale=0.5, size=(4000, 3))
+    ul = rl[i, 0] + noise[:, 0]
+    ur = rr[i, 0] + noise[:, 2]
+    v = rl[i, 1] + noise[:, 1] * np.sqrt(0.5)
+    mc, _ = triangulate_rectified(np.column_stack([ul, v]), np.column_stack([ur, v]), rect, 0.5)
+    emp = np.cov(mc.T)
+    assert np.allclose(np.sqrt(np.diag(emp)), np.sqrt(np.diag(cov[i])), rtol=0.1)
