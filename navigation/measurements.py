@@ -128,3 +128,19 @@ class NavMeasurements:
     gps: GpsFixes | None = None
     images: ImagePairs | None = None
     report: ReadReport = field(default_factory=ReadReport)
+
+
+@dataclass
+class RelativePoseConstraint:
+    """A measured relative pose between the left cameras of two stereo pairs (a loop closure or visual odometry).
+
+    `cam_i_T_cam_j` maps points in camera j to camera i. `covariance` is 6x6 in GTSAM Pose3 tangent order
+    (rotation rad, then translation m), expressed in camera j's frame (the right-hand perturbation GTSAM uses).
+    """
+
+    i: int  # index of the first pair (row in ImagePairs / the trajectory)
+    j: int
+    cam_i_T_cam_j: np.ndarray  # (4, 4)
+    covariance: np.ndarray  # (6, 6)
+    source: str = "visual"  # visual | synthetic | visual_odometry
+    n_inliers: int = 0
