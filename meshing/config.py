@@ -1,0 +1,84 @@
+"""Meshing settings: per-pair meshes, TSDF fusion in cells, LOD tiles, texturing, export, orthomosaic and bathymetry."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MeshConfig:
+    # --- per-pair meshes (meshing/pair_mesh.py) ---
+    pair_max_edge_m: float = 0.25
+    """Triangles of a pair mesh with any edge longer than this are dropped (bridges over gaps and occlusions)."""
+    pair_max_view_angle_deg: float = 80.0
+    """Triangles whose normal is further than this from the view ray are dropped (steep, badly observed faces)."""
+    pair_min_points: int = 10
+    """A pair with fewer stereo points than this gets no mesh."""
+    dense: bool = False
+    """Add dense points from OpenCV SGBM on the rectified pair (needs the right image)."""
+    dense_image_scale: float = 0.5
+    """SGBM runs on images resized by this factor (1360x1024 -> 680x512 at 0.5)."""
+    dense_num_disparities: int = 128
+    """SGBM disparity search range at the SGBM scale (multiple of 16)."""
+    dense_block_size: int = 5
+    """SGBM block size (odd)."""
+    dense_step_px: int = 4
+    """Keep every n-th dense pixel in each direction (at the SGBM scale) before meshing."""
+    dense_max_depth_m: float = 10.0
+    """Dense points further than this from the camera are dropped."""
+
+    # --- fusion (meshing/tsdf.py, meshing/cells.py) ---
+    voxel_size_m: float = 0.01
+    """TSDF voxel edge length."""
+    sdf_trunc_m: float = 0.04
+    """TSDF truncation distance; about 4 voxels."""
+    block_resolution: int = 16
+    """Voxels per block edge of Open3D's VoxelBlockGrid."""
+    fuse_image_scale: float = 0.25
+    """Depth images rendered from the placed pair meshes at this fraction of the full image size."""
+    depth_max_m: float = 10.0
+    """Depth beyond this is not integrated."""
+    weight_threshold: float = 1.0
+    """Voxels integrated fewer times than this are not meshed."""
+    cell_size_m: float = 5.0
+    """Fusion cells are squares of this size in x/y (north/east) aligned to the world origin."""
+    cell_margin_m: float = 0.5
+    """Each cell is fused over its square grown by this margin, then cropped to the square (seamless stitching)."""
+    device: str = "CPU:0"
+    """Open3D device for fusion ("CPU:0" or "CUDA:0")."""
+
+    # --- levels of detail (meshing/lod.py) ---
+    lod_face_fractions: tuple[float, ...] = (1.0, 0.2, 0.04)
+    """Face count of each level as a fraction of the full cell mesh, finest first."""
+    lod_min_faces: int = 200
+    """No level is simplified below this many faces."""
+
+    # --- texturing (meshing/texture.py, meshing/blend.py) ---
+    texture_texel_m: float = 0.004
+    """Texture atlas texel size on the surface."""
+    texture_max_atlas_px: int = 4096
+    """Largest atlas edge per cell; the texel size is coarsened to fit."""
+    texture_image_scale: float = 0.5
+    """Images are resampled at this fraction of full size for texturing and the orthomosaic."""
+    view_nadir_weight: float = 1.0
+    """Exponent of the cosine between face normal and view ray in the view score."""
+    view_centre_weight: float = 1.0
+    """Weight of the distance from the image centre (normalised radius) in the view score."""
+    view_focus_weight: float = 1.0
+    """Exponent of the relative image sharpness (variance of the Laplacian) in the view score."""
+    view_max_candidates: int = 24
+    """Only the best this-many views of a cell (by footprint overlap) are considered for its texture."""
+    blend_levels: int = 5
+    """Laplacian pyramid levels of the multi-band blending; 1 disables blending (hard seams)."""
+
+    # --- export (meshing/export.py) ---
+    crs_epsg: int | None = None
+    """Projected CRS of the exports and maps; None = the UTM zone of the dive origin."""
+
+    # --- orthomosaic and bathymetry (meshing/ortho.py) ---
+    ortho_resolution_m: float = 0.005
+    """Ground sample distance of the orthomosaic."""
+    bathymetry_resolution_m: float = 0.05
+    """Cell size of the bathymetry raster."""
+    ortho_tile_px: int = 1024
+    """The orthomosaic is computed and blended in square tiles of this many pixels (bounded memory)."""

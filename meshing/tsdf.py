@@ -1,0 +1,87 @@
+"""Volumetric fusion of placed per-pair meshes with Open3D's tensor VoxelBlockGrid, one spatial cell at a time.
+
+Each pair mesh is rendered to a depth image from its own camera pose (RaycastingScene), masked to the cell's fuse
+area, and integrated into a TSDF (Curless & Levoy 1996, VRIP's role in Johnson-Roberson et al. 2010). The legacy
+ScalableTSDFVolume of open3d 0.20.0 extracts empty meshes, hence the tensor API.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from meshing.cells import Cell, crop_to_core
+from meshing.config import MeshConfig
+from meshing.pair_mesh import PairMesh
+from meshing.raycast import make_scene, raycast_pixels
+
+logger = logging.getLogger(__name__)
+
+
+def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int],
+                      bounds_xy: tuple[float, float, float, float] | None = None) -> np.ndarray:
+    """Depth image (h, w) float32 in m of a placed pair mesh seen from its own camera; 0 where empty or outside
+    `bounds_xy` (x_min, y_min, x_max, y_max)."""
+    w, h = image_size
+    if len(mesh.triangles) == 0:
+        return np.zeros((h, w), np.float32)
+    scene = make_scene(mesh.vertices_world, mesh.triangles)
+    t_hit, hit = raycast_pixels(scene, mesh.world_T_cam, K, w, h)
+    depth = np.where(np.isfinite(t_hit), t_hit, 0.0)
+    if bounds_xy is not None:
+        x0, y0, x1, y1 = bounds_xy
+        with np.errstate(invalid="ignore"):
+            inside = (hit[..., 0] >= x0) & (hit[..., 0] <= x1) & (hit[..., 1] >= y0) & (hit[..., 1] <= y1)
+        depth[~inside] = 0.0
+    return depth.astype(np.float32)
+
+
+def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, int], cfg: MeshConfig,
+                bounds_xy: tuple[float, float, float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """TSDF-fuse placed pair meshes (in list order) and extract the surface.
+
+    Args:
+        K, image_size: pinhole intrinsics and (w, h) of the depth images to render (e.g. the left camera at
+            cfg.fuse_image_scale, undistorted: the meshes are already in true geometry).
+        bounds_xy: only geometry inside (x_min, y_min, x_max, y_max) is integrated (bounded memory per cell).
+    Returns:
+        vertices (N, 3) world m, triangles (M, 3) int32.
+    """
+    import open3d as o3d
+    import open3d.core as o3c
+
+    device = o3c.Device(cfg.device)
+    area = 1.0 if bounds_xy is None else max(1.0, (bounds_xy[2] - bounds_xy[0]) * (bounds_xy[3] - bounds_xy[1]))
+    block_m = cfg.voxel_size_m * cfg.block_resolution
+    block_count = int(min(2_000_000, max(4000, 6 * area / block_m**2)))
+    vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32),
+                                        attr_channels=((1), (1)), voxel_size=cfg.voxel_size_m,
+                                        block_resolution=cfg.block_resolution, block_count=block_count, device=device)
+    intrinsic = o3c.Tensor(np.asarray(K, dtype=np.float64))
+    trunc_mult = cfg.sdf_trunc_m / cfg.voxel_size_m
+    n_integrated = 0
+    for mesh in meshes:
+        depth_np = render_pair_depth(mesh, K, image_size, bounds_xy)
+        if not np.any(depth_np > 0):
+            continue
+        depth = o3d.t.geometry.Image(o3c.Tensor(depth_np[..., None])).to(device)
+        extrinsic = o3c.Tensor(np.linalg.inv(mesh.world_T_cam))
+        coords = vbg.compute_unique_block_coordinates(depth, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        vbg.integrate(coords, depth, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        n_integrated += 1
+    if n_integrated == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
+    tm = vbg.extract_triangle_mesh(weight_threshold=cfg.weight_threshold)
+    V = tm.vertex.positions.cpu().numpy().astype(np.float64)
+    F = tm.triangle.indices.cpu().numpy().astype(np.int32) if "indices" in tm.triangle else np.zeros((0, 3), np.int32)
+    return V, F
+
+
+def fuse_cell(cell: Cell, meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, int],
+              cfg: MeshConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Fuse one cell over its fuse area and crop it to its core. Pass `meshes` in global pair order."""
+    V, F = fuse_meshes(meshes, K, image_size, cfg, cell.fuse_bounds)
+    V, F, _ = crop_to_core(V, F, cell)
+    logger.debug("%s: %d pairs -> %d vertices, %d triangles", cell.name, len(meshes), len(V), len(F))
+    return V, F
