@@ -46,6 +46,8 @@ class Stage:
     outputs: Sequence[str] = ()
     section: str | None = None
     """Config section whose values enter the fingerprint."""
+    always: bool = False
+    """Run every time (the report, which summarises the latest run)."""
 
 
 @dataclass
@@ -226,7 +228,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     summaries = []
     for stage in stages:
         fp = fingerprint(dive, stage, cfg, cache)
-        if not force and is_fresh(dive, stage, fp):
+        if not force and not stage.always and is_fresh(dive, stage, fp):
             logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
             summaries.append({"stage": stage.name, "skipped": True})
             continue

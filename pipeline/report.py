@@ -1,0 +1,124 @@
+"""The dive report: one self-contained HTML file (figures inlined) that a scientist reads without a terminal.
+
+It is assembled from what the stages left in `products/reports/<stage>.json`. A stage contributes to the report
+through keys of its result dict:
+  summary:   one line
+  metrics:   {name: value} shown as a table (accuracy figures, counts)
+  figures:   [product-relative PNG paths] inlined as images
+  html:      [product-relative HTML fragment paths] inlined as they are
+  warnings:  [strings]
+and the framework adds wall time, CPU time and peak memory.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+SECTION_TITLES = {
+    "check": "What went in",
+    "colour_model": "Colour and lighting model",
+    "dead_reckoning": "Dead reckoning",
+    "slam_initial": "SLAM with navigation sensors",
+    "stereo_pairs": "Stereo pairs",
+    "loop_closures": "Visual loop closures",
+    "bundle_adjust": "Stereo bundle adjustment",
+    "pair_meshes": "Per-pair meshes",
+    "fuse": "Volumetric fusion",
+    "texture": "Texturing",
+    "lod": "Levels of detail",
+    "ortho": "Orthomosaic and bathymetry",
+}
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;
+color:#1b2631;line-height:1.45}
+h1{border-bottom:3px solid #1f618d;padding-bottom:.2em}h2{color:#1f618d;margin-top:1.8em}
+table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccd1d1;padding:.25em .6em;text-align:left;
+font-size:.92em}th{background:#eaf2f8}td.num{text-align:right;font-variant-numeric:tabular-nums}
+img{max-width:100%;border:1px solid #ccd1d1;margin:.4em 0}.warn{background:#fef5e7;border-left:4px solid #f39c12;
+padding:.4em .8em;margin:.3em 0}.muted{color:#7f8c8d}figure{margin:.8em 0}
+"""
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (list, tuple)) and len(v) <= 6 and all(isinstance(x, (int, float)) for x in v):
+        return ", ".join(_fmt(x) for x in v)
+    if isinstance(v, (dict, list)):
+        s = json.dumps(v, default=str)
+        return s if len(s) < 200 else s[:197] + "..."
+    return str(v)
+
+
+def _table(rows: dict) -> str:
+    out = ["<table>"]
+    for k, v in rows.items():
+        cls = ' class="num"' if isinstance(v, (int, float)) else ""
+        out.append(f"<tr><th>{html.escape(str(k))}</th><td{cls}>{html.escape(_fmt(v))}</td></tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _img(path: Path, caption: str = "") -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    mime = "image/png" if path.suffix.lower() == ".png" else "image/jpeg"
+    cap = f"<figcaption class='muted'>{html.escape(caption)}</figcaption>" if caption else ""
+    return f"<figure><img alt='{html.escape(path.name)}' src='data:{mime};base64,{data}'>{cap}</figure>"
+
+
+def build_report(products: Path, dive_name: str = "dive", stage_order: list[str] | None = None) -> str:
+    """The report's HTML text from the stage reports under `products/reports/`."""
+    reports: dict[str, dict] = {}
+    for p in sorted((products / "reports").glob("*.json")):
+        try:
+            reports[p.stem] = json.loads(p.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            logger.warning("%s: unreadable stage report, left out of the dive report", p)
+    order = [s for s in (stage_order or []) if s in reports] + sorted(set(reports) - set(stage_order or []))
+    order = [s for s in order if s != "report"]
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>seafloor report: {html.escape(dive_name)}"
+             f"</title><style>{CSS}</style></head><body>",
+             f"<h1>Dive report: {html.escape(dive_name)}</h1>",
+             f"<p class='muted'>Made by seafloor on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
+             f"products in <code>{html.escape(str(products))}</code>.</p>"]
+    warnings = [(s, w) for s in order for w in (reports[s].get("result") or {}).get("warnings", [])]
+    if warnings:
+        parts.append("<h2>Warnings</h2>")
+        parts += [f"<div class='warn'><b>{html.escape(s)}</b>: {html.escape(str(w))}</div>" for s, w in warnings]
+    for stage in order:
+        rep = reports[stage]
+        res = rep.get("result") or {}
+        parts.append(f"<h2>{html.escape(SECTION_TITLES.get(stage, stage))}</h2>")
+        if res.get("summary"):
+            parts.append(f"<p>{html.escape(str(res['summary']))}</p>")
+        if res.get("metrics"):
+            parts.append(_table(res["metrics"]))
+        for frag in res.get("html", []):
+            p = products / frag
+            if p.exists():
+                parts.append(p.read_text(encoding="utf-8"))
+        for fig in res.get("figures", []):
+            p = products / fig
+            if p.exists() and p.suffix.lower() in (".png", ".jpg", ".jpeg"):
+                parts.append(_img(p, fig))
+    parts.append("<h2>Processing time and memory</h2><table><tr><th>stage</th><th>wall time (s)</th>"
+                 "<th>CPU time (s)</th><th>peak memory (MB)</th><th>finished</th></tr>")
+    total = 0.0
+    for stage in order:
+        r = reports[stage]
+        total += float(r.get("wall_time_s", 0))
+        parts.append(f"<tr><td>{html.escape(stage)}</td><td class='num'>{r.get('wall_time_s', '')}</td>"
+                     f"<td class='num'>{r.get('cpu_time_s', '')}</td><td class='num'>{r.get('peak_rss_mb', '')}</td>"
+                     f"<td>{html.escape(str(r.get('finished_utc', '')))}</td></tr>")
+    parts.append(f"<tr><th>total</th><th class='num'>{total:.1f}</th><th></th><th></th><th></th></tr></table>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
