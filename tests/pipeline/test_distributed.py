@@ -1,0 +1,76 @@
+"""A real Dask scheduler and workers as separate processes on loopback run per-item work like a serial run."""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from pipeline.config import load_config
+from pipeline.dive import Dive
+from pipeline.stages import Context
+
+
+@pytest.fixture
+def loopback_cluster(tmp_path):
+    sched_file = tmp_path / "scheduler.json"
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    try:
+        for _ in range(200):
+            if sched_file.exists() and sched_file.stat().st_size > 0:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("dask scheduler did not start")
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                                       str(sched_file), "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
+                                       "--host", "127.0.0.1"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
+        yield sched_file
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_map_on_separate_scheduler_and_workers_matches_serial(tmp_path, loopback_cluster):
+    import json
+
+    from dask.distributed import Client
+
+    from navigation.frames import rpy_to_matrix_batch
+
+    (tmp_path / "dive.yaml").write_text("origin: {latitude_deg: 0, longitude_deg: 0}\n")
+    ctx = Context(Dive(tmp_path), load_config("default"))
+    rng = np.random.default_rng(0)
+    items = [rng.normal(size=(50, 3)) for _ in range(12)]
+    rotations = rpy_to_matrix_batch(*rng.normal(size=(3, 4)))
+    serial = ctx.map(_rotate_all, items, rotations)
+    address = json.loads(loopback_cluster.read_text())["address"]
+    assert address.startswith("tcp://127.0.0.1:")
+    with Client(address, timeout="30s") as client:
+        client.wait_for_workers(2, timeout=60)
+        workers = client.scheduler_info()["workers"]
+        assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1") for w in workers)
+        ctx.client = client
+        distributed = ctx.map(_rotate_all, items, rotations)
+        pids = set(client.run(os.getpid).values())
+    assert os.getpid() not in pids and len(pids) == 2  # the work ran in the two worker processes
+    assert len(distributed) == len(serial) == len(items)
+    for a, b in zip(serial, distributed):
+        np.testing.assert_array_equal(a, b)
+
+
+def _rotate_all(points, rotations):
+    from navigation.frames import rpy_to_matrix_batch  # imported on the worker: nothing is shared but arguments
+
+    return np.einsum("kij,nj->kni", rotations, points) + rpy_to_matrix_batch(*points[:3].T).sum()
