@@ -38,6 +38,16 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
         yield client
 
 
+def remove_stale_temporaries(products) -> int:
+    """Delete the temporaries (see pipeline/atomic.py) that a killed run left; they never hold a final product."""
+    n = 0
+    for p in products.rglob(".*.tmp*"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
 def process_dive(dive_path: str, *, out: str | None = None, preset: str = "default", overrides: list[str] = (),
                  start: str | None = None, stop: str | None = None, force: bool = False,
                  scheduler: str | None = None, workers: int | None = None) -> list[dict]:
@@ -47,6 +57,9 @@ def process_dive(dive_path: str, *, out: str | None = None, preset: str = "defau
     dive = Dive(dive_path, out)
     dive.products.mkdir(parents=True, exist_ok=True)
     log_path = add_log_file(dive.logs_dir)
+    removed = remove_stale_temporaries(dive.products)
+    if removed:
+        logger.info("removed %d temporary files left by an interrupted run", removed)
     cfg = load_config(preset, dive.root, list(overrides))
     stages = select(all_stages(), start, stop)
     logger.info("seafloor process %s -> %s (%d stages; log %s)", dive.root, dive.products, len(stages), log_path)
