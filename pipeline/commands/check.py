@@ -1,0 +1,30 @@
+"""`seafloor check DIVE`: validate a dive and print what it holds (per sensor, images, calibration, problems)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+NAME = "check"
+HELP = "validate a dive: sensors (count, rate, span, gaps), image pairs, calibration, problems with file:line"
+
+logger = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dive", metavar="DIVE", help="the dive folder (with dive.yaml; nothing is written)")
+    parser.add_argument("--json", metavar="FILE", help="also write the findings as JSON to FILE (outside the dive)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    from pipeline.inspect_dive import check_dive, format_check
+
+    res = check_dive(args.dive)
+    print(format_check(res))
+    if args.json:
+        from pipeline.atomic import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(res.to_dict(), indent=2, default=float) + "\n")
+    return 0 if res.ok else 1
