@@ -8,8 +8,8 @@ DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 
 @pytest.fixture
-def shared_data():
-    """shared_data("name") -> the folder of a real data set, or skip the test with a clear message."""
+def stereo_data():
+    """stereo_data("name") -> the folder of a real data set, or skip the test with a clear message."""
 
     def get(name: str) -> Path:
         d = DATA / name

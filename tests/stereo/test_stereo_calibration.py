@@ -40,10 +40,10 @@ def _reference_baseline_m(views, cfg) -> float:
     return float(np.linalg.norm(out[6]))
 
 
-def test_calibration_opencv_chessboard_within_reference(shared_data):
+def test_calibration_opencv_chessboard_within_reference(stereo_data):
     import cv2
 
-    d = shared_data("stereo_chessboard_opencv")
+    d = stereo_data("stereo_chessboard_opencv")
     views = _views(d)
     cfg = CalibrationConfig()
     res = calibrate_stereo(views, cfg)
@@ -81,11 +81,11 @@ def test_calibration_rejects_too_few_views():
         calibrate_stereo([("a", blank, blank)], CalibrationConfig())
 
 
-def test_calibrate_command_writes_products(shared_data, tmp_path):
+def test_calibrate_command_writes_products(stereo_data, tmp_path):
     from pipeline.formats.acfr_calib import read_acfr_calib
     from pipeline.commands import calibrate
 
-    d = shared_data("stereo_chessboard_opencv")
+    d = stereo_data("stereo_chessboard_opencv")
     import argparse
 
     p = argparse.ArgumentParser()

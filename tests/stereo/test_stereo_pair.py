@@ -12,10 +12,10 @@ from stereo.rectify import rectify
 from stereo.triangulation import triangulate_rectified
 
 
-def _middlebury(shared_data):
+def _middlebury(stereo_data):
     from stereo.preprocess import load_raw_image
 
-    d = shared_data("middlebury_motorcycle")
+    d = stereo_data("middlebury_motorcycle")
     left = load_raw_image(d / "motorcycle_left.png", None)
     right = load_raw_image(d / "motorcycle_right.png", None)
     f, cx, cy, doffs, B = 994.978, 311.193, 254.877, 31.086, 0.193001
@@ -28,8 +28,8 @@ def _middlebury(shared_data):
     return left, right, calib, disp, (f, doffs, B)
 
 
-def test_middlebury_depth_within_1_percent(shared_data):
-    left, right, calib, disp, (f, doffs, B) = _middlebury(shared_data)
+def test_middlebury_depth_within_1_percent(stereo_data):
+    left, right, calib, disp, (f, doffs, B) = _middlebury(stereo_data)
     sp = process_pair(left, right, calib, StereoConfig())
     assert len(sp) > 800
     u, v = np.round(sp.uv_left_px.T).astype(int)

@@ -89,7 +89,7 @@ def test_relative_pose_rejects_with_reasons():
     assert not res.accepted and "disagrees with navigation" in res.reason
 
 
-def test_sparus_chained_image_motion_matches_navigation(shared_data):
+def test_sparus_chained_image_motion_matches_navigation(stereo_data):
     """Monocular variant on the real clip (no intrinsics, no stereo): homographies between consecutive frames,
     chained, give the direction of motion; compared with the vehicle's navigation rotated into the image.
 
@@ -103,7 +103,7 @@ def test_sparus_chained_image_motion_matches_navigation(shared_data):
     from stereo.features import extract
     from stereo.relative_pose import homography_motion
 
-    d = shared_data("sparus_seafloor_clip")
+    d = stereo_data("sparus_seafloor_clip")
     rows = list(csv.DictReader(open(d / "sparus_snippet.csv")))
     ts = np.array([float(r["ts"]) for r in rows])
     xyz = np.array([[float(r[k]) for k in "xyz"] for r in rows])
