@@ -1,0 +1,130 @@
+"""A simulated dive in memory: terrain, plan, true motion, sensor measurements and image times (no files)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from navigation.frames import invert_pose, lever_arm_pose
+from navigation.measurements import ImagePairs, NavMeasurements
+from navigation.trajectory import Trajectory
+from pipeline.dive_spec import CalibrationSource, DiveSpec, ImageSource, NavSource, Origin
+from simulation.camera import field_of_view_rad, sirius_calibration
+from simulation.config import NoiseConfig, SimConfig
+from simulation.sensors import SensorErrors, sample_sensors
+from simulation.survey import SurveyPlan, footprint_at, plan_survey
+from simulation.terrain import Terrain, make_terrain
+from simulation.vehicle import VehicleMotion, fly
+from stereo.camera import StereoCalibration
+
+logger = logging.getLogger(__name__)
+
+SENSORS = ("dvl", "depth", "attitude", "usbl", "cam_left")
+
+
+@dataclass
+class SimulatedNav:
+    """Everything about a simulated dive except the rendered images. See docs/simulation.md for each field."""
+
+    config: SimConfig
+    seed: int
+    truth_body: Trajectory  # world_T_body on the vehicle.rate_hz grid (10 Hz), world = local NED of the origin
+    truth_cam: Trajectory  # world_T_cam_left at the stereo pair stamps (2 Hz); ids = pair index
+    nav: NavMeasurements  # noisy DVL, depth, attitude, USBL, GPS (at the surface) and ImagePairs (ACFR names)
+    body_T_sensors: dict[str, np.ndarray]  # dvl, depth, attitude, usbl, cam_left, cam_right -> (4, 4)
+    noise: NoiseConfig
+    spec: DiveSpec
+    calibration: StereoCalibration  # at the image size written
+    terrain: Terrain
+    plan: SurveyPlan
+    motion: VehicleMotion
+    errors: SensorErrors
+    dive_name: str  # r<YYYYMMDD_HHMMSS>_<name>
+    raw_file: str  # dRAWLOGS_cv/<name>.RAW.auv, relative to the dive folder
+
+    @property
+    def images(self) -> ImagePairs:
+        assert self.nav.images is not None
+        return self.nav.images
+
+
+def start_stamp(cfg: SimConfig) -> float:
+    t = _dt.datetime.fromisoformat(cfg.start_time_utc)
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=_dt.timezone.utc)
+    return t.timestamp()
+
+
+def image_name(stamp_s: float, side: str) -> str:
+    from pipeline.formats.acfr_images import acfr_image_name
+
+    return acfr_image_name(stamp_s, side)  # type: ignore[arg-type]
+
+
+def simulate_nav(preset_or_config: str | SimConfig = "tiny", seed: int = 0, overrides: dict | None = None
+                 ) -> SimulatedNav:
+    """Simulate a dive's terrain, plan, truth and navigation measurements (deterministic for a seed)."""
+    from simulation.presets import make_config
+
+    t_wall = time.perf_counter()
+    if isinstance(preset_or_config, str):
+        cfg = make_config(preset_or_config, overrides)
+    else:
+        cfg = preset_or_config if not overrides else make_config(None, _merge_cfg(preset_or_config, overrides))
+    t0 = start_stamp(cfg)
+    la = cfg.lever_arms
+    body_T = {name: lever_arm_pose(arm[:3], arm[3:]) for name, arm in
+              (("dvl", la.body_T_dvl), ("depth", la.body_T_depth), ("attitude", la.body_T_attitude),
+               ("usbl", la.body_T_usbl), ("cam_left", la.body_T_cam_left))}
+    calib = sirius_calibration(cfg.camera)
+    body_T["cam_right"] = body_T["cam_left"] @ invert_pose(calib.right_T_left)
+
+    hfov, vfov = field_of_view_rad(cfg.camera)
+    plan = plan_survey(cfg.survey, footprint_at(cfg.survey.altitude_m, hfov, vfov), cfg.vehicle.speed_mps)
+    (n0, n1), (e0, e1) = plan.area_ne
+    wp = plan.waypoints_ne
+    reach = cfg.terrain.margin_m + max(plan.footprint.across_m, plan.footprint.along_m)
+    ext_n = (min(n0, wp[:, 0].min()) - reach, max(n1, wp[:, 0].max()) + reach)
+    ext_e = (min(e0, wp[:, 1].min()) - reach, max(e1, wp[:, 1].max()) + reach)
+    terrain = make_terrain(cfg.terrain, ext_n, ext_e, seed, survey_area=plan.area_ne)
+
+    motion = fly(plan, terrain, cfg.vehicle, cfg.survey, body_T["cam_left"], t0, np.random.default_rng([seed, 2]))
+    nav, errors = sample_sensors(motion, terrain, body_T, cfg.noise, np.random.default_rng([seed, 3]))
+
+    # Stereo pairs on the camera's clock grid inside the imaging window (synchronised left and right).
+    w0, w1 = motion.imaging_window_s
+    k0 = int(np.ceil((w0 - t0) * cfg.camera.rate_hz - 1e-9))
+    k1 = int(np.floor((w1 - t0) * cfg.camera.rate_hz + 1e-9))
+    ti = t0 + np.arange(k0, k1 + 1) / cfg.camera.rate_hz
+    ti = np.round(ti * 1000.0) / 1000.0  # ACFR names carry milliseconds
+    nav.images = ImagePairs(ti, [image_name(t, "L") for t in ti], [image_name(t, "R") for t in ti])
+
+    truth_body = Trajectory(motion.stamp_s, motion.pose(motion.stamp_s), meta={"frame": "body"})
+    truth_cam = Trajectory(ti, motion.pose(ti) @ body_T["cam_left"], ids=np.arange(len(ti)),
+                           meta={"frame": "cam_left"})
+
+    stamp = _dt.datetime.fromtimestamp(t0, tz=_dt.timezone.utc)
+    dive_name = f"r{stamp:%Y%m%d_%H%M%S}_{cfg.name}"
+    raw_file = f"dRAWLOGS_cv/{cfg.name}.RAW.auv"
+    spec = DiveSpec(
+        origin=Origin(cfg.origin_latitude_deg, cfg.origin_longitude_deg), name=dive_name, vehicle="sirius",
+        nav=NavSource(format="acfr_raw", files=(raw_file,)),
+        images=ImageSource(format="acfr", folder=f"i{stamp:%Y%m%d_%H%M%S}_cv", bayer="RGGB"),
+        calibration=CalibrationSource(format="acfr_calib", file="calib/stereo.calib"),
+        lever_arms=cfg.lever_arms, truth="truth",
+        notes=f"simulated by seafloor simulate (preset {cfg.name}, seed {seed}); truth in truth/")
+    logger.info("simulate_nav: %s seed %d: %.0f s of dive, %d body poses, %d pairs, %d DVL, %d USBL in %.1f s",
+                cfg.name, seed, motion.stamp_s[-1] - motion.stamp_s[0], len(truth_body), len(ti),
+                len(nav.dvl.stamp_s), 0 if nav.usbl is None else len(nav.usbl.stamp_s), time.perf_counter() - t_wall)
+    return SimulatedNav(cfg, seed, truth_body, truth_cam, nav, body_T, cfg.noise, spec, calib, terrain, plan,
+                        motion, errors, dive_name, raw_file)
+
+
+def _merge_cfg(cfg: SimConfig, overrides: dict) -> dict:
+    from pipeline.dataclass_yaml import merge, to_dict
+
+    return merge(to_dict(cfg), overrides)

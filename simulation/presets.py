@@ -1,0 +1,105 @@
+"""Named simulator presets: nested overrides of SimConfig's defaults (`seafloor simulate --preset NAME`).
+
+tiny    ~44 pairs at 340x256: one small square loop (2.4 m sides) that overlaps itself for ~1 m, so loop closures
+        can be tested; no descent (the dive starts and ends at altitude). For tests: seconds to generate.
+demo    a 12 x 12 m grid, 4 lines each way, ~480 pairs at 680x512.
+survey  a 40 x 40 m grid, 4 lines each way, ~1,300 pairs at 1360x1024 (benchmarks).
+nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
+        surface; ~26,000 image times, no images (navigation benchmarks).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.dataclass_yaml import from_dict, merge, to_dict
+from pipeline.errors import ConfigError
+from simulation.config import SimConfig
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "tiny": {
+        "name": "tiny",
+        "camera": {"width_px": 340, "height_px": 256},
+        "survey": {"pattern": "square", "length_m": 2.4, "width_m": 2.4, "turn_radius_m": 1.0,
+                   "loop_overrun_m": 0.8},
+        "vehicle": {"descend": False, "lead_in_s": 1.0},
+        "terrain": {"cell_m": 0.02, "margin_m": 2.5, "mound_height_m": [0.2, 0.45], "mound_radius_m": [0.6, 1.2],
+                    "mounds_per_100m2": 3.0},
+    },
+    "demo": {
+        "name": "demo",
+        "camera": {"width_px": 680, "height_px": 512},
+        "survey": {"pattern": "lawnmower", "length_m": 12.0, "width_m": 12.0, "lines": 4, "cross_lines": True},
+        "terrain": {"cell_m": 0.03, "margin_m": 3.0},
+        "vehicle": {"surface_time_s": 10.0},
+    },
+    "survey": {
+        "name": "survey",
+        "camera": {"width_px": 1360, "height_px": 1024},
+        "survey": {"pattern": "lawnmower", "length_m": 40.0, "width_m": 40.0, "lines": 4, "cross_lines": True},
+        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
+        "vehicle": {"surface_time_s": 10.0},
+        "render": {"workers": 2},
+    },
+    "nav4h": {
+        "name": "nav4h",
+        "images": False,
+        "survey": {"pattern": "lawnmower", "length_m": 100.0, "width_m": 100.0, "lines": 32, "cross_lines": True},
+        "terrain": {"cell_m": 0.25, "margin_m": 6.0, "base_depth_m": 40.0},
+        "vehicle": {"surface_time_s": 500.0},
+        "noise": {"dvl_dropouts_per_hour": 2.0},
+    },
+}
+
+
+def preset_dict(name: str) -> dict[str, Any]:
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def parse_set(items: list[str] | None) -> dict[str, Any]:
+    """`--set survey.length_m=20 --set noise.enabled=false` -> nested dict (values parsed as YAML scalars/lists).
+
+    A few shorthands name the most used keys without their section: area_m (length and width), lines, altitude_m,
+    speed_mps, seed is not one (use --seed).
+    """
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value (e.g. survey.length_m=20)")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        key = key.strip()
+        for k, v in _SHORTHANDS.get(key, lambda v: {key: v})(value).items():
+            d = out
+            parts = k.split(".")
+            for p in parts[:-1]:
+                d = d.setdefault(p, {})
+                if not isinstance(d, dict):
+                    raise ConfigError(f"--set {item!r}: {p} is not a section")
+            d[parts[-1]] = v
+    return out
+
+
+_SHORTHANDS = {
+    "area_m": lambda v: {"survey.length_m": v, "survey.width_m": v},
+    "lines": lambda v: {"survey.lines": v},
+    "altitude_m": lambda v: {"survey.altitude_m": v},
+    "speed_mps": lambda v: {"vehicle.speed_mps": v},
+    "resolution": lambda v: {"camera.width_px": int(str(v).lower().split("x")[0]),
+                             "camera.height_px": int(str(v).lower().split("x")[1])},
+}
+
+
+def make_config(preset: str | None = None, overrides: dict[str, Any] | None = None) -> SimConfig:
+    """Code defaults < preset < overrides; unknown keys raise ConfigError with a 'did you mean'."""
+    base = to_dict(SimConfig())
+    data = merge(base, preset_dict(preset)) if preset else base
+    data = merge(data, overrides or {})
+    return from_dict(SimConfig, data)
