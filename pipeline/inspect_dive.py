@@ -413,8 +413,9 @@ def check_dive(root: str | Path) -> CheckResult:
     try:
         spec = load_dive_spec(root / "dive.yaml")
     except SeafloorError as e:
-        res.problem(True, str(root / "dive.yaml"), str(e).split(": ", 1)[-1] if str(e).startswith(str(root))
-                    else str(e))
+        msg = str(e)
+        where, _, what = msg.partition(": ") if msg.startswith(str(root)) else ("dive.yaml", "", msg)
+        res.problem(True, where, what)
         return res
     try:
         nav = load_nav(root, spec)
@@ -440,7 +441,7 @@ def check_dive(root: str | Path) -> CheckResult:
                 res.problem(True, "navigation", f"no {s.name} readings")
             elif s.n_gaps:
                 res.problem(False, "navigation", f"{s.name}: {s.n_gaps} gap(s), largest {s.largest_gap_s:.1f} s "
-                                                 f"after t={s.largest_gap_at_s:.3f}")
+                                                 f"after {_fmt_t(s.largest_gap_at_s)} UTC")
         if len(d.valid) and nvalid == 0:
             res.problem(True, "navigation", "no valid DVL bottom-track ping")
         res.skipped = nav.report.to_dict()

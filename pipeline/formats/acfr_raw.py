@@ -313,7 +313,8 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
 
                     stream = f"VIS_{image_side(name)}"
                 except ValueError:
-                    stream = "VIS_?"
+                    report.add("VIS image of unknown camera side (skipped)", f"{where} {name}")
+                    continue
             prev = last_t.get(stream)
             if prev is not None and t == prev and label != "VIS":
                 report.add(f"duplicate stamp ({label})", where)
