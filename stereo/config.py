@@ -70,7 +70,11 @@ class RelativePoseConfig:
     min_spread_m: float = 0.05
     """Inliers must spread at least this much (second principal axis, 1 sigma) to constrain rotation."""
     max_rms_sigma: float = 2.0
-    """Accepted only when the refined inlier residual RMS (Mahalanobis) is below this."""
+    """Accepted only when the refined inlier residual RMS (Mahalanobis, per coordinate) is below this."""
+    max_rotation_sigma_deg: float = 0.3
+    """Rejected as weak geometry when the estimate's largest rotation standard deviation exceeds this."""
+    max_translation_sigma_m: float = 0.015
+    """Rejected as weak geometry when the estimate's largest translation standard deviation exceeds this."""
     huber_sigma: float = 2.5
     """Scale of the redescending (Geman-McClure) M-estimator in the refinement, in Mahalanobis units."""
     refine_iterations: int = 15

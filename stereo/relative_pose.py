@@ -38,7 +38,7 @@ class RelativePoseResult:
     reason: str  # "ok" or why it was rejected
     n_matches: int = 0
     n_inliers: int = 0
-    rms_sigma: float = float("nan")  # Mahalanobis RMS of the inlier residuals
+    rms_sigma: float = float("nan")  # Mahalanobis RMS of the inlier residuals per coordinate (~1 when consistent)
     inliers_i: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # indices into pair i's points
     inliers_j: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     time_s: float = 0.0
@@ -200,7 +200,7 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
     H = np.einsum("nji,njk,nkl->il", J, W, J)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
-    rms = float(np.sqrt(m2.mean()))
+    rms = float(np.sqrt(m2.mean() / 3.0))  # per coordinate: ~1 when the point covariances are right
     chi2_dof = float(m2.sum() / max(3 * k - 6, 1))
     try:
         cov = np.linalg.inv(H) * max(1.0, chi2_dof)
@@ -215,6 +215,14 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
         res.accepted, res.reason = False, f"residual RMS {rms:.2f} sigma > {cfg.max_rms_sigma}"
     elif not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
         res.accepted, res.reason = False, "covariance not positive definite"
+    elif np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3]).max())) > cfg.max_rotation_sigma_deg:
+        res.accepted, res.reason = False, (f"weak geometry: rotation sigma "
+                                           f"{np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3]).max())):.2f} deg > "
+                                           f"{cfg.max_rotation_sigma_deg} deg")
+    elif np.sqrt(np.linalg.eigvalsh(cov[3:, 3:]).max()) > cfg.max_translation_sigma_m:
+        res.accepted, res.reason = False, (f"weak geometry: translation sigma "
+                                           f"{np.sqrt(np.linalg.eigvalsh(cov[3:, 3:]).max()):.3f} m > "
+                                           f"{cfg.max_translation_sigma_m} m")
     elif prior_T is not None:
         e = pose_log(np.linalg.inv(prior_T) @ T)
         S = (prior_cov if prior_cov is not None else np.zeros((6, 6))) + cov

@@ -1,0 +1,200 @@
+"""Visual loop closures, as Mahon et al. 2008: propose from the navigation, verify with stereo, optimise, repeat.
+
+* propose(): pose pairs that are not neighbours in time and whose image footprints (where each camera's optical axis
+  meets the seafloor, +- the footprint half-size) can overlap given the trajectory and its uncertainty. A scipy
+  cKDTree over the footprint centres finds the nearby pairs (never all pairs); a Mahalanobis gate on the separation
+  beyond the overlap distance, with the two poses' position covariances, keeps the plausible ones.
+* close_loops(): propose -> verify (stereo.relative_pose, with the navigation's prediction as a gate) -> add the
+  accepted constraints -> re-solve the navigation graph -> repeat until no new closure is accepted.
+The solver is any callable `solve(constraints) -> Trajectory` (world_T_cam with covariances), normally the
+navigation graph; tests use a small GTSAM pose graph.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navigation.measurements import RelativePoseConstraint
+from navigation.trajectory import Trajectory
+from stereo.config import LoopConfig, RelativePoseConfig
+from stereo.relative_pose import RelativePoseResult
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class LoopCandidate:
+    i: int
+    j: int
+    separation_m: float  # horizontal distance of the footprint centres
+    mahalanobis: float  # of the separation beyond the overlap distance
+
+
+@dataclass
+class Hypothesis:
+    """A candidate to verify: the pair indices and the navigation's prediction of cam_i_T_cam_j."""
+
+    i: int
+    j: int
+    prior_T: np.ndarray
+    prior_cov: np.ndarray
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of a pose in GTSAM Pose3 tangent order (rotation, translation)."""
+    R, t = T[:3, :3], T[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    A[3:, :3] = tx @ R
+    return A
+
+
+def relative_prior(traj: Trajectory, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted cam_i_T_cam_j and its covariance (camera j frame) from the marginals, ignoring their correlation
+    (conservative: the correlated drift of a dead-reckoned chain only makes the true relative uncertainty smaller)."""
+    Ti, Tj = traj.world_T_x[i], traj.world_T_x[j]
+    T_ij = np.linalg.inv(Ti) @ Tj
+    if traj.covariance is None:
+        return T_ij, np.diag([1e-2] * 3 + [1.0] * 3)
+    A = adjoint(np.linalg.inv(T_ij))
+    return T_ij, A @ traj.covariance[i] @ A.T + traj.covariance[j]
+
+
+def footprint_centres(world_T_cam: np.ndarray, altitude_m: np.ndarray) -> np.ndarray:
+    """(N, 3) where each optical axis meets the seafloor, `altitude_m` (N,) along the axis."""
+    return world_T_cam[:, :3, 3] + world_T_cam[:, :3, 2] * np.asarray(altitude_m, float)[:, None]
+
+
+def propose(traj: Trajectory, altitude_m: np.ndarray, half_size_m: np.ndarray, cfg: LoopConfig = LoopConfig(),
+            exclude: set[tuple[int, int]] | None = None) -> list[LoopCandidate]:
+    """Loop-closure candidates (i < j) from a trajectory of world_T_cam poses.
+
+    Args:
+        altitude_m: (N,) camera-to-seafloor distance along the optical axis (NaN: pose skipped).
+        half_size_m: (N,) half of the smaller footprint side at that altitude.
+        exclude: pairs already verified (any verdict), not proposed again.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(traj)
+    alt = np.asarray(altitude_m, float)
+    half = np.asarray(half_size_m, float)
+    ok = np.isfinite(alt) & np.isfinite(half)
+    idx = np.nonzero(ok)[0]
+    if len(idx) < 2:
+        return []
+    c = footprint_centres(traj.world_T_x[idx], alt[idx])[:, :2]
+    if traj.covariance is not None:
+        R = traj.world_T_x[idx, :3, :3]
+        P = R @ traj.covariance[idx][:, 3:, 3:] @ np.swapaxes(R, 1, 2)  # world-frame position covariance
+        # the footprint centre also moves with the attitude error (rotation x altitude), to first order
+        Pr = R @ traj.covariance[idx][:, :3, :3] @ np.swapaxes(R, 1, 2)
+        P = P + Pr * (alt[idx] ** 2)[:, None, None]
+        P = P[:, :2, :2]
+    else:
+        P = np.zeros((len(idx), 2, 2))
+    sig_max = np.sqrt(np.maximum(np.linalg.eigvalsh(P)[:, -1], 0))
+    d_overlap = 2 * (1 - cfg.footprint_overlap) * half[idx]
+    radius = d_overlap + cfg.gate_sigma * (sig_max + sig_max.max())
+    tree = cKDTree(c)
+    exclude = exclude or set()
+    out: dict[int, list[LoopCandidate]] = {}
+    for a in range(len(idx)):
+        for b in tree.query_ball_point(c[a], float(radius[a] + d_overlap.max())):
+            i, j = int(idx[a]), int(idx[b])
+            if j <= i or j - i < cfg.min_index_gap or (i, j) in exclude:
+                continue
+            dvec = c[b] - c[a]
+            d = float(np.linalg.norm(dvec))
+            need = 0.5 * (d_overlap[a] + d_overlap[b])
+            excess = max(0.0, d - need)
+            if excess > 0:
+                u = dvec / d
+                s2 = float(u @ (P[a] + P[b]) @ u)
+                m = excess / np.sqrt(s2) if s2 > 0 else np.inf
+            else:
+                m = 0.0
+            if m <= cfg.gate_sigma:
+                out.setdefault(i, []).append(LoopCandidate(i, j, d, m))
+    cands: list[LoopCandidate] = []
+    for i, lst in out.items():
+        lst.sort(key=lambda k: (k.mahalanobis, k.separation_m))
+        cands.extend(lst[: cfg.max_candidates_per_pair])
+    return cands
+
+
+@dataclass
+class LoopResult:
+    trajectory: Trajectory  # after the last optimisation
+    constraints: list[RelativePoseConstraint]  # accepted
+    hypotheses: list[RelativePoseResult] = field(default_factory=list)  # every verified hypothesis, any verdict
+    iterations: list[dict] = field(default_factory=list)  # per round: proposed, accepted
+
+
+def close_loops(initial: Trajectory, altitude_m: np.ndarray, half_size_m: np.ndarray,
+                verify: Callable[[list[Hypothesis]], list[RelativePoseResult]],
+                solve: Callable[[list[RelativePoseConstraint]], Trajectory], cfg: LoopConfig = LoopConfig(),
+                fixed: Sequence[RelativePoseConstraint] = ()) -> LoopResult:
+    """Propose / verify / optimise until no new closure is accepted (or cfg.max_iterations rounds).
+
+    Args:
+        initial: world_T_cam at the pair times with covariances (the navigation-only SLAM).
+        verify: verifies a batch of hypotheses (stereo.relative_pose per item, possibly on a cluster).
+        solve: re-optimises the navigation graph with the given constraints.
+        fixed: constraints always included (e.g. visual odometry).
+    """
+    traj = initial
+    tried: set[tuple[int, int]] = set()
+    accepted: list[RelativePoseConstraint] = []
+    hyps: list[RelativePoseResult] = []
+    rounds: list[dict] = []
+    for it in range(cfg.max_iterations):
+        cands = propose(traj, altitude_m, half_size_m, cfg, tried)
+        batch = [Hypothesis(c.i, c.j, *relative_prior(traj, c.i, c.j)) for c in cands]
+        tried.update((c.i, c.j) for c in cands)
+        results = verify(batch) if batch else []
+        hyps.extend(results)
+        new = [RelativePoseConstraint(r.i, r.j, r.cam_i_T_cam_j, r.covariance, "visual", r.n_inliers)
+               for r in results if r.accepted]
+        rounds.append({"iteration": it, "proposed": len(batch), "accepted": len(new)})
+        logger.info("loop closures, round %d: %d proposed, %d accepted", it, len(batch), len(new))
+        if not new:
+            break
+        accepted.extend(new)
+        traj = solve(list(fixed) + accepted)
+    return LoopResult(traj, accepted, hyps, rounds)
+
+
+def verify_hypothesis(h: Hypothesis, sp_i, sp_j, cfg: RelativePoseConfig, prior_gate_sigma: float
+                      ) -> RelativePoseResult:
+    """One hypothesis with stereo.relative_pose, gated by the navigation's prediction."""
+    from stereo.relative_pose import relative_pose
+
+    return relative_pose(sp_i, sp_j, cfg, h.i, h.j, h.prior_T, h.prior_cov, prior_gate_sigma)
+
+
+def registration_errors(traj: Trajectory, results: Sequence[RelativePoseResult], points: Callable[[int], np.ndarray]
+                        ) -> np.ndarray:
+    """Per accepted closure, the median distance between its inlier features mapped into the world through each of
+    the two poses (Williams 2010, fig. 9b): small when the trajectory agrees with the visual registration.
+
+    Args:
+        points: pair index -> (N, 3) points_cam_m of that pair.
+    """
+    errs = []
+    for r in results:
+        if not r.accepted or len(r.inliers_i) == 0:
+            continue
+        Pi = points(r.i)[r.inliers_i]
+        Pj = points(r.j)[r.inliers_j]
+        Ti, Tj = traj.world_T_x[r.i], traj.world_T_x[r.j]
+        wi = Pi @ Ti[:3, :3].T + Ti[:3, 3]
+        wj = Pj @ Tj[:3, :3].T + Tj[:3, 3]
+        errs.append(float(np.median(np.linalg.norm(wi - wj, axis=1))))
+    return np.asarray(errs)
