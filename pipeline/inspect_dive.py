@@ -361,6 +361,7 @@ def calibration_summary(calib) -> dict:
     projected with the calibration's distortion, then undistorted and rectified: the mean |v_left - v_right|
     should be ~0 px for a consistent calibration (it is a numerical self-check, not a calibration accuracy).
     `rect_roi_fraction`: the part of each image inside stereoRectify's valid ROI at alpha=0.
+    The real error on images is `feature_rectification_error`.
     """
     import cv2
 
@@ -403,7 +404,73 @@ def calibration_summary(calib) -> dict:
     }
 
 
-def check_dive(root: str | Path) -> CheckResult:
+def feature_rectification_error(calib, pairs: list[tuple[np.ndarray, np.ndarray]], max_features: int = 3000,
+                                max_dy_px: float = 20.0) -> dict:
+    """Vertical disparity of SIFT matches between rectified left and right images: the calibration's real error.
+
+    Args:
+        calib: the stereo calibration.
+        pairs: (left, right) images as float grey (H, W) in any range, at the calibration's image size.
+        max_features: SIFT features per image.
+        max_dy_px: matches with a larger |dy| are outliers (wrong matches), not calibration error.
+    Returns:
+        {"n_pairs", "n_matches", "dy_median_px", "dy_mean_px", "dy_p90_px", "dy_signed_median_px"}; NaN figures when
+        no match survives (e.g. textureless images).
+    """
+    import cv2
+
+    from pipeline.formats.acfr_calib import rectify
+
+    w, h = calib.image_size
+    R1, R2, P1, P2, _ = rectify(calib)
+    maps = [cv2.initUndistortRectifyMap(K, D, R, P, (w, h), cv2.CV_32FC1)
+            for K, D, R, P in ((calib.K_left, calib.dist_left, R1, P1), (calib.K_right, calib.dist_right, R2, P2))]
+    sift = cv2.SIFT_create(nfeatures=max_features)
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    dys: list[np.ndarray] = []
+    for left, right in pairs:
+        rect = []
+        for img, (mx, my) in zip((left, right), maps):
+            r = cv2.remap(np.asarray(img, dtype=np.float32), mx, my, cv2.INTER_LINEAR)
+            lo, hi = np.percentile(r, [1, 99])
+            rect.append(np.clip((r - lo) / max(hi - lo, 1e-12) * 255, 0, 255).astype(np.uint8))
+        (kl, dl), (kr, dr) = (sift.detectAndCompute(r, None) for r in rect)
+        if dl is None or dr is None or len(kl) < 2 or len(kr) < 2:
+            continue
+        good = [m for m, n in (x for x in matcher.knnMatch(dl, dr, k=2) if len(x) == 2)
+                if m.distance < 0.75 * n.distance]
+        if not good:
+            continue
+        pl = np.array([kl[m.queryIdx].pt for m in good])
+        pr = np.array([kr[m.trainIdx].pt for m in good])
+        dy = pl[:, 1] - pr[:, 1]
+        keep = (np.abs(dy) < max_dy_px) & (pl[:, 0] - pr[:, 0] > -1.0)  # disparity >= 0 after rectification
+        dys.append(dy[keep])
+    d = np.concatenate(dys) if dys else np.zeros(0)
+    nan = math.nan
+    return {"n_pairs": len(pairs), "n_matches": int(len(d)),
+            "dy_median_px": float(np.median(np.abs(d))) if len(d) else nan,
+            "dy_mean_px": float(np.mean(np.abs(d))) if len(d) else nan,
+            "dy_p90_px": float(np.percentile(np.abs(d), 90)) if len(d) else nan,
+            "dy_signed_median_px": float(np.median(d)) if len(d) else nan}
+
+
+def _load_pairs_for_check(folder: Path, images, bayer: str, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    from stereo.preprocess import load_raw_image, to_grey
+
+    if n <= 0 or images is None or len(images) == 0:
+        return []
+    idx = np.unique(np.linspace(0, len(images) - 1, min(n, len(images))).round().astype(int))
+    out = []
+    b = None if bayer.lower() == "none" else bayer.lower()
+    for i in idx:
+        lp, rp = folder / images.left[i], folder / images.right[i]
+        if lp.exists() and rp.exists():
+            out.append((to_grey(load_raw_image(lp, b)), to_grey(load_raw_image(rp, None))))
+    return out
+
+
+def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
     """Validate a dive folder: dive.yaml, every navigation stream, image pairs, calibration. Reads only."""
     from pipeline.dive_spec import load_dive_spec
     from pipeline.formats.load import list_image_files, load_calibration, load_nav
@@ -480,30 +547,42 @@ def check_dive(root: str | Path) -> CheckResult:
         if min(c["rect_roi_fraction"]) < 0.3:
             res.problem(False, spec.calibration.file, f"rectified valid area only {min(c['rect_roi_fraction']):.0%} "
                         "of the image; check the extrinsics")
-        _check_image_size(res, root, spec, calib)
+        if _check_image_size(res, root, spec, calib) and n_image_pairs > 0:
+            pairs = _load_pairs_for_check(root / spec.images.folder, nav.images if nav else None,
+                                          spec.images.bayer, n_image_pairs)
+            if pairs:
+                fe = feature_rectification_error(calib, pairs)
+                c["features"] = fe
+                if fe["n_matches"] >= 20 and fe["dy_median_px"] > 1.0:
+                    res.problem(False, spec.calibration.file,
+                                f"rectified SIFT matches have a median vertical disparity of {fe['dy_median_px']:.2f} px "
+                                f"over {fe['n_pairs']} pairs (expected < 1 px): the calibration does not fit the images")
     except SeafloorError as e:
         res.problem(True, spec.calibration.file, str(e))
     return res
 
 
-def _check_image_size(res: CheckResult, root: Path, spec, calib) -> None:
+def _check_image_size(res: CheckResult, root: Path, spec, calib) -> bool:
+    """True when the first image matches the calibration's size."""
     from pipeline.formats.load import list_image_files
 
     folder = root / spec.images.folder
     names = list_image_files(folder)
     if not names:
-        return
+        return False
     import cv2
 
     img = cv2.imread(str(folder / names[0]), cv2.IMREAD_UNCHANGED)
     if img is None:
         res.problem(False, str(folder / names[0]), "cannot be read as an image")
-        return
+        return False
     size = (img.shape[1], img.shape[0])
     res.calibration["first_image"] = {"name": names[0], "size": list(size), "dtype": str(img.dtype)}
     if tuple(size) != tuple(calib.image_size):
         res.problem(True, str(folder / names[0]), f"image is {size[0]}x{size[1]} px but the calibration is for "
                     f"{calib.image_size[0]}x{calib.image_size[1]}")
+        return False
+    return True
 
 
 def _fmt_t(t: float) -> str:
@@ -534,6 +613,12 @@ def format_check(res: CheckResult) -> str:
         out.append(f"    rectification: vertical error {c['rect_vertical_error_px']:.3f} px mean "
                    f"({c['rect_vertical_error_max_px']:.3f} max), valid area "
                    f"{c['rect_roi_fraction'][0]:.0%} / {c['rect_roi_fraction'][1]:.0%}")
+        fe = c.get("features")
+        if fe:
+            out.append(f"    rectified SIFT matches: {fe['n_matches']} over {fe['n_pairs']} pairs"
+                       + (f", vertical disparity median {fe['dy_median_px']:.2f} px, 90% {fe['dy_p90_px']:.2f} px, "
+                          f"signed median {fe['dy_signed_median_px']:+.2f} px" if fe["n_matches"] else
+                          " (no texture to measure the calibration on)"))
     if res.problems:
         out.append(f"  problems ({sum(p.fatal for p in res.problems)} fatal):")
         out += [f"    {p}" for p in res.problems]

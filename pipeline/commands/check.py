@@ -13,6 +13,8 @@ logger = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dive", metavar="DIVE", help="the dive folder (with dive.yaml; nothing is written)")
+    parser.add_argument("--pairs", type=int, default=3, metavar="N",
+                        help="measure the rectification error on SIFT matches of N image pairs (0: skip; default 3)")
     parser.add_argument("--json", metavar="FILE", help="also write the findings as JSON to FILE (outside the dive)")
 
 
@@ -21,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
 
     from pipeline.inspect_dive import check_dive, format_check
 
-    res = check_dive(args.dive)
+    res = check_dive(args.dive, n_image_pairs=args.pairs)
     print(format_check(res))
     if args.json:
         from pipeline.atomic import atomic_write_text
