@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,10 @@ class MeshConfig:
     """Texture atlas texel size on the surface."""
     texture_max_atlas_px: int = 4096
     """Largest atlas edge per cell; the texel size is coarsened to fit."""
+    texture_parametrization: Literal["auto", "planar", "xatlas"] = "auto"
+    """Atlas charts: "planar" (top-down, one chart per cell), "xatlas", or "auto" (planar unless steep)."""
+    texture_steep_area_max: float = 0.05
+    """auto: xatlas is used when more than this fraction of a cell's area is steeper than 70 deg."""
     texture_image_scale: float = 0.5
     """Images are resampled at this fraction of full size for texturing and the orthomosaic."""
     view_nadir_weight: float = 1.0

@@ -1,0 +1,152 @@
+"""Georeferenced exports: local NED -> a projected CRS (UTM of the dive origin by default, any EPSG by option).
+
+* `model.ply`: local NED (x north, y east, z down, m), vertex colours; for tests, MeshLab and CloudCompare.
+* `model.obj` (+ `.mtl`, one atlas PNG per cell): projected CRS, z up, vertices relative to an offset.
+* `model.glb`: the same in glTF axes (x east, y up, z south), relative to the same offset.
+* `model.crs.json` and `model.prj` beside them: the CRS (EPSG and WKT), the offset, the axes and the local frame.
+Large projected coordinates (UTM northings ~ 6e6 m) lose centimetres in float32 (glTF), hence the offset: a point's
+CRS coordinates are the file's coordinates plus the offset (as in the .xyz/.prj conventions of photogrammetry tools).
+
+These functions take arrays and return bytes/text; the stage writes them through pipeline.atomic.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.geo import LocalFrame
+
+
+@dataclass(frozen=True)
+class Georef:
+    epsg: int
+    offset_xyz: tuple[float, float, float]  # added to file coordinates to get CRS easting, northing, elevation
+
+    def sidecar(self, frame: LocalFrame) -> dict:
+        from pyproj import CRS
+
+        return {
+            "crs": f"EPSG:{self.epsg}",
+            "crs_wkt": CRS.from_epsg(self.epsg).to_wkt(),
+            "offset_xyz_m": list(self.offset_xyz),
+            "obj_axes": "x easting, y northing, z elevation (= -depth), minus offset_xyz_m",
+            "glb_axes": "glTF: x easting, y elevation, z -northing, minus offset_xyz_m (x, z, -y of the OBJ axes)",
+            "ply_axes": "local NED of the dive origin: x north, y east, z down (m)",
+            "local_frame": {"proj4": frame.proj4, "origin_lat_deg": frame.origin_lat_deg,
+                            "origin_lon_deg": frame.origin_lon_deg},
+            "vertical": "elevation = -NED z, relative to the origin's depth reference (sea surface)",
+        }
+
+
+def make_georef(frame: LocalFrame, epsg: int | None = None) -> Georef:
+    """A georeference whose offset is the origin's CRS coordinates rounded to 100 m."""
+    epsg = epsg or frame.utm_epsg()
+    x, y = frame.to_crs(np.array([0.0]), np.array([0.0]), epsg)
+    return Georef(int(epsg), (float(np.round(x[0], -2)), float(np.round(y[0], -2)), 0.0))
+
+
+def ned_to_crs(vertices_ned: np.ndarray, frame: LocalFrame, georef: Georef) -> np.ndarray:
+    """(N, 3) local NED -> (N, 3) (easting, northing, elevation) minus the offset."""
+    x, y = frame.to_crs(vertices_ned[:, 0], vertices_ned[:, 1], georef.epsg)
+    out = np.stack([x - georef.offset_xyz[0], y - georef.offset_xyz[1], -vertices_ned[:, 2] - georef.offset_xyz[2]], 1)
+    return out
+
+
+def ply_bytes(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray | None = None) -> bytes:
+    """Binary little-endian PLY of a mesh (float64 vertices keep millimetres at any coordinate), RGB uint8 colours."""
+    n, m = len(vertices), len(triangles)
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}", "property double x",
+              "property double y", "property double z"]
+    vdt = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    if colours is not None:
+        header += ["property uchar red", "property uchar green", "property uchar blue"]
+        vdt += [("r", "u1"), ("g", "u1"), ("b", "u1")]
+    header += [f"element face {m}", "property list uchar int vertex_indices", "end_header"]
+    v = np.empty(n, dtype=vdt)
+    v["x"], v["y"], v["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
+    if colours is not None:
+        v["r"], v["g"], v["b"] = colours[:, 0], colours[:, 1], colours[:, 2]
+    f = np.empty(m, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    f["n"] = 3
+    f["i"] = triangles
+    return ("\n".join(header) + "\n").encode() + v.tobytes() + f.tobytes()
+
+
+def read_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Vertices (N, 3), triangles (M, 3) and vertex colours (N, 3) uint8 or None, of a PLY (any writer)."""
+    import trimesh
+
+    from pipeline.errors import SensorDataError
+
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as e:
+        raise SensorDataError(f"{path}: not a readable PLY mesh ({e})") from None
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    F = np.asarray(mesh.faces, dtype=np.int32).reshape(-1, 3)
+    colours = None
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    if vc is not None and len(vc) == len(V) and mesh.visual.kind == "vertex":
+        colours = np.asarray(vc)[:, :3].astype(np.uint8)
+    return V, F, colours
+
+
+@dataclass
+class TexturedPart:
+    vertices_file: np.ndarray  # (N, 3) in the file's axes (OBJ: E, N, up minus offset)
+    triangles: np.ndarray  # (M, 3)
+    uv: np.ndarray  # (N, 2) OBJ convention (v up)
+    atlas_png: bytes
+    name: str
+
+
+def obj_files(parts: list[TexturedPart], stem: str = "model") -> dict[str, bytes]:
+    """{filename: bytes} of a multi-material OBJ: `<stem>.obj`, `<stem>.mtl` and one `<stem>_<part>.png` per part."""
+    out: dict[str, bytes] = {}
+    mtl = []
+    obj = io.StringIO()
+    obj.write(f"# seafloor textured model; see {stem}.crs.json for the CRS and offset\nmtllib {stem}.mtl\n")
+    base = 1
+    for p in parts:
+        png = f"{stem}_{p.name}.png"
+        out[png] = p.atlas_png
+        mtl.append(f"newmtl {p.name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {png}\n")
+        obj.write(f"o {p.name}\nusemtl {p.name}\n")
+        np.savetxt(obj, p.vertices_file, fmt="v %.4f %.4f %.4f")
+        np.savetxt(obj, p.uv, fmt="vt %.6f %.6f")
+        f = p.triangles.astype(np.int64) + base
+        np.savetxt(obj, np.repeat(f, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+        base += len(p.vertices_file)
+    out[f"{stem}.mtl"] = "\n".join(mtl).encode()
+    out[f"{stem}.obj"] = obj.getvalue().encode()
+    return out
+
+
+def glb_bytes(parts: list[TexturedPart]) -> bytes:
+    """A GLB scene, one textured primitive per part, in glTF axes (x east, y up, z south) minus the offset."""
+    import trimesh
+    from PIL import Image
+
+    scene = trimesh.Scene()
+    for p in parts:
+        v = p.vertices_file
+        gl = np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1)
+        img = Image.open(io.BytesIO(p.atlas_png))
+        material = trimesh.visual.material.PBRMaterial(baseColorTexture=img, metallicFactor=0.0, roughnessFactor=1.0)
+        visual = trimesh.visual.TextureVisuals(uv=p.uv, material=material)
+        scene.add_geometry(trimesh.Trimesh(gl, p.triangles, visual=visual, process=False), geom_name=p.name)
+    return scene.export(file_type="glb")
+
+
+def prj_text(epsg: int) -> str:
+    from pyproj import CRS
+
+    return CRS.from_epsg(epsg).to_wkt(version="WKT1_ESRI")
+
+
+def sidecar_json(georef: Georef, frame: LocalFrame) -> str:
+    return json.dumps(georef.sidecar(frame), indent=2)

@@ -1,0 +1,156 @@
+"""True orthomosaic and bathymetry from the fused surface, the images and their poses.
+
+The map grid is north-up in the output CRS (UTM of the dive origin by default). Each pixel centre is taken back to
+the local NED frame, dropped vertically onto the fused surface (ray cast), and coloured from the best views that see
+that surface point (`meshing.texture.colour_surface`: near nadir, near the image centre, in focus, occlusions
+tested), multi-band blended; so relief is placed where it is (a true ortho), not where a single image saw it.
+Bathymetry is the surface depth (NED z, m) with, per pixel, the spread of the per-pair surfaces about it and the
+number of pairs that observed it. Everything runs tile by tile, so memory does not grow with the map size.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from meshing.config import MeshConfig
+from meshing.raycast import cast_down, make_scene
+from meshing.texture import View, colour_surface
+from pipeline.geo import LocalFrame
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MapGrid:
+    """A north-up raster grid in a projected CRS: pixel (row, col) centre at (x0 + (col+.5) res, y0 - (row+.5) res)."""
+
+    x0: float  # west edge, CRS x (easting)
+    y0: float  # north edge, CRS y (northing)
+    resolution_m: float
+    width: int
+    height: int
+    epsg: int
+
+    @property
+    def transform(self):
+        from rasterio.transform import from_origin
+
+        return from_origin(self.x0, self.y0, self.resolution_m, self.resolution_m)
+
+    def pixel_to_crs(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.x0 + (np.asarray(cols) + 0.5) * self.resolution_m, self.y0 - (np.asarray(rows) + 0.5) * self.resolution_m
+
+    def local_ne(self, frame: LocalFrame, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local north/east (m) of pixel centres."""
+        from pyproj import Transformer
+
+        x, y = self.pixel_to_crs(rows, cols)
+        t = Transformer.from_crs(f"EPSG:{self.epsg}", frame.proj4, always_xy=True)
+        e, n = t.transform(x, y)
+        return np.asarray(n), np.asarray(e)
+
+
+def make_grid(bounds_ne: tuple[float, float, float, float], resolution_m: float, frame: LocalFrame,
+              epsg: int | None = None) -> MapGrid:
+    """The grid covering the local box (north_min, east_min, north_max, east_max), snapped to whole pixels."""
+    n0, e0, n1, e1 = bounds_ne
+    nn = np.array([n0, n0, n1, n1])
+    ee = np.array([e0, e1, e0, e1])
+    epsg = epsg or frame.utm_epsg()
+    x, y = frame.to_crs(nn, ee, epsg)
+    r = resolution_m
+    x0, x1 = np.floor(x.min() / r) * r, np.ceil(x.max() / r) * r
+    y0, y1 = np.floor(y.min() / r) * r, np.ceil(y.max() / r) * r
+    return MapGrid(float(x0), float(y1), r, int(round((x1 - x0) / r)), int(round((y1 - y0) / r)), int(epsg))
+
+
+def surface_points(scene, north: np.ndarray, east: np.ndarray, z_top_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(h, w, 3) surface points below the given north/east (NaN where no surface) and their normals."""
+    z, normals = cast_down(scene, north, east, z_top_m)
+    pts = np.stack([north, east, z], axis=-1)
+    return pts, normals
+
+
+def ortho_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, scene, z_top_m: float,
+               views: list[View], cfg: MeshConfig, blend_levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RGB (h, w, 3) float32 and valid mask of one tile of the orthomosaic."""
+    rr, cc = np.mgrid[rows, cols]
+    north, east = grid.local_ne(frame, rr, cc)
+    pts, normals = surface_points(scene, north, east, z_top_m)
+    rgb, valid, _ = colour_surface(pts, normals, views, cfg, scene, blend_levels)
+    return rgb, valid
+
+
+def tiles(grid: MapGrid, tile_px: int, margin_px: int = 0):
+    """(rows, cols, inner_rows, inner_cols) slices of tiles; the outer slices include a margin for blending."""
+    for r0 in range(0, grid.height, tile_px):
+        for c0 in range(0, grid.width, tile_px):
+            r1, c1 = min(grid.height, r0 + tile_px), min(grid.width, c0 + tile_px)
+            R0, C0 = max(0, r0 - margin_px), max(0, c0 - margin_px)
+            R1, C1 = min(grid.height, r1 + margin_px), min(grid.width, c1 + margin_px)
+            yield slice(R0, R1), slice(C0, C1), slice(r0 - R0, r1 - R0), slice(c0 - C0, c1 - C0)
+
+
+def bathymetry_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, scene, z_top_m: float,
+                    pair_scenes: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth (m, NED z; NaN = no data), uncertainty (m) and observation count of one bathymetry tile.
+
+    The uncertainty is the RMS spread of the per-pair surfaces (`pair_scenes`, RaycastingScenes) about the fused
+    one; the count is the number of pair surfaces over the pixel.
+    """
+    rr, cc = np.mgrid[rows, cols]
+    north, east = grid.local_ne(frame, rr, cc)
+    z, _ = cast_down(scene, north, east, z_top_m)
+    sq = np.zeros_like(z)
+    count = np.zeros(z.shape, np.int32)
+    for ps in pair_scenes:
+        zp, _ = cast_down(ps, north, east, z_top_m)
+        ok = np.isfinite(zp) & np.isfinite(z)
+        sq[ok] += (zp[ok] - z[ok]) ** 2
+        count[ok] += 1
+    unc = np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)
+    return z, unc, count
+
+
+def write_geotiff(path, bands: np.ndarray, grid: MapGrid, nodata: float | None, descriptions: list[str],
+                  cog: bool = True) -> None:
+    """Write (C, h, w) bands as a (Cloud-Optimised) GeoTIFF with the grid's CRS, through a temp file.
+
+    `path` is the final file name; the caller wraps this in pipeline.atomic.atomic_path.
+    """
+    import rasterio
+    from rasterio.crs import CRS
+    from rasterio.enums import Resampling
+
+    C, h, w = bands.shape
+    profile = dict(driver="GTiff", width=w, height=h, count=C, dtype=bands.dtype.name, crs=CRS.from_epsg(grid.epsg),
+                   transform=grid.transform, tiled=True, blockxsize=256, blockysize=256, compress="deflate")
+    if nodata is not None:
+        profile["nodata"] = nodata
+    if not cog:
+        with rasterio.open(path, "w", **profile) as dst:
+            dst.write(bands)
+            for i, d in enumerate(descriptions, 1):
+                dst.set_band_description(i, d)
+        return
+    # COG: write a tiled GTiff in memory, then copy with the COG driver (overviews, layout as the spec wants)
+    from rasterio.io import MemoryFile
+    from rasterio.shutil import copy as rio_copy
+
+    with MemoryFile() as mem:
+        with mem.open(**profile) as dst:
+            dst.write(bands)
+            for i, d in enumerate(descriptions, 1):
+                dst.set_band_description(i, d)
+            factors = [f for f in (2, 4, 8, 16, 32) if min(h, w) // f >= 64]
+            if factors:
+                dst.build_overviews(factors, Resampling.average)
+        with mem.open() as src:
+            rio_copy(src, str(path), driver="COG", compress="DEFLATE", overview_resampling="average")
+
+
+def make_scene_from_mesh(vertices: np.ndarray, triangles: np.ndarray):
+    return make_scene(vertices, triangles)
