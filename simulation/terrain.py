@@ -149,29 +149,28 @@ class SeafloorTexture:
 
         def octave(k: int, wavelength_m: float) -> np.ndarray:
             return self._octave(k, wavelength_m, dn, de, ref).ravel()[:n]
-        lum = {name: np.ones(n, np.float32) for name in HABITATS}
+        # Stack the octaves that this resolution resolves, then mix them per class with one small matmul.
+        rows, amps = [], []
         for k, w in enumerate(OCTAVES_M):
             fade = float(np.clip((w / gsd_m - min_wavelength_px) / min_wavelength_px, 0.0, 1.0))
-            if fade <= 0:
-                continue
-            o = octave(k, w)
-            for name in HABITATS:
-                lum[name] += (fade * _CLASS_LOOK[name][2][k]) * o
+            if fade > 0:
+                rows.append(octave(k, w))
+                amps.append([fade * _CLASS_LOOK[name][2][k] for name in HABITATS])
         # Pebble/coral "blobs" at ~4 cm: rectified noise gives isolated bright spots (good SIFT blobs).
         wb = 0.045
         fade_b = float(np.clip((wb / gsd_m - min_wavelength_px) / min_wavelength_px, 0.0, 1.0))
         if fade_b > 0:
-            blob = np.maximum(octave(len(OCTAVES_M) + 1, wb) - 0.8, 0) * fade_b
-            lum["rubble"] += 0.9 * blob
-            lum["reef"] += 0.7 * blob
-            lum["sand"] += 0.25 * blob
-        mix = np.clip(0.5 + 0.6 * octave(len(OCTAVES_M), 1.5), 0.0, 1.0)[:, None]
-        rgb = np.zeros((n, 3), np.float32)
-        for c, name in enumerate(HABITATS):
-            base = np.asarray(_CLASS_LOOK[name][0], np.float32)
-            alt = np.asarray(_CLASS_LOOK[name][1], np.float32)
-            colour = base + (alt - base) * mix
-            rgb += (weights[c][:, None] * colour) * np.clip(lum[name], 0.05, 3.0)[:, None]
+            rows.append(np.maximum(octave(len(OCTAVES_M) + 1, wb) - 0.8, 0))
+            amps.append([fade_b * a for a in (0.25, 0.9, 0.7, 0.0)])
+        lum = np.ones((len(HABITATS), n), np.float32)
+        if rows:
+            lum += np.asarray(amps, np.float32).T @ np.stack(rows)
+        np.clip(lum, 0.05, 3.0, out=lum)
+        mix = np.clip(0.5 + 0.6 * octave(len(OCTAVES_M), 1.5), 0.0, 1.0)
+        wl = weights.astype(np.float32) * lum  # (4, N)
+        base = np.asarray([_CLASS_LOOK[name][0] for name in HABITATS], np.float32)  # (4, 3)
+        delta = np.asarray([_CLASS_LOOK[name][1] for name in HABITATS], np.float32) - base
+        rgb = (base.T @ wl + (delta.T @ wl) * mix).T
         return np.clip(rgb, 0.01, 1.0)
 
 

@@ -1,0 +1,39 @@
+"""`seafloor simulate --preset tiny|demo|survey|nav4h OUT`: write a synthetic Sirius-style dive with ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+NAME = "simulate"
+HELP = "write a synthetic ACFR-layout dive with ground truth (presets tiny, demo, survey, nav4h)"
+DESCRIPTION = (
+    "Simulate a Sirius-style AUV dive over a synthetic reef: terrain, survey plan, vehicle motion, navigation "
+    "sensors (DVL, depth, compass with deviation, USBL, GPS) and ray-traced stereo images, written in the ACFR "
+    "layout (RAW.auv, .calib, 16-bit TIFFs, dive.yaml) with the truth in OUT/truth/. Re-running into the same "
+    "folder with the same settings resumes an interrupted run. See docs/simulation.md.")
+
+logger = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", metavar="OUT", help="dive folder to write (new or empty, or a partial run to resume)")
+    parser.add_argument("--preset", default="tiny", help="tiny (~44 pairs, 340x256), demo (12x12 m grid, ~480 "
+                        "pairs, 680x512), survey (40x40 m, ~1300 pairs, 1360x1024), nav4h (4 h, no images)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (the dive is deterministic for a seed)")
+    parser.add_argument("--no-images", action="store_true", help="navigation and truth only; no rendering")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a setting, e.g. survey.length_m=20, noise.enabled=false, area_m=20, lines=3, "
+                             "resolution=680x512 (repeatable; keys in docs/simulation.md)")
+    parser.add_argument("--workers", type=int, default=None, help="render processes (default: the preset's)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from simulation.dive_writer import write_dive
+    from simulation.presets import parse_set
+
+    write_dive(args.out, args.preset, args.seed, parse_set(args.overrides),
+               images=False if args.no_images else None, workers=args.workers,
+               progress=logging.getLogger().getEffectiveLevel() <= logging.INFO and not getattr(args, "quiet", False))
+    print(f"simulated dive written to {args.out}")
+    return 0

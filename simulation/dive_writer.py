@@ -1,0 +1,263 @@
+"""Write a simulated dive as an ACFR-layout dive folder, plus its ground truth.
+
+    <out>/dive.yaml                          pipeline/dive_spec.py schema (dump_dive_spec)
+    <out>/dRAWLOGS_cv/<name>.RAW.auv         pipeline.formats.acfr_raw.write_raw_auv (RDI, PAROSCI, PHINS_COMPASS,
+                                             SSBL_FIX, GPS_FIX, VIS lines)
+    <out>/calib/stereo.calib                 pipeline.formats.acfr_calib.write_acfr_calib (57 numbers)
+    <out>/i<YYYYMMDD_HHMMSS>_cv/PR_..._LC16.tif, _RC16.tif   16-bit TIFF: 12-bit values << 4; left RGGB, right grey
+    <out>/truth/camera_poses.tum             world_T_cam_left per pair (TUM), world = local NED of the origin
+    <out>/truth/body_poses.tum               world_T_body at 10 Hz
+    <out>/truth/terrain.ply                  the seafloor mesh the images were rendered from (local NED, m, float32,
+                                             vertex colours = albedo)
+    <out>/truth/texture_ortho.tif            RGB uint8 linear albedo x 255, GeoTIFF
+    <out>/truth/habitat.tif                  uint8 class (0 sand, 1 rubble, 2 reef, 3 rock), GeoTIFF
+    <out>/truth/bathymetry.tif               float32 seafloor depth (m, positive down), GeoTIFF
+    <out>/truth/noise.yaml                   the noise configuration used and the realised errors
+    <out>/truth/plan.csv, plan.geojson       the survey plan and its predicted coverage
+    <out>/truth/sim_config.yaml              the full SimConfig and seed (used to resume an interrupted run)
+
+The GeoTIFFs use the dive's local transverse Mercator (pipeline.geo.LocalFrame.proj4: +proj=tmerc through the
+origin), whose easting/northing are exactly the local frame's east/north, so a pixel's centre is
+(north, east) = (n_max - (row + 0.5) cell, e_min + (col + 0.5) cell).
+
+Every file is written atomically. Re-running into the same folder with the same configuration and seed resumes:
+the navigation and truth files are rewritten (cheap) and only missing images are rendered. A folder made with a
+different configuration is refused.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.atomic import atomic_path, atomic_write_text
+from pipeline.errors import DiveLayoutError
+from simulation.config import SimConfig
+
+logger = logging.getLogger(__name__)
+
+
+def write_dive(out: str | os.PathLike, preset_or_config: str | SimConfig = "tiny", seed: int = 0,
+               overrides: dict | None = None, images: bool | None = None, workers: int | None = None,
+               progress: bool = True) -> Path:
+    """Simulate and write a dive folder; returns its path. See the module docstring for the layout."""
+    import yaml
+
+    from pipeline.dataclass_yaml import to_dict
+    from simulation.dive import simulate_nav
+
+    t_wall = time.perf_counter()
+    out = Path(out)
+    sim = simulate_nav(preset_or_config, seed, overrides)
+    cfg = sim.config
+    do_images = cfg.images if images is None else images
+    marker = out / "truth" / "sim_config.yaml"
+    config_text = yaml.safe_dump({"seed": seed, "config": to_dict(cfg)}, sort_keys=False)
+    if out.exists() and any(out.iterdir()):
+        if not marker.exists():
+            raise DiveLayoutError(f"{out}: exists and is not a simulated dive; choose an empty or new folder")
+        if marker.read_text(encoding="utf-8") != config_text:
+            raise DiveLayoutError(f"{out}: holds a dive simulated with other settings or seed; remove it or choose "
+                                  "another folder")
+        logger.info("simulate: resuming into %s", out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(marker, config_text)
+    write_nav_files(out, sim)
+    write_truth(out, sim)
+    n_rendered = 0
+    if do_images:
+        n_rendered = write_images(out, sim, workers or cfg.render.workers, progress)
+    logger.info("simulate: %s -> %s: %d pairs (%d rendered now), %d DVL pings, in %.1f s", cfg.name, out,
+                len(sim.images), n_rendered, len(sim.nav.dvl.stamp_s), time.perf_counter() - t_wall)
+    return out
+
+
+def write_nav_files(out: Path, sim) -> None:
+    """dive.yaml, the RAW.auv log and the calibration."""
+    import yaml
+
+    from pipeline.dive_spec import dump_dive_spec
+    from pipeline.formats.acfr_calib import write_acfr_calib
+    from pipeline.formats.acfr_raw import write_raw_auv
+    from pipeline.geo import LocalFrame
+
+    header = (f"# Simulated Sirius-style dive (seafloor simulate, preset {sim.config.name}, seed {sim.seed}).\n"
+              "# Ground truth is in truth/ (see docs/simulation.md).\n")
+    atomic_write_text(out / "dive.yaml", header + yaml.safe_dump(dump_dive_spec(sim.spec), sort_keys=False))
+    frame = LocalFrame(sim.config.origin_latitude_deg, sim.config.origin_longitude_deg)
+    write_raw_auv(out / sim.raw_file, sim.nav, local_frame=frame)
+    write_acfr_calib(out / sim.spec.calibration.file, sim.calibration)
+
+
+def write_truth(out: Path, sim) -> None:
+    import yaml
+
+    from navigation.trajectory import write_tum
+    from pipeline.dataclass_yaml import to_dict
+    from pipeline.geo import LocalFrame
+    from simulation.survey import plan_csv_text, plan_geojson_text
+
+    truth = out / "truth"
+    write_tum(truth / "camera_poses.tum", sim.truth_cam)
+    write_tum(truth / "body_poses.tum", sim.truth_body)
+    e = sim.errors
+    noise = {
+        "config": to_dict(sim.noise),
+        "seed": sim.seed,
+        "realised": {
+            "dvl_scale_error": float(e.dvl_scale_error),
+            "compass_deviation_model": e.deviation_model(),
+            "compass_deviation_coefficients_deg_at_start": [float(np.degrees(c)) for c in
+                                                            (e.deviation_coefficients[0] if len(
+                                                                e.deviation_coefficients) else np.zeros(5))],
+            "compass_deviation_rms_deg": float(np.degrees(np.sqrt(np.mean(e.compass_deviation_rad ** 2)))),
+            "compass_deviation_max_deg": float(np.degrees(np.abs(e.compass_deviation_rad).max()))
+            if len(e.compass_deviation_rad) else 0.0,
+            "usbl_outliers": int(e.usbl_outlier.sum()),
+            "usbl_fixes": int(len(e.usbl_outlier)),
+            "dvl_dropout_pings": int(e.dvl_dropout.sum()),
+            "dvl_pings": int(len(e.dvl_dropout)),
+        },
+        "lever_arms": to_dict(sim.config.lever_arms),
+    }
+    atomic_write_text(truth / "noise.yaml", yaml.safe_dump(noise, sort_keys=False))
+    frame = LocalFrame(sim.config.origin_latitude_deg, sim.config.origin_longitude_deg)
+    atomic_write_text(truth / "plan.csv", plan_csv_text(sim.plan, frame.to_lat_lon))
+    atomic_write_text(truth / "plan.geojson", plan_geojson_text(sim.plan, frame.to_lat_lon))
+    write_terrain_ply(truth / "terrain.ply", sim.terrain)
+    write_rasters(truth, sim.terrain, frame.proj4)
+
+
+def write_terrain_ply(path: Path, terrain) -> None:
+    """Binary little-endian PLY: float32 x y z (NED, m), uchar RGB (albedo), triangles."""
+    vertices, faces = terrain.mesh()
+    gsd = terrain.cell_m
+    rgb = np.empty((len(vertices), 3), np.float32)
+    for i in range(0, len(vertices), 1 << 20):
+        rgb[i:i + (1 << 20)] = terrain.albedo(vertices[i:i + (1 << 20), 0], vertices[i:i + (1 << 20), 1], gsd, 2.0)
+    v = np.empty(len(vertices), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
+                                       ("blue", "u1")])
+    v["x"], v["y"], v["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
+    c8 = np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8)
+    v["red"], v["green"], v["blue"] = c8[:, 0], c8[:, 1], c8[:, 2]
+    f = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    f["n"] = 3
+    f["i"] = faces
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              "comment seafloor simulate: true terrain, local NED (x north, y east, z down), metres\n"
+              f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+              f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(header.encode("ascii"))
+            fh.write(v.tobytes())
+            fh.write(f.tobytes())
+
+
+def write_rasters(truth: Path, terrain, proj4: str) -> None:
+    """texture_ortho.tif, habitat.tif and bathymetry.tif as GeoTIFFs in the local TM CRS."""
+    import rasterio
+    from rasterio.crs import CRS
+    from rasterio.transform import from_origin
+
+    crs = CRS.from_proj4(proj4)
+    n_max = terrain.north0_m + terrain.cell_m * (terrain.shape[0] - 1)
+    # Terrain grid: cell centres at the grid nodes, north up (row 0 = northmost).
+    tf = from_origin(terrain.east0_m - terrain.cell_m / 2, n_max + terrain.cell_m / 2, terrain.cell_m,
+                     terrain.cell_m)
+    for name, data, dtype in (("habitat.tif", terrain.habitat[::-1], "uint8"),
+                              ("bathymetry.tif", terrain.depth_m[::-1].astype(np.float32), "float32")):
+        with atomic_path(truth / name) as tmp:
+            with rasterio.open(tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1], count=1,
+                               dtype=dtype, crs=crs, transform=tf, compress="deflate") as ds:
+                ds.write(data, 1)
+                if name == "habitat.tif":
+                    ds.update_tags(classes="0=sand,1=rubble,2=reef,3=rock")
+                else:
+                    ds.update_tags(units="m, depth positive down")
+    # Texture: finer than the terrain grid.
+    ext_n = terrain.cell_m * (terrain.shape[0] - 1)
+    ext_e = terrain.cell_m * (terrain.shape[1] - 1)
+    cell = max(0.01, max(ext_n, ext_e) / 3000.0)
+    nr, nc = int(ext_n / cell), int(ext_e / cell)
+    top = terrain.north0_m + nr * cell
+    tf = from_origin(terrain.east0_m, top, cell, cell)
+    img = np.empty((3, nr, nc), np.uint8)
+    east = terrain.east0_m + (np.arange(nc) + 0.5) * cell
+    rows_per = max(1, (1 << 20) // max(nc, 1))
+    for r0 in range(0, nr, rows_per):
+        r1 = min(nr, r0 + rows_per)
+        north = top - (np.arange(r0, r1) + 0.5) * cell
+        N, E = np.meshgrid(north, east, indexing="ij")
+        a = terrain.albedo(N.ravel(), E.ravel(), cell, 2.0).reshape(r1 - r0, nc, 3)
+        img[:, r0:r1] = np.clip(np.round(a * 255), 0, 255).astype(np.uint8).transpose(2, 0, 1)
+    with atomic_path(truth / "texture_ortho.tif") as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", height=nr, width=nc, count=3, dtype="uint8", crs=crs,
+                           transform=tf, compress="deflate", photometric="RGB") as ds:
+            ds.write(img)
+            ds.update_tags(units="linear albedo x 255", ground_sample_distance_m=str(cell))
+
+
+# ------------------------------------------------------------------------------------------------------- images
+
+_WORKER: dict = {}
+
+
+def _init_worker(terrain, calib, render_cfg, altitude_m, bits, seed) -> None:
+    from simulation.render import Renderer
+
+    _WORKER["renderer"] = Renderer(terrain, calib, render_cfg, altitude_m, bits, seed)
+
+
+def _render_and_write(job: tuple) -> int:
+    """Render pair `index` at its pose and write both TIFFs (atomically); runs in a worker or in process."""
+    import cv2
+
+    index, world_T_cam, world_R_body, left_path, right_path = job
+    pair = _WORKER["renderer"].render(world_T_cam, world_R_body, index)
+    for path, img in ((left_path, pair.left_bayer16), (right_path, pair.right16)):
+        with atomic_path(path) as tmp:
+            if not cv2.imwrite(str(tmp), img):
+                raise OSError(f"{path}: cv2.imwrite failed")
+    return index
+
+
+def write_images(out: Path, sim, workers: int = 1, progress: bool = True) -> int:
+    """Render and write the pairs whose two images are not both on disk yet; returns how many were rendered."""
+    folder = out / sim.spec.images.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    im = sim.images
+    R_body = sim.motion.rotation(im.stamp_s)
+    jobs = [(i, sim.truth_cam.world_T_x[i], R_body[i], folder / im.left[i], folder / im.right[i])
+            for i in range(len(im)) if not ((folder / im.left[i]).exists() and (folder / im.right[i]).exists())]
+    if not jobs:
+        return 0
+    args = (sim.terrain, sim.calibration, sim.config.render, sim.config.survey.altitude_m, sim.config.camera.bits,
+            sim.seed)
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="render pairs", unit="pair", disable=not progress)
+    if workers <= 1:
+        _init_worker(*args)
+        try:
+            for job in jobs:
+                _render_and_write(job)
+                bar.update()
+        finally:
+            _WORKER.clear()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: OpenCV's and Open3D's threads deadlock a forked child.
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=args) as pool:
+            for _ in pool.map(_render_and_write, jobs, chunksize=4):
+                bar.update()
+    bar.close()
+    return len(jobs)
