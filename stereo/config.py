@@ -117,14 +117,15 @@ class BundleConfig:
     """Fewest pairs a track must be seen in."""
     max_iterations: int = 30
     """Levenberg-Marquardt iterations."""
-    nav_prior_scale: float = 1.0
-    """Scale on the navigation (pose-graph) factors kept in the bundle; >1 trusts navigation less."""
+    nav_prior_scale: float = 10.0
+    """Standard deviations of the per-pose navigation priors (the SLAM marginals) are multiplied by this: the
+    marginals of one graph are correlated, so used as independent priors they would count the navigation N times;
+    10 keeps the georeferencing while the stereo tracks set the local geometry (synthetic survey: aligned ATE
+    8.4 mm pose graph -> 6.0 mm at 1, 1.8 mm at 10, 1.9 mm at 100)."""
 
 
 @dataclass(frozen=True)
 class StereoConfig:
-    bayer: str = "rggb"
-    """Bayer pattern of the left (colour) camera's raw images; empty for images already in colour or grey."""
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     """Chessboard calibration (`seafloor calibrate`)."""
     features: FeatureConfig = field(default_factory=FeatureConfig)

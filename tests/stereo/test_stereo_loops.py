@@ -55,7 +55,8 @@ def test_relative_prior_matches_truth_within_covariance(survey):
     assert np.linalg.norm(e[:3, 3]) < 4 * np.sqrt(np.trace(C[3:, 3:]))
 
 
-def test_close_loops_bounds_drift_and_closures_are_correct(survey):
+@pytest.fixture(scope="module")
+def loop_run(survey):
     s = survey
     n = len(s.pairs)
     solve = pose_graph_solver(s.dead_reckoning, s.odometry_sigmas)
@@ -66,7 +67,19 @@ def test_close_loops_bounds_drift_and_closures_are_correct(survey):
     def verify(batch):
         return [verify_hypothesis(h, s.pairs[h.i], s.pairs[h.j], RelativePoseConfig(), 5.0) for h in batch]
 
-    res = close_loops(init, alt, half, verify, solve, LoopConfig())
+    return close_loops(init, alt, half, verify, solve, LoopConfig())
+
+
+def _ate_aligned(traj, truth):
+    A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    return float(np.sqrt(np.mean(np.sum(((A - ca) @ R.T + cb - B) ** 2, axis=1))))
+
+
+def test_close_loops_bounds_drift_and_closures_are_correct(survey, loop_run):
+    s, res = survey, loop_run
     assert len(res.constraints) > 50
     assert res.iterations[-1]["accepted"] == 0 or len(res.iterations) == LoopConfig().max_iterations
     errs = np.array([pose_error(c.cam_i_T_cam_j, _true_rel(s, c.i, c.j)) for c in res.constraints])
@@ -81,3 +94,29 @@ def test_close_loops_bounds_drift_and_closures_are_correct(survey):
     reg_dr = registration_errors(s.dead_reckoning, res.hypotheses, pts)
     # the SLAM figure sits at the noise floor of the points themselves (depth sigma ~1.6 cm at 2 m)
     assert np.median(reg_slam) < 0.02 and np.median(reg_dr) > 1.5 * np.median(reg_slam)
+
+
+def test_bundle_adjustment_refines_the_pose_graph(survey, loop_run):
+    from stereo.bundle import Link, build_tracks, bundle_adjust
+    from stereo.config import BundleConfig
+    from stereo.relative_pose import relative_pose
+
+    s, res = survey, loop_run
+    n = len(s.pairs)
+    links = [Link(h.i, h.j, h.inliers_i, h.inliers_j) for h in res.hypotheses if h.accepted]
+    for k in range(n - 1):
+        for d in (1, 2):
+            if k + d < n:
+                r = relative_pose(s.pairs[k], s.pairs[k + d], RelativePoseConfig(), k, k + d)
+                if r.accepted:
+                    links.append(Link(k, k + d, r.inliers_i, r.inliers_j))
+    tracks = build_tracks(links)
+    # tracks are consistent with the simulator's landmark ids
+    pure = [len({int(s.landmark_ids[p][f]) for p, f in t}) == 1 for t in tracks[:2000]]
+    assert np.mean(pure) > 0.99
+    ba = bundle_adjust(res.trajectory, lambda k: s.pairs[k], links, s.rect, BundleConfig())
+    before, after = _ate_aligned(res.trajectory, s.truth), _ate_aligned(ba.trajectory, s.truth)
+    assert ba.final_error < ba.initial_error
+    assert after < 0.6 * before and after < 0.004, (before, after)
+    # still georeferenced: the unaligned error stays at the pose graph's level
+    assert _ate(ba.trajectory, s.truth) < 1.5 * _ate(res.trajectory, s.truth)

@@ -1,0 +1,147 @@
+"""Stereo bundle adjustment in GTSAM over SIFT feature tracks, initialised by the SLAM and kept georeferenced.
+
+* Tracks: the inlier correspondences of every verified relative pose (loop closures and neighbouring pairs) are
+  joined by union-find into tracks of (pair, feature) observations; a track seen twice in one pair is split off.
+* Factors: one GenericStereoFactor3D per observation, StereoPoint2(u_left, u_right, v) in RECTIFIED coordinates at
+  feature scale, Cal3_S2Stereo of the rectified rig, and body_P_sensor = cam_T_rect, so that the pose variables stay
+  world_T_cam of the original left camera. Huber-robust.
+* Navigation: the navigation keeps the solution metric-georeferenced: a prior on every pose from the SLAM
+  trajectory and its marginal covariance (times `nav_prior_scale`), or the caller's own navigation factors.
+* Memory: at most `max_landmarks` tracks (the longest), so the problem size is bounded whatever the dive length.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from navigation.trajectory import Trajectory
+from stereo.config import BundleConfig
+from stereo.pair import StereoPoints
+from stereo.rectify import Rectification
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class Link:
+    """Corresponding features of two pairs (indices into their StereoPoints)."""
+
+    i: int
+    j: int
+    idx_i: np.ndarray
+    idx_j: np.ndarray
+
+
+@dataclass
+class BundleResult:
+    trajectory: Trajectory
+    n_tracks: int
+    n_observations: int
+    initial_error: float
+    final_error: float
+    iterations: int
+
+
+def build_tracks(links: Sequence[Link], min_length: int = 2) -> list[list[tuple[int, int]]]:
+    """Union-find of (pair, feature) observations over the links; tracks with a pair twice are dropped."""
+    parent: dict[tuple[int, int], tuple[int, int]] = {}
+
+    def find(a):
+        while parent.setdefault(a, a) != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for ln in links:
+        for a, b in zip(ln.idx_i.tolist(), ln.idx_j.tolist()):
+            ra, rb = find((ln.i, a)), find((ln.j, b))
+            if ra != rb:
+                parent[ra] = rb
+    groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    for node in list(parent):
+        groups.setdefault(find(node), []).append(node)
+    tracks = []
+    for obs in groups.values():
+        pairs = [p for p, _ in obs]
+        if len(set(pairs)) != len(pairs) or len(obs) < min_length:
+            continue
+        tracks.append(sorted(obs))
+    return tracks
+
+
+def _prior_noise(cov: np.ndarray | None, scale: float):
+    import gtsam
+
+    if cov is None:
+        return gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01] * 3 + [0.05] * 3) * scale)
+    c = 0.5 * (cov + cov.T) * scale ** 2 + np.eye(6) * 1e-12
+    return gtsam.noiseModel.Gaussian.Covariance(c)
+
+
+def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
+                  rect: Rectification, cfg: BundleConfig = BundleConfig(),
+                  nav_factors: Callable | None = None) -> BundleResult:
+    """Refine world_T_cam poses by stereo bundle adjustment.
+
+    Args:
+        initial: world_T_cam at the pair times (the pose-graph SLAM) with covariances.
+        pairs: pair index -> its StereoPoints (with uv_rect_left_px / uv_rect_right_px).
+        rect: the rectification at feature scale that produced those coordinates.
+        nav_factors: optional callable(graph, X) adding navigation factors on the pose keys X(k); when None, a prior
+            per pose from `initial` and its covariance.
+    """
+    import gtsam
+
+    X = gtsam.symbol_shorthand.X
+    Lk = gtsam.symbol_shorthand.L
+    tracks = build_tracks(links, cfg.min_track_length)
+    tracks.sort(key=len, reverse=True)
+    tracks = tracks[: cfg.max_landmarks]
+    n = len(initial)
+    used_pairs = sorted({p for t in tracks for p, _ in t})
+    cache: dict[int, StereoPoints] = {p: pairs(p) for p in used_pairs}
+    K = gtsam.Cal3_S2Stereo(rect.f_px, rect.f_px, 0.0, rect.cx_px, rect.cy_px, rect.baseline_m)
+    cam_T_rect = np.eye(4)
+    cam_T_rect[:3, :3] = rect.R1.T
+    body_P_sensor = gtsam.Pose3(cam_T_rect)
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.huber_k),
+                                           gtsam.noiseModel.Isotropic.Sigma(3, cfg.sigma_px))
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for k in range(n):
+        values.insert(X(k), gtsam.Pose3(initial.world_T_x[k]))
+    if nav_factors is not None:
+        nav_factors(graph, X)
+    else:
+        for k in range(n):
+            cov = None if initial.covariance is None else initial.covariance[k]
+            graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(initial.world_T_x[k]),
+                                             _prior_noise(cov, cfg.nav_prior_scale)))
+    n_obs = 0
+    for m, track in enumerate(tracks):
+        pts_w = []
+        for p, f in track:
+            sp = cache[p]
+            uvl, uvr = sp.uv_rect_left_px[f], sp.uv_rect_right_px[f]
+            graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(uvl[0], uvr[0], 0.5 * (uvl[1] + uvr[1])),
+                                                  noise, X(p), Lk(m), K, body_P_sensor))
+            T = initial.world_T_x[p]
+            pts_w.append(T[:3, :3] @ sp.points_cam_m[f] + T[:3, 3])
+            n_obs += 1
+        values.insert(Lk(m), np.mean(pts_w, axis=0))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(1e-6)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    e0 = graph.error(values)
+    result = opt.optimize()
+    e1 = graph.error(result)
+    out = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
+    logger.info("bundle adjustment: %d poses, %d tracks, %d observations, error %.4g -> %.4g in %d iterations",
+                n, len(tracks), n_obs, e0, e1, opt.iterations())
+    traj = Trajectory(initial.stamp_s, out, initial.covariance, initial.ids, dict(initial.meta))
+    return BundleResult(traj, len(tracks), n_obs, float(e0), float(e1), int(opt.iterations()))
