@@ -113,6 +113,20 @@ def _looks_like_stereo_yaml(path: Path) -> bool:
     return ("camera_matrix" in head and "extrinsics" in head) or ("M1" in head and "D1" in head)
 
 
+def _native_image_folder(images_csv: Path, dirs: list[Path]) -> Path:
+    """The folder holding the first left image that images.csv names (else the csv's own folder)."""
+    import csv
+
+    with open(images_csv, encoding="utf-8", errors="replace") as f:
+        rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+    if len(rows) >= 2 and "left" in rows[0]:
+        name = rows[1][rows[0].index("left")].strip()
+        for d in dirs:
+            if (d / name).is_file():
+                return d
+    return images_csv.parent
+
+
 def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> Detection:
     """Look through a raw dive folder: navigation logs, image folder, calibration, origin."""
     from pipeline.formats.acfr_images import is_acfr_image_name
@@ -165,8 +179,9 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> 
         csvs = [p for p in files if p.is_file() and p.name == "images.csv"]
         if csvs:
             det.images_format = "native"
-            det.images_folder = _rel(csvs[0].parent, root) if csvs[0].parent != root else "."
-            det.notes.append(f"images: native images.csv in {det.images_folder}")
+            folder = _native_image_folder(csvs[0], [root, *[p for p in files if p.is_dir()]])
+            det.images_folder = _rel(folder, root) if folder != root else "."
+            det.notes.append(f"images: native {_rel(csvs[0], root)}; image files in {det.images_folder}")
         else:
             det.notes.append("images: found no ACFR-named images (PR_YYYYMMDD_HHMMSS_mmm_LC16.tif) and no images.csv")
     # Calibration: ACFR .calib first, then an OpenCV stereo YAML/XML.
@@ -333,7 +348,8 @@ class CheckResult:
     root: Path
     streams: list[StreamStats] = field(default_factory=list)
     n_pairs: int = 0
-    unpaired: list[str] = field(default_factory=list)
+    unpaired: list[str] = field(default_factory=list)  # examples (up to 5 per reason)
+    n_unpaired: int = 0
     calibration: dict = field(default_factory=dict)
     skipped: dict = field(default_factory=dict)  # ReadReport.to_dict()
     problems: list[Problem] = field(default_factory=list)
@@ -350,7 +366,7 @@ class CheckResult:
 
         return {"root": str(self.root), "ok": self.ok,
                 "streams": [asdict(s) | {"span_s": s.span_s} for s in self.streams], "n_pairs": self.n_pairs,
-                "unpaired": list(self.unpaired), "calibration": self.calibration, "skipped": self.skipped,
+                "unpaired": list(self.unpaired), "n_unpaired": self.n_unpaired, "calibration": self.calibration, "skipped": self.skipped,
                 "problems": [asdict(p) for p in self.problems]}
 
 
@@ -524,16 +540,21 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
             res.unpaired = [w.rsplit("/", 1)[-1] for w in nav.report.examples.get("unpaired image (VIS)", [])
                             + nav.report.examples.get("unpaired image", [])]
             n_unp = nav.report.counts.get("unpaired image (VIS)", 0) + nav.report.counts.get("unpaired image", 0)
+            res.n_unpaired = n_unp
             if n_unp:
                 res.problem(False, "images", f"{n_unp} unpaired image(s), e.g. {', '.join(res.unpaired[:3])}")
             folder = root / spec.images.folder
-            if spec.images.format == "acfr":
-                on_disk = set(list_image_files(folder))
-                missing = [n for n in [*nav.images.left, *nav.images.right] if n not in on_disk]
-                if missing:
-                    res.problem(len(missing) == 2 * len(nav.images), str(folder),
-                                f"{len(missing)} of {2 * len(nav.images)} paired images are not on disk, e.g. "
-                                f"{missing[0]}")
+            names = [*nav.images.left, *nav.images.right]
+            missing = [n for n in names if not (folder / n).is_file()]
+            if missing:
+                res.problem(len(missing) == len(names), str(folder), f"{len(missing)} of {len(names)} paired images "
+                                                                     f"are not on disk, e.g. {missing[0]}")
+            vis = _vis_names(root, spec) if spec.nav.format == "acfr_raw" else set()
+            if vis:
+                extra = sorted(set(list_image_files(folder)) - vis)
+                if extra:
+                    res.problem(False, str(folder), f"{len(extra)} image file(s) on disk are not in the log's VIS "
+                                                    f"lines, e.g. {extra[0]}")
         if res.n_pairs == 0:
             res.problem(True, "images", f"no stereo image pairs (folder {spec.images.folder})")
     try:
@@ -560,6 +581,28 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
     except SeafloorError as e:
         res.problem(True, spec.calibration.file, str(e))
     return res
+
+
+def _vis_names(root: Path, spec) -> set[str]:
+    """Every image file name on the VIS lines of the dive's logs (bare names)."""
+    from pipeline.formats.load import raw_nav_files
+
+    names: set[str] = set()
+    try:
+        paths = raw_nav_files(root, spec)
+    except SeafloorError:
+        return names
+    for p in paths:
+        if not p.is_file():
+            continue
+        with open(p, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.lstrip("\ufeff").startswith("VIS"):
+                    toks = line.replace("\t", " ").split()
+                    name = next((t for t in toks[2:] if not t.startswith("[") and ":" not in t), None)
+                    if name:
+                        names.add(name.replace("\\", "/").rsplit("/", 1)[-1])
+    return names
 
 
 def _check_image_size(res: CheckResult, root: Path, spec, calib) -> bool:
@@ -602,7 +645,7 @@ def format_check(res: CheckResult) -> str:
         for s in res.streams:
             out.append(f"  {s.name:<12} {s.count:>7} {s.rate_hz:>8.2f} {s.span_s:>9.1f}  {_fmt_t(s.start_s):<23} "
                        f"{s.n_gaps:>4} {s.largest_gap_s:>7.1f}s  {s.extra}")
-    out.append(f"  image pairs: {res.n_pairs}; unpaired images: {len(res.unpaired)}"
+    out.append(f"  image pairs: {res.n_pairs}; unpaired images: {res.n_unpaired}"
                + (f" (e.g. {', '.join(res.unpaired[:3])})" if res.unpaired else ""))
     c = res.calibration
     if c:

@@ -278,6 +278,8 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
     bad_examples: list[str] = []
     last_t: dict[str, float] = {}
     seen_vis: set[str] = set()
+    if lines and lines[0].startswith("\ufeff"):
+        lines[0] = lines[0][1:]
     for lineno, raw in enumerate(lines, 1):
         line = raw.strip()
         if not line or line.startswith(("%", "#")):

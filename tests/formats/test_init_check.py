@@ -156,7 +156,57 @@ def test_init_and_check_a_native_dive(tmp_path, capsys):
     rc = main(["check", str(dive)])
     out = capsys.readouterr().out
     assert "image pairs: 10" in out and "baseline 69.5 mm" in out
-    assert rc == 0, out
+    assert rc == 1 and "ERROR:" in out and "20 of 20 paired images are not on disk" in out  # no image files
     after = snapshot(dive)
     after.pop("dive.yaml")
     assert after == before
+
+
+def test_check_counts_many_unpaired_and_images_missing_from_the_log(tmp_path, capsys):
+    import shutil
+
+    nav = make_nav(n_pairs=12)
+    for i in range(7):  # 7 rights that no longer match their lefts (> the 5 examples a report keeps)
+        nav.images.right[i] = nav.images.right[i].replace("_RC16", "_LC16").replace("_0", "_9", 1)
+    dive = write_acfr_dive(tmp_path / "d", nav=nav)
+    imdir = dive / "i20240512_031500_cv"
+    shutil.copy(imdir / nav.images.left[8], imdir / "PR_20240512_041500_000_LC16.tif")  # not in the log
+    assert main(["init", str(dive)]) == 0
+    capsys.readouterr()
+    assert main(["check", "--pairs", "0", str(dive)]) == 0
+    out = capsys.readouterr().out
+    assert "image pairs: 5; unpaired images: 14" in out
+    assert "1 image file(s) on disk are not in the log's VIS lines, e.g. PR_20240512_041500_000_LC16.tif" in out
+
+
+def test_reader_ignores_a_byte_order_mark(tmp_path):
+    from pipeline.formats.acfr_raw import read_raw_auv
+
+    p = tmp_path / "bom.RAW.auv"
+    p.write_text(f"\ufeffPAROSCI: {T0:.3f} 12.5\nPAROSCI: {T0 + 1:.3f} 12.6\n", encoding="utf-8")
+    nav, report = read_raw_auv(p)
+    assert nav.depth.depth_m.tolist() == [12.5, 12.6] and report.counts == {}
+
+
+def test_init_finds_the_native_image_folder_from_images_csv(tmp_path):
+    import cv2
+
+    from pipeline.formats.native import write_native_nav
+    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+
+    from .conftest import make_calib
+
+    nav = make_nav()
+    nav.images.left = [f"left_{i:03d}.png" for i in range(len(nav.images))]  # not ACFR names
+    nav.images.right = [f"right_{i:03d}.png" for i in range(len(nav.images))]
+    dive = tmp_path / "auv"
+    write_native_nav(dive / "nav", nav)
+    write_opencv_stereo_yaml(dive / "calib" / "stereo.yaml", make_calib())
+    (dive / "images").mkdir()
+    for n in [*nav.images.left, *nav.images.right]:
+        cv2.imwrite(str(dive / "images" / n), np.zeros((48, 64), np.uint16))
+    assert main(["init", "--origin=1,2", str(dive)]) == 0
+    spec = load_dive_spec(dive / "dive.yaml")
+    assert spec.images.folder == "images" and spec.images.format == "native"
+    (dive / "images" / nav.images.right[2]).unlink()
+    assert main(["check", str(dive)]) == 0
