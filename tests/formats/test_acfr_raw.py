@@ -234,3 +234,39 @@ def test_missing_empty_and_labelless_files_are_errors(tmp_path):
         read_raw_auv(_write(tmp_path, "\n\n", "empty.RAW.auv"))
     with pytest.raises(SensorDataError, match="no known sensor lines"):
         read_raw_auv(_write(tmp_path, f"TCM: {T0:.3f} h: 3\n", "tcm.RAW.auv"))
+
+
+def test_writer_3dm_dvl_compass_and_right_stamps(tmp_path, nav):
+    from navigation.measurements import AttitudeSamples
+
+    a = nav.attitude
+    nav.attitude = AttitudeSamples(a.stamp_s, a.roll_rad, a.pitch_rad, a.heading_rad, source="3DM")
+    dvl_compass = AttitudeSamples(nav.dvl.stamp_s, np.zeros(len(nav.dvl.stamp_s)), np.zeros(len(nav.dvl.stamp_s)),
+                                  np.full(len(nav.dvl.stamp_s), np.deg2rad(123.0)), source="RDI")
+    right_t = nav.images.stamp_s + 0.004
+    p = tmp_path / "x.RAW.auv"
+    write_raw_auv(p, nav, dvl_attitude=dvl_compass, right_stamps_s=right_t, image_exposure_us=2500)
+    text = p.read_text()
+    assert "PHINS_COMPASS" not in text and text.count("3DM:") == len(a.stamp_s) and "exp: 2500" in text
+    got, _ = read_raw_auv(p)
+    assert got.attitude.source == "3DM"
+    assert np.abs(np.angle(np.exp(1j * (got.attitude.heading_rad - a.heading_rad)))).max() < 1e-6
+    rdi = read_raw_auv(p, RawReadOptions(attitude_source="RDI"))[0]
+    assert np.allclose(np.rad2deg(rdi.attitude.heading_rad), 123.0)
+    # the right image's VIS time is its own; the pair keeps the left time
+    vis_r = [ln for ln in text.splitlines() if ln.startswith("VIS") and "_RC16" in ln]
+    assert float(vis_r[0].split()[1]) == pytest.approx(right_t[0], abs=5e-4)
+    assert np.allclose(got.images.stamp_s, nav.images.stamp_s, atol=5e-4)
+
+
+def test_writer_interpolates_heading_across_north_for_rdi(tmp_path):
+    from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, NavMeasurements)
+
+    t = T0 + np.array([0.0, 1.0])
+    att = AttitudeSamples(t, np.zeros(2), np.zeros(2), np.deg2rad([359.0, 1.0]))
+    nav = NavMeasurements(DvlSamples(np.array([T0 + 0.5]), np.zeros((1, 3)), np.array([2.0]), np.array([True])),
+                          DepthSamples(t, np.ones(2)), att)
+    p = tmp_path / "x.RAW.auv"
+    write_raw_auv(p, nav)
+    rdi = next(ln for ln in p.read_text().splitlines() if ln.startswith("RDI"))
+    assert " h:0 " in rdi or " h:360 " in rdi  # not 180
