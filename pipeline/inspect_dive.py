@@ -231,7 +231,8 @@ def render_dive_yaml(det: Detection, name: str | None = None) -> str:
     """A commented dive.yaml for the user to review."""
     if det.origin is None:
         raise DiveLayoutError(f"{det.root}: cannot find the dive origin (no mission.cfg with MAG_VAR_LAT/"
-                              "MAG_VAR_LNG and no GPS fix with lat/lon); pass --origin LAT,LON")
+                              "MAG_VAR_LNG and no GPS fix with lat/lon); pass --origin=LAT,LON (with '=', so that a "
+                              "negative latitude is not taken for an option)")
     if det.nav_format is None:
         raise DiveLayoutError(f"{det.root}: found no navigation (expected dRAWLOGS*/*.RAW.auv or a native nav/ "
                               "folder with dvl.csv, depth.csv, attitude.csv)")

@@ -52,7 +52,7 @@ def test_init_needs_an_origin_without_mission_cfg(tmp_path, capsys):
     nav.gps = None
     dive = write_acfr_dive(tmp_path / "d", nav=nav, with_mission_cfg=False)
     assert main(["init", str(dive)]) == 1
-    assert "pass --origin LAT,LON" in capsys.readouterr().err
+    assert "pass --origin=LAT,LON" in capsys.readouterr().err
     assert not (dive / "dive.yaml").exists()
     assert main(["init", "--origin=-33.5,151.1", str(dive)]) == 0
     assert load_dive_spec(dive / "dive.yaml").origin.latitude_deg == -33.5
