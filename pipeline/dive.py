@@ -41,6 +41,15 @@ class Dive:
         """A raw input path, relative to the dive folder. Raw inputs are never written."""
         return self.root / rel
 
+    def raw_inputs(self) -> list[Path]:
+        """Every raw input that dive.yaml names: itself, the nav logs, the image folder and the calibration."""
+        spec = self.spec
+        paths = [self.root / "dive.yaml", self.image_dir, self.root / spec.calibration.file]
+        paths += [self.root / f for f in spec.nav.files]
+        if (self.root / "config.yaml").exists():
+            paths.append(self.root / "config.yaml")
+        return paths
+
     @property
     def truth_dir(self) -> Path | None:
         if self.spec.truth:

@@ -42,7 +42,8 @@ class Stage:
     name: str
     fn: Callable[["Context"], dict]
     inputs: Sequence[str] = ()
-    """Product paths (relative to products/) or raw paths prefixed with 'raw:'; folders are hashed whole."""
+    """Product paths (relative to products/) or raw paths prefixed with 'raw:' ('raw:*' = every raw input that
+    dive.yaml names); folders are hashed whole."""
     outputs: Sequence[str] = ()
     section: str | None = None
     """Config section whose values enter the fingerprint."""
@@ -198,8 +199,8 @@ def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
     for rel in stage.inputs:
         if rel.startswith("raw:"):
             # Raw inputs are read-only and large (images): size and mtime identify them.
-            base = dive.raw(rel[4:])
-            for q in _paths_under(base):
+            bases = dive.raw_inputs() if rel == "raw:*" else [dive.raw(rel[4:])]
+            for q in (q for base in bases for q in _paths_under(base)):
                 st = q.stat()
                 h.update(f"{q.relative_to(dive.root)}|{st.st_size}|{st.st_mtime_ns}".encode())
         else:

@@ -1,0 +1,36 @@
+"""The `check` stage: validate the dive before anything is computed, and keep what was found for the report."""
+
+from __future__ import annotations
+
+import html
+import json
+
+from pipeline.atomic import atomic_write_text
+from pipeline.errors import DiveLayoutError
+
+
+def check(ctx) -> dict:
+    from pipeline.inspect_dive import check_dive, format_check
+
+    res = check_dive(ctx.dive.root, n_image_pairs=3)
+    text = format_check(res)
+    atomic_write_text(ctx.dive.product("check/check.txt"), text + "\n")
+    atomic_write_text(ctx.dive.product("check/check.json"),
+                      json.dumps(res.to_dict(), indent=2, default=float) + "\n")
+    atomic_write_text(ctx.dive.product("check/check.html"),
+                      f"<pre>{html.escape(text)}</pre>\n")
+    if not res.ok:
+        fatal = [str(p) for p in res.problems if p.fatal]
+        raise DiveLayoutError(f"{ctx.dive.root}: the dive has fatal problems (see `seafloor check`): "
+                              + "; ".join(fatal[:3]))
+    streams = {s.name: s.count for s in res.streams}
+    return {
+        "summary": f"{res.n_pairs} image pairs, " + ", ".join(f"{n} {k}" for k, n in streams.items()),
+        "metrics": {"image pairs": res.n_pairs, "unpaired images": res.n_unpaired,
+                    **{f"{k} readings": n for k, n in streams.items()}},
+        "html": ["check/check.html"],
+        "warnings": [str(p) for p in res.problems if not p.fatal],
+    }
+
+
+STAGES = [("check", check, ["raw:*"], ["check/check.json"], None)]
