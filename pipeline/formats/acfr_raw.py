@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, ImagePairs,
+from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes,
                                      NavMeasurements, ReadReport, UsblFixes)
 from pipeline.atomic import atomic_open
 from pipeline.errors import SensorDataError

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, ImagePairs,
+from navigation.measurements import (DepthSamples, DvlSamples, GpsFixes, ImagePairs,
                                      NavMeasurements, ReadReport, UsblFixes)
 from pipeline.atomic import atomic_write_text
 from pipeline.errors import SensorDataError

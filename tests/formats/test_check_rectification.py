@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from navigation.frames import rot_x
 from pipeline.inspect_dive import feature_rectification_error
