@@ -26,43 +26,101 @@ from stereo.camera import StereoCalibration
 logger = logging.getLogger(__name__)
 
 
-def _open(path: Path):
+def _node_to_py(node):
+    """A cv2.FileNode -> plain Python (dict / list / float / str / ndarray for !!opencv-matrix)."""
+    import cv2
+
+    if node.isMap():
+        try:
+            if not node.getNode("dt").empty():
+                return np.asarray(node.mat(), dtype=float)
+        except cv2.error:
+            pass
+        return {k: _node_to_py(node.getNode(k)) for k in node.keys()}
+    if node.isSeq():
+        return [_node_to_py(node.at(i)) for i in range(node.size())]
+    if node.isString():
+        return node.string()
+    if node.isInt() or node.isReal():
+        return node.real()
+    return None
+
+
+def _load_doc(path: Path) -> dict:
+    """The file's top-level mapping, read with cv2.FileStorage (YAML or XML), else with PyYAML.
+
+    OpenCV's YAML parser rejects some valid YAML (block lists indented at their key's level, as PyYAML writes them),
+    and PyYAML rejects OpenCV's `%YAML:1.0` header and `!!opencv-matrix` tags; each covers the other's gap.
+    """
     import cv2
 
     if not path.exists():
         raise CalibrationError(f"{path}: no such calibration file")
+    why = ""
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise CalibrationError(f"{path}: not an OpenCV FileStorage file ({str(e).strip().splitlines()[-1]})") \
-            from None
-    if not fs.isOpened():
-        raise CalibrationError(f"{path}: cannot be opened as an OpenCV FileStorage YAML/XML file")
-    return fs
+        try:
+            if fs.isOpened():
+                root = fs.root()
+                return {k: _node_to_py(root.getNode(k)) for k in root.keys()}
+        finally:
+            fs.release()
+    except (cv2.error, SystemError) as e:
+        why = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+    if path.suffix.lower() == ".xml":
+        raise CalibrationError(f"{path}: cannot be read as an OpenCV FileStorage XML file ({why})")
+    import yaml
+
+    class _Loader(yaml.SafeLoader):
+        pass
+
+    _Loader.add_constructor("tag:yaml.org,2002:opencv-matrix",
+                            lambda loader, node: loader.construct_mapping(node, deep=True))
+    text = path.read_text(encoding="utf-8", errors="replace")
+    if text.startswith("%YAML:"):
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+    try:
+        doc = yaml.load(text, Loader=_Loader)  # noqa: S506 - SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark else ""
+        raise CalibrationError(f"{path}{line}: neither OpenCV FileStorage nor YAML could read it "
+                               f"({getattr(e, 'problem', e)})") from None
+    if not isinstance(doc, dict):
+        raise CalibrationError(f"{path}: expected a mapping at the top level")
+    return doc
 
 
-def _mat(node, where: str, shape: tuple[int, ...] | None = None, required: bool = True) -> np.ndarray | None:
-    if node is None or node.empty() or node.isNone():
+def _mat(doc: dict, key: str, where: str, shape: tuple[int, ...] | None = None,
+         required: bool = True) -> np.ndarray | None:
+    """A matrix entry: !!opencv-matrix, {rows, cols, data}, a flat list or a list of rows."""
+    v = doc.get(key) if isinstance(doc, dict) else None
+    if v is None:
         if required:
             raise CalibrationError(f"{where}: missing")
         return None
-    m = node.mat()
-    if m is None:
-        if node.isSeq():
-            m = np.array([node.at(i).real() for i in range(node.size())])
-        else:
-            raise CalibrationError(f"{where}: expected an !!opencv-matrix")
-    m = np.asarray(m, dtype=float)
+    if isinstance(v, dict):
+        if "data" not in v:
+            raise CalibrationError(f"{where}: a mapping without 'data'; expected a matrix")
+        v = v["data"]
+    try:
+        m = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{where}: expected numbers, got {str(v)[:60]!r}") from None
     if shape is not None and m.size != int(np.prod(shape)):
         raise CalibrationError(f"{where}: has {m.size} values, expected {int(np.prod(shape))} "
                                f"({'x'.join(map(str, shape))})")
     return m.reshape(shape) if shape is not None else m.ravel()
 
 
-def _int(node) -> int | None:
-    if node is None or node.empty() or node.isNone():
+def _int(doc: dict, key: str) -> int | None:
+    v = doc.get(key) if isinstance(doc, dict) else None
+    if v is None:
         return None
-    return int(round(node.real()))
+    try:
+        return int(round(float(v)))
+    except (TypeError, ValueError):
+        return None
 
 
 def _dist5(d: np.ndarray, where: str) -> np.ndarray:
@@ -80,14 +138,11 @@ def _dist5(d: np.ndarray, where: str) -> np.ndarray:
 def read_opencv_intrinsics(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """K_left, dist_left, K_right, dist_right from an OpenCV stereo_calib intrinsics.yml (M1 D1 M2 D2)."""
     path = Path(path)
-    fs = _open(path)
-    try:
-        out = {"K_left": _mat(fs.getNode("M1"), f"{path}: M1 (left camera matrix)", (3, 3)),
-               "dist_left": _dist5(_mat(fs.getNode("D1"), f"{path}: D1 (left distortion)"), f"{path}: D1"),
-               "K_right": _mat(fs.getNode("M2"), f"{path}: M2 (right camera matrix)", (3, 3)),
-               "dist_right": _dist5(_mat(fs.getNode("D2"), f"{path}: D2 (right distortion)"), f"{path}: D2")}
-    finally:
-        fs.release()
+    doc = _load_doc(path)
+    out = {"K_left": _mat(doc, "M1", f"{path}: M1 (left camera matrix)", (3, 3)),
+           "dist_left": _dist5(_mat(doc, "D1", f"{path}: D1 (left distortion)"), f"{path}: D1"),
+           "K_right": _mat(doc, "M2", f"{path}: M2 (right camera matrix)", (3, 3)),
+           "dist_right": _dist5(_mat(doc, "D2", f"{path}: D2 (right distortion)"), f"{path}: D2")}
     check_camera_matrix(out["K_left"], f"{path}: M1")
     check_camera_matrix(out["K_right"], f"{path}: M2")
     return out
@@ -105,42 +160,37 @@ def read_opencv_stereo_yaml(path: str | os.PathLike, *, extrinsics_path: str | o
         CalibrationError naming the file and the missing or impossible entry.
     """
     path = Path(path)
-    fs = _open(path)
-    try:
-        left = fs.getNode("left")
-        if not left.empty() and left.isMap():
-            right = fs.getNode("right")
-            ext = fs.getNode("extrinsics")
-            if right.empty() or ext.empty():
-                raise CalibrationError(f"{path}: has 'left' but not 'right' and 'extrinsics' (oplab layout)")
-            w, h = _int(left.getNode("image_width")), _int(left.getNode("image_height"))
-            wr, hr = _int(right.getNode("image_width")), _int(right.getNode("image_height"))
-            K1 = _mat(left.getNode("camera_matrix"), f"{path}: left.camera_matrix", (3, 3))
-            D1 = _dist5(_mat(left.getNode("distortion_coefficients"), f"{path}: left.distortion_coefficients"),
-                        f"{path}: left.distortion_coefficients")
-            K2 = _mat(right.getNode("camera_matrix"), f"{path}: right.camera_matrix", (3, 3))
-            D2 = _dist5(_mat(right.getNode("distortion_coefficients"), f"{path}: right.distortion_coefficients"),
-                        f"{path}: right.distortion_coefficients")
-            R = _mat(ext.getNode("rotation_matrix"), f"{path}: extrinsics.rotation_matrix", (3, 3))
-            T = _mat(ext.getNode("translation_vector"), f"{path}: extrinsics.translation_vector", (3,))
-            where_R = f"{path}: extrinsics.rotation_matrix"
-        elif not fs.getNode("M1").empty():
-            w, h = _int(fs.getNode("image_width")), _int(fs.getNode("image_height"))
-            wr = hr = None
-            K1 = _mat(fs.getNode("M1"), f"{path}: M1", (3, 3))
-            D1 = _dist5(_mat(fs.getNode("D1"), f"{path}: D1"), f"{path}: D1")
-            K2 = _mat(fs.getNode("M2"), f"{path}: M2", (3, 3))
-            D2 = _dist5(_mat(fs.getNode("D2"), f"{path}: D2"), f"{path}: D2")
-            R = _mat(fs.getNode("R"), f"{path}: R", (3, 3), required=False)
-            T = _mat(fs.getNode("T"), f"{path}: T", (3,), required=False)
-            where_R = f"{path}: R"
-            if R is None or T is None:
-                R, T, where_R = _read_extrinsics(path, extrinsics_path)
-        else:
-            raise CalibrationError(f"{path}: expected either maps left/right/extrinsics (oplab) or M1 D1 M2 D2 R T "
-                                   "(OpenCV stereo_calib)")
-    finally:
-        fs.release()
+    doc = _load_doc(path)
+    if isinstance(doc.get("left"), dict):
+        left, right, ext = doc["left"], doc.get("right"), doc.get("extrinsics")
+        if not isinstance(right, dict) or not isinstance(ext, dict):
+            raise CalibrationError(f"{path}: has 'left' but not 'right' and 'extrinsics' (oplab layout)")
+        w, h = _int(left, "image_width"), _int(left, "image_height")
+        wr, hr = _int(right, "image_width"), _int(right, "image_height")
+        K1 = _mat(left, "camera_matrix", f"{path}: left.camera_matrix", (3, 3))
+        D1 = _dist5(_mat(left, "distortion_coefficients", f"{path}: left.distortion_coefficients"),
+                    f"{path}: left.distortion_coefficients")
+        K2 = _mat(right, "camera_matrix", f"{path}: right.camera_matrix", (3, 3))
+        D2 = _dist5(_mat(right, "distortion_coefficients", f"{path}: right.distortion_coefficients"),
+                    f"{path}: right.distortion_coefficients")
+        R = _mat(ext, "rotation_matrix", f"{path}: extrinsics.rotation_matrix", (3, 3))
+        T = _mat(ext, "translation_vector", f"{path}: extrinsics.translation_vector", (3,))
+        where_R = f"{path}: extrinsics.rotation_matrix"
+    elif "M1" in doc:
+        w, h = _int(doc, "image_width"), _int(doc, "image_height")
+        wr = hr = None
+        K1 = _mat(doc, "M1", f"{path}: M1", (3, 3))
+        D1 = _dist5(_mat(doc, "D1", f"{path}: D1"), f"{path}: D1")
+        K2 = _mat(doc, "M2", f"{path}: M2", (3, 3))
+        D2 = _dist5(_mat(doc, "D2", f"{path}: D2"), f"{path}: D2")
+        R = _mat(doc, "R", f"{path}: R", (3, 3), required=False)
+        T = _mat(doc, "T", f"{path}: T", (3,), required=False)
+        where_R = f"{path}: R"
+        if R is None or T is None:
+            R, T, where_R = _read_extrinsics(path, extrinsics_path)
+    else:
+        raise CalibrationError(f"{path}: expected either maps left/right/extrinsics (oplab) or M1 D1 M2 D2 R T "
+                               "(OpenCV stereo_calib)")
     if w is None or h is None:
         if image_size is None:
             raise CalibrationError(f"{path}: no image_width/image_height; pass the image size (e.g. from the "
@@ -161,12 +211,9 @@ def _read_extrinsics(path: Path, extrinsics_path) -> tuple[np.ndarray, np.ndarra
         [path.with_name(n) for n in ("extrinsics.yml", "extrinsics.yaml", "extrinsics.xml")]
     for p in cands:
         if p.exists():
-            fs = _open(p)
-            try:
-                R = _mat(fs.getNode("R"), f"{p}: R (rotation left->right)", (3, 3))
-                T = _mat(fs.getNode("T"), f"{p}: T (translation left->right, m)", (3,))
-            finally:
-                fs.release()
+            doc = _load_doc(p)
+            R = _mat(doc, "R", f"{p}: R (rotation left->right)", (3, 3))
+            T = _mat(doc, "T", f"{p}: T (translation left->right, m)", (3,))
             return R, T, f"{p}: R"
     raise CalibrationError(f"{path}: has intrinsics (M1 D1 M2 D2) but no R and T, and no extrinsics file "
                            f"({', '.join(str(c) for c in cands)}); expected R and T of X_right = R X_left + T")
@@ -178,7 +225,8 @@ def _skew(t: np.ndarray) -> np.ndarray:
 
 def write_opencv_stereo_yaml(path: str | os.PathLike, calib: StereoCalibration, layout: str = "oplab",
                              left_name: str = "left", right_name: str = "right") -> None:
-    """Write `calib` as OpenCV FileStorage YAML (atomically), in the `oplab` or `opencv` (M1 D1 ... Q) layout."""
+    """Write `calib` as OpenCV FileStorage (atomically; XML for a .xml path, else YAML) in the `oplab` or `opencv`
+    (M1 D1 M2 D2 R T R1 R2 P1 P2 Q) layout."""
     import cv2
 
     if layout not in ("oplab", "opencv"):
@@ -189,8 +237,9 @@ def write_opencv_stereo_yaml(path: str | os.PathLike, calib: StereoCalibration, 
     F = F / F[2, 2] if abs(F[2, 2]) > 1e-12 else F
     w, h = calib.image_size
     wr, hr = calib.image_size_right or calib.image_size
+    fmt = cv2.FILE_STORAGE_FORMAT_XML if str(path).lower().endswith(".xml") else cv2.FILE_STORAGE_FORMAT_YAML
     with atomic_path(path) as tmp:
-        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | fmt)
         try:
             if layout == "oplab":
                 for key, name, (cw, ch), K, D, Rr, P in (

@@ -194,3 +194,33 @@ def test_reads_the_real_opencv_sample_intrinsics(tmp_path):
     calib = read_opencv_stereo_yaml(tmp_path / "intrinsics.yml", image_size=(640, 480))
     assert calib.baseline_m == pytest.approx(0.0333) and calib.image_size == (640, 480)
     assert np.array_equal(calib.K_right, got["K_right"])
+
+
+def test_yaml_written_without_opencv_tags_and_xml_are_read(tmp_path):
+    import yaml
+
+    c = make_calib()
+    m = lambda a: {"rows": int(np.shape(a)[0]), "cols": int(np.shape(a)[1]), "data": np.ravel(a).tolist()}  # noqa: E731
+    doc = {"left": {"image_width": 64, "image_height": 48, "camera_matrix": m(c.K_left),
+                    "distortion_coefficients": c.dist_left.tolist()},
+           "right": {"image_width": 64, "image_height": 48, "camera_matrix": c.K_right.tolist(),
+                     "distortion_coefficients": m(c.dist_right.reshape(1, 5))},
+           "extrinsics": {"rotation_matrix": m(c.right_R_left), "translation_vector": c.right_t_left_m.tolist()}}
+    (tmp_path / "plain.yaml").write_text(yaml.safe_dump(doc))
+    _same_calib(read_opencv_stereo_yaml(tmp_path / "plain.yaml"), c)
+    write_opencv_stereo_yaml(tmp_path / "s.xml", c)
+    assert (tmp_path / "s.xml").read_text().startswith("<?xml")
+    _same_calib(read_opencv_stereo_yaml(tmp_path / "s.xml"), c)
+
+
+def test_unreadable_yaml_is_an_error_naming_the_file(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("left:\n  camera_matrix: [1, 2\n  other: {\n")
+    with pytest.raises(CalibrationError, match=r"bad.yaml(:\d+)?: neither OpenCV FileStorage nor YAML could read it"):
+        read_opencv_stereo_yaml(p)
+    q = tmp_path / "hdr.yaml"  # OpenCV header + PyYAML-style block lists: only the fallback reads it
+    q.write_text("%YAML:1.0\nM1:\n- [500, 0, 320]\n- [0, 500, 240]\n- [0, 0, 1]\nD1: [0, 0, 0, 0]\n"
+                 "M2: [500, 0, 320, 0, 500, 240, 0, 0, 1]\nD2: [0, 0, 0, 0, 0]\nR:\n- 1\n- 0\n- 0\n- 0\n- 1\n- 0\n"
+                 "- 0\n- 0\n- 1\nT: [-0.1, 0, 0]\nimage_width: 640\nimage_height: 480\n")
+    c = read_opencv_stereo_yaml(q)
+    assert c.K_left[1, 2] == 240 and c.baseline_m == pytest.approx(0.1) and c.image_size == (640, 480)
