@@ -1,0 +1,510 @@
+"""The navigation factor graph (GTSAM): one Pose3 per stereo pair, solved by Levenberg-Marquardt or iSAM2.
+
+Poses X(i) are world_T_body at the graph's node times: every image pair, plus intermediate nodes only where the
+images leave gaps longer than `max_pose_gap_s` (descent, ascent, surface), so USBL and GPS fixes outside the image
+span have a pose to attach to. Factors (navigation/factors.py): DVL+attitude odometry between consecutive nodes,
+pressure depth, attitude (against an optional constant compass heading bias), USBL (robust, with the ship geometry's
+covariance), GPS at the surface, and loop closures between image pairs (robust).
+
+Outliers: USBL fixes and loop closures enter with an M-estimator. After that solve, each one whose squared
+Mahalanobis residual exceeds the chi2 quantile `outlier_chi2_quantile` (3 or 6 degrees of freedom) is flagged and
+the final solve (and its covariances) drops it.
+
+Marginal covariances of every pose come from one elimination of the linearised graph into a Bayes tree, then a
+top-down pass over its cliques (the Bayes-tree form of the Takahashi recursion): for a clique with frontal block F,
+separator S, conditional R x_F + S_c x_S = d, Sigma_FS = -R^-1 S_c Sigma_SS and
+Sigma_FF = R^-1 R^-T + R^-1 S_c Sigma_SS S_c^T R^-T, where Sigma_SS is read from the parent clique's joint.
+
+Use:
+    g = NavGraph(nav, body_T_sensors, cfg)          # builds the nav factors once
+    sol = g.solve(loop_closures)                     # propose/verify/optimise: call again with more closures
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import W as W_KEY
+from gtsam.symbol_shorthand import X
+from scipy.linalg import solve_triangular
+from scipy.stats import chi2 as chi2_dist
+
+from navigation import factors as F
+from navigation.config import NavConfig
+from navigation.dead_reckoning import (DeadReckoningResult, attitude_track, clean_series, dead_reckon,
+                                       transform_covariances, usable_usbl)
+from navigation.frames import invert_pose
+from navigation.measurements import NavMeasurements, RelativePoseConstraint
+from navigation.trajectory import Trajectory
+
+logger = logging.getLogger(__name__)
+BIAS = W_KEY(0)
+
+
+@dataclass
+class SensorResiduals:
+    """Per-measurement residuals after the solve (measurement minus prediction), for plots and reports."""
+
+    stamp_s: np.ndarray
+    residual: np.ndarray  # (N, k)
+    sigma: np.ndarray  # (N, k) 1-sigma of the measurement
+    chi2: np.ndarray  # (N,) squared Mahalanobis residual
+    used: np.ndarray  # (N,) bool: in the graph
+    outlier: np.ndarray  # (N,) bool: flagged (and dropped from the final solve)
+
+
+@dataclass
+class LoopClosureResult:
+    i: int
+    j: int
+    chi2: float
+    outlier: bool
+    translation_error_m: float  # |t| of the residual, in camera j's frame
+    rotation_error_deg: float
+
+
+@dataclass
+class NavSolution:
+    camera: Trajectory  # world_T_cam_left at image pair stamps, with covariances
+    body: Trajectory  # world_T_body at all graph nodes, with covariances
+    at_images: Trajectory  # world_T_body at image pair stamps
+    usbl: SensorResiduals | None
+    gps: SensorResiduals | None
+    depth: SensorResiduals
+    heading: SensorResiduals
+    loop_closures: list[LoopClosureResult]
+    heading_bias_deg: float
+    heading_bias_sigma_deg: float
+    timings_s: dict[str, float]
+    report: dict = field(default_factory=dict)
+
+    @property
+    def usbl_outliers(self) -> np.ndarray:
+        return np.zeros(0, bool) if self.usbl is None else self.usbl.outlier
+
+    @property
+    def loop_closure_outliers(self) -> np.ndarray:
+        return np.array([lc.outlier for lc in self.loop_closures], bool)
+
+
+def node_stamps(image_stamps: np.ndarray | None, t0: float, t1: float, max_gap_s: float) -> np.ndarray:
+    """Image stamps plus fill-in nodes where nothing else is within max_gap_s / 2."""
+    base = np.arange(t0, t1 + 1e-9, max_gap_s)
+    base = np.append(base, t1) if base[-1] < t1 - 1e-6 else base
+    if image_stamps is None or len(image_stamps) == 0:
+        return base
+    im = np.asarray(image_stamps, float)
+    k = np.clip(np.searchsorted(im, base), 1, len(im) - 1)
+    d = np.minimum(np.abs(base - im[k - 1]), np.abs(base - im[k]))
+    if len(im) == 1:
+        d = np.abs(base - im[0])
+    keep = base[(d > max_gap_s / 2) & ((base < im[0]) | (base > im[-1]) | (d > max_gap_s / 2))]
+    return np.unique(np.concatenate([im, keep]))
+
+
+class NavGraph:
+    """The navigation graph of one dive; navigation factors are built once, loop closures per solve."""
+
+    def __init__(self, nav: NavMeasurements, body_T_sensors: dict[str, np.ndarray], cfg: NavConfig,
+                 usbl_mode: str | None = None) -> None:
+        t_build = time.perf_counter()
+        self.nav, self.cfg = nav, cfg
+        self.usbl_mode = usbl_mode or cfg.usbl_mode
+        if self.usbl_mode not in ("all", "descent_ascent", "none"):
+            raise ValueError(f"usbl_mode must be all, descent_ascent or none, got {self.usbl_mode!r}")
+        eye = np.eye(4)
+        self.body_T = {k: body_T_sensors.get(k, eye) for k in ("dvl", "depth", "attitude", "usbl", "cam_left",
+                                                                "gps")}
+        self.counts: dict[str, int] = {}
+        dvl_t = nav.dvl.stamp_s[np.asarray(nav.dvl.valid, bool) & np.isfinite(nav.dvl.stamp_s)]
+        img = None if nav.images is None else np.asarray(nav.images.stamp_s, float)
+        t0 = float(np.nanmin(dvl_t)) if img is None else float(min(np.nanmin(dvl_t), img[0]))
+        t1 = float(np.nanmax(dvl_t)) if img is None else float(max(np.nanmax(dvl_t), img[-1]))
+        self.stamps = node_stamps(img, t0, t1, cfg.max_pose_gap_s)
+        self.dr: DeadReckoningResult = dead_reckon(nav, body_T_sensors, cfg, extra_stamps_s=self.stamps)
+        self.node_grid = np.searchsorted(self.dr.body.stamp_s, self.stamps)
+        self.image_nodes = (np.searchsorted(self.stamps, img) if img is not None else np.zeros(0, int))
+        self.n = len(self.stamps)
+        self.initial = gtsam.Values()
+        T0 = self.dr.body.world_T_x[self.node_grid]
+        for i in range(self.n):
+            self.initial.insert(X(i), gtsam.Pose3(T0[i]))
+        self.graph = gtsam.NonlinearFactorGraph()
+        self._build_nav_factors(T0)
+        self.build_time_s = time.perf_counter() - t_build
+
+    # ---- construction ----
+    def _build_nav_factors(self, T0: np.ndarray) -> None:
+        cfg, g = self.cfg, self.graph
+        dr, grid = self.dr, self.node_grid
+        p3, white = dr.dvl_position_m, dr.white_var_m2
+        Rm = T0[:, :3, :3]
+        # odometry
+        rot_var = np.deg2rad(cfg.odometry_rotation_sigma_deg) ** 2
+        self.odometry_index = []
+        for i in range(self.n - 1):
+            a, b = grid[i], grid[i + 1]
+            t_rel = Rm[i].T @ (p3[b] - p3[a])
+            R_rel = Rm[i].T @ Rm[i + 1]
+            var_t = (white[b] - white[a]) + (cfg.dvl_scale_sigma * np.linalg.norm(t_rel)) ** 2 + 1e-8
+            cov = np.diag([rot_var] * 3 + [var_t] * 3)
+            # translation noise is isotropic in frame i; Between's tangent is in frame j: rotate it
+            cov[3:, 3:] = R_rel.T @ cov[3:, 3:] @ R_rel
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R_rel, t_rel
+            self.odometry_index.append(g.size())
+            g.add(F.between_factor(X(i), X(i + 1), T, cov))
+        # weak prior on the first pose (keeps the graph solvable without fixes)
+        g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T0[0]), gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([0.5, 0.5, 3.0, 1e3, 1e3, 1e3]))))
+        # depth
+        dep = clean_series("depth", self.nav.depth.stamp_s, self.nav.depth.depth_m, {})
+        z = np.interp(self.stamps, dep.stamp_s, dep.values[:, 0])
+        arm_d = self.body_T["depth"][:3, 3]
+        self.depth_z = z
+        for i in range(self.n):
+            g.add(F.depth_factor(X(i), z[i], arm_d, cfg.depth_sigma_m))
+        # attitude (+ heading bias)
+        att = attitude_track(self.nav, self.body_T["attitude"], {})
+        r, p, h = att.rpy(self.stamps)
+        self.heading_meas = h
+        srp, sh = np.deg2rad(cfg.roll_pitch_sigma_deg), np.deg2rad(cfg.heading_sigma_deg)
+        bias_key = None
+        if cfg.estimate_heading_bias:
+            bias_key = BIAS
+            self.initial.insert(BIAS, gtsam.Pose3())
+            g.add(F.heading_bias_prior(BIAS, np.deg2rad(cfg.heading_bias_sigma_deg)))
+        for i in range(self.n):
+            g.add(F.attitude_factor(X(i), Rm[i], T0[i, :3, 3], F.attitude_covariance(r[i], p[i], srp, sh),
+                                    bias_key))
+        # USBL
+        self.usbl_rows = None
+        if self.nav.usbl is not None and len(self.nav.usbl.stamp_s):
+            self._build_usbl(T0, Rm, att)
+        # GPS
+        self.gps_rows = None
+        if self.nav.gps is not None and len(self.nav.gps.stamp_s):
+            gs = clean_series("gps", self.nav.gps.stamp_s, self.nav.gps.position_ne_m, self.counts)
+            depth_at = np.interp(gs.stamp_s, dep.stamp_s, dep.values[:, 0])
+            keep = (depth_at <= cfg.gps_max_depth_m) & (gs.stamp_s >= self.stamps[0]) & (gs.stamp_s <= self.stamps[-1])
+            self.counts["gps_below_surface"] = int((~keep).sum())
+            noise = gtsam.noiseModel.Isotropic.Sigma(2, cfg.gps_sigma_m)
+            rows = []
+            for t, ne in zip(gs.stamp_s[keep], gs.values[keep]):
+                node, arm = self._attach(t, self.body_T["gps"][:3, 3], T0, Rm, att)
+                fi = g.size()
+                g.add(F.position_factor(X(node), np.array([ne[0], ne[1], 0.0]), arm, noise, dims=(0, 1)))
+                rows.append((t, node, arm, np.array([ne[0], ne[1]]), np.eye(2) * cfg.gps_sigma_m ** 2, fi))
+            self.gps_rows = rows
+
+    def _attach(self, t: float, arm: np.ndarray, T0: np.ndarray, Rm: np.ndarray, att) -> tuple[int, np.ndarray]:
+        """Nearest node and the lever arm from it to the sensor at time t (DVL-integrated offset, frame of the node)."""
+        k = int(np.clip(np.searchsorted(self.stamps, t), 1, self.n - 1))
+        node = k if abs(self.stamps[k] - t) < abs(self.stamps[k - 1] - t) else k - 1
+        p3 = self.dr.dvl_position_m
+        grid_t = self.dr.body.stamp_s
+        pt = np.array([np.interp(t, grid_t, p3[:, c]) for c in range(3)])
+        Rt = att.world_R_body(np.array([t]))[0]
+        a = self.node_grid[node]
+        return node, Rm[node].T @ (pt - p3[a] + Rt @ arm)
+
+    def _build_usbl(self, T0, Rm, att) -> None:
+        cfg, g = self.cfg, self.graph
+        u, _ = usable_usbl(self.nav, cfg, self.counts)
+        img = None if self.nav.images is None else self.nav.images.stamp_s
+        inside = (u.stamp_s >= self.stamps[0]) & (u.stamp_s <= self.stamps[-1])
+        self.counts["usbl_outside_nav"] = int((~inside).sum())
+        if self.usbl_mode == "none":
+            use = np.zeros(len(u.stamp_s), bool)
+        elif self.usbl_mode == "descent_ascent" and img is not None and len(img):
+            use = inside & ((u.stamp_s < img[0]) | (u.stamp_s > img[-1]))
+        else:
+            use = inside
+        rows = []
+        sb = np.deg2rad(cfg.usbl_bearing_sigma_deg)
+        for k in range(len(u.stamp_s)):
+            t, v = u.stamp_s[k], u.values[k]
+            if not inside[k]:
+                continue
+            node, arm = self._attach(t, self.body_T["usbl"][:3, 3], T0, Rm, att)
+            cov = F.usbl_covariance(v[:3], v[3:5], cfg.usbl_range_sigma_m, sb, cfg.usbl_sigma_m)
+            fi = -1
+            if use[k]:
+                fi = g.size()
+                noise = F.robust(gtsam.noiseModel.Gaussian.Covariance(cov), cfg.robust_kernel, cfg.robust_k)
+                g.add(F.position_factor(X(node), v[:3], arm, noise))
+            rows.append((t, node, arm, v[:3], cov, fi))
+        self.usbl_rows = rows
+        self.counts["usbl_used"] = int(sum(r[5] >= 0 for r in rows))
+
+    def closure_factor(self, c: RelativePoseConstraint, robust_kind: str | None) -> gtsam.BetweenFactorPose3:
+        """A loop closure between image pairs c.i, c.j as a factor between their body poses."""
+        if not (0 <= c.i < len(self.image_nodes) and 0 <= c.j < len(self.image_nodes)):
+            raise ValueError(f"loop closure {c.i}-{c.j}: pair index out of range (0..{len(self.image_nodes) - 1})")
+        C = self.body_T["cam_left"]
+        Zb = C @ np.asarray(c.cam_i_T_cam_j, float) @ invert_pose(C)
+        A = F_adjoint(C)
+        cov = A @ np.asarray(c.covariance, float) @ A.T
+        return F.between_factor(X(int(self.image_nodes[c.i])), X(int(self.image_nodes[c.j])), Zb, cov,
+                                robust_kind, self.cfg.robust_k)
+
+    # ---- solving ----
+    def optimise(self, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values) -> gtsam.Values:
+        if self.cfg.solver == "isam2":
+            return self._optimise_isam2(graph, initial)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.cfg.max_iterations)
+        params.setRelativeErrorTol(1e-6)
+        params.setAbsoluteErrorTol(1e-6)
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+        result = opt.optimize()
+        logger.debug("LM: %d iterations, error %.4g -> %.4g", opt.iterations(), graph.error(initial),
+                     graph.error(result))
+        return result
+
+    def _optimise_isam2(self, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values) -> gtsam.Values:
+        """Feed poses in time order, cfg.isam2_batch_poses at a time, each factor once all its keys exist."""
+        params = gtsam.ISAM2Params()
+        isam = gtsam.ISAM2(params)
+        # node index of each factor = max pose index among its keys (the bias key counts as 0)
+        factor_node = np.zeros(graph.size(), int)
+        for fi in range(graph.size()):
+            f = graph.at(fi)
+            if f is None:
+                factor_node[fi] = -1
+                continue
+            idx = [gtsam.Symbol(k).index() if gtsam.Symbol(k).chr() == ord("x") else 0 for k in f.keys()]
+            factor_node[fi] = max(idx)
+        order = np.argsort(factor_node, kind="stable")
+        est = None
+        pos = 0
+        step = max(1, self.cfg.isam2_batch_poses)
+        for start in range(0, self.n, step):
+            stop = min(self.n, start + step)
+            new_f = gtsam.NonlinearFactorGraph()
+            while pos < len(order) and factor_node[order[pos]] < stop:
+                if factor_node[order[pos]] >= 0:
+                    new_f.add(graph.at(int(order[pos])))
+                pos += 1
+            new_v = gtsam.Values()
+            if start == 0 and initial.exists(BIAS):
+                new_v.insert(BIAS, initial.atPose3(BIAS))
+            for i in range(start, stop):
+                T = initial.atPose3(X(i))
+                if est is not None and i > 0:
+                    # chain the DR increment onto the current estimate of the previous pose
+                    prev = est.atPose3(X(i - 1)) if est.exists(X(i - 1)) else new_v.atPose3(X(i - 1))
+                    T = prev.compose(initial.atPose3(X(i - 1)).between(T))
+                new_v.insert(X(i), T)
+            isam.update(new_f, new_v)
+            est = isam.calculateEstimate()
+        isam.update()
+        return isam.calculateEstimate()
+
+    def solve(self, loop_closures: list[RelativePoseConstraint] | tuple = (), covariances: bool | None = None,
+              initial: gtsam.Values | None = None) -> NavSolution:
+        """Robust solve, outlier flagging, final solve without the outliers, marginal covariances."""
+        cfg = self.cfg
+        timings = {"build": self.build_time_s}
+        t = time.perf_counter()
+        g = gtsam.NonlinearFactorGraph(self.graph)
+        lc_index = []
+        for c in loop_closures:
+            lc_index.append(g.size())
+            g.add(self.closure_factor(c, cfg.robust_kernel))
+        values = self.optimise(g, initial if initial is not None else self.initial)
+        timings["robust_solve"] = time.perf_counter() - t
+
+        # flag outliers with the Gaussian (non-robust) residuals
+        t = time.perf_counter()
+        q3, q6 = chi2_dist.ppf(cfg.outlier_chi2_quantile, 3), chi2_dist.ppf(cfg.outlier_chi2_quantile, 6)
+        usbl_out = []
+        if self.usbl_rows:
+            for (ts, node, arm, z, cov, fi) in self.usbl_rows:
+                e = _point(values, node, arm) - z
+                usbl_out.append(fi >= 0 and float(e @ np.linalg.solve(cov, e)) > q3)
+        lc_chi2, lc_out = [], []
+        for c in loop_closures:
+            f = self.closure_factor(c, None)
+            e = f.unwhitenedError(values)
+            info = np.linalg.inv(F_adjoint(self.body_T["cam_left"]) @ c.covariance @
+                                 F_adjoint(self.body_T["cam_left"]).T)
+            x2 = float(e @ info @ e)
+            lc_chi2.append(x2)
+            lc_out.append(x2 > q6)
+        drop = [fi for (row, o) in zip(self.usbl_rows or [], usbl_out) if o for fi in [row[5]]]
+        drop += [fi for fi, o in zip(lc_index, lc_out) if o]
+        timings["flag"] = time.perf_counter() - t
+        t = time.perf_counter()
+        dropset = set(drop)
+        # inlier loop closures: Gaussian in the final solve (their weights would shrink the covariances otherwise)
+        final_g = gtsam.NonlinearFactorGraph()
+        lc_set = set(lc_index)
+        lc_by_index = dict(zip(lc_index, loop_closures))
+        for fi in range(g.size()):
+            if fi in dropset:
+                continue
+            if fi in lc_set:
+                final_g.add(self.closure_factor(lc_by_index[fi], None))
+            else:
+                final_g.add(g.at(fi))
+        if drop or lc_index:
+            values = self.optimise(final_g, values)
+        timings["final_solve"] = time.perf_counter() - t
+        t = time.perf_counter()
+        covs = None
+        if covariances if covariances is not None else cfg.compute_covariances:
+            covs = marginal_covariances(final_g, values, [X(i) for i in range(self.n)] +
+                                        ([BIAS] if values.exists(BIAS) else []))
+        timings["covariances"] = time.perf_counter() - t
+        return self._solution(values, covs, usbl_out, loop_closures, lc_chi2, lc_out, timings,
+                              n_factors=final_g.size())
+
+    def _solution(self, values, covs, usbl_out, loop_closures, lc_chi2, lc_out, timings, n_factors) -> NavSolution:
+        T = np.array([values.atPose3(X(i)).matrix() for i in range(self.n)])
+        cov = None if covs is None else np.array([covs[X(i)] for i in range(self.n)])
+        body = Trajectory(self.stamps, T, cov, np.arange(self.n), {"frame": "body"})
+        at_images = body.subset(self.image_nodes)
+        at_images.ids = np.arange(len(self.image_nodes))
+        C = self.body_T["cam_left"]
+        camera = Trajectory(at_images.stamp_s, at_images.world_T_x @ C,
+                            None if cov is None else transform_covariances(at_images.covariance, C),
+                            np.arange(len(self.image_nodes)), {"frame": "cam_left"})
+        usbl = _residuals(self.usbl_rows, values, usbl_out) if self.usbl_rows else None
+        gps = _residuals(self.gps_rows, values, [False] * len(self.gps_rows), dims=(0, 1)) if self.gps_rows else None
+        arm_d = self.body_T["depth"][:3, 3]
+        zp = np.array([_point(values, i, arm_d)[2] for i in range(self.n)])
+        dres = self.depth_z - zp
+        depth = SensorResiduals(self.stamps, dres[:, None], np.full((self.n, 1), self.cfg.depth_sigma_m),
+                                (dres / self.cfg.depth_sigma_m) ** 2, np.ones(self.n, bool), np.zeros(self.n, bool))
+        bias = F.heading_bias_rad(values.atPose3(BIAS)) if values.exists(BIAS) else 0.0
+        bias_sd = float(np.sqrt(covs[BIAS][2, 2])) if covs is not None and BIAS in covs else float("nan")
+        yaw = np.arctan2(T[:, 1, 0], T[:, 0, 0])
+        hres = np.angle(np.exp(1j * (self.heading_meas - yaw - bias)))
+        sh = np.deg2rad(self.cfg.heading_sigma_deg)
+        heading = SensorResiduals(self.stamps, hres[:, None], np.full((self.n, 1), sh), (hres / sh) ** 2,
+                                  np.ones(self.n, bool), np.zeros(self.n, bool))
+        lcs = []
+        for c, x2, o in zip(loop_closures, lc_chi2, lc_out):
+            f = self.closure_factor(c, None)
+            e = f.unwhitenedError(values)
+            lcs.append(LoopClosureResult(int(c.i), int(c.j), float(x2), bool(o), float(np.linalg.norm(e[3:])),
+                                         float(np.rad2deg(np.linalg.norm(e[:3])))))
+        report = {"n_poses": self.n, "n_image_poses": len(self.image_nodes), "n_factors": int(n_factors),
+                  "usbl_mode": self.usbl_mode, "counts": dict(self.counts), "dead_reckoning": self.dr.report,
+                  "usbl_used": int(0 if usbl is None else usbl.used.sum()),
+                  "usbl_outliers": int(0 if usbl is None else usbl.outlier.sum()),
+                  "usbl_outlier_stamps_s": [] if usbl is None else usbl.stamp_s[usbl.outlier].tolist(),
+                  "loop_closures": len(lcs), "loop_closure_outliers": int(sum(lc.outlier for lc in lcs)),
+                  "loop_closure_outlier_pairs": [[lc.i, lc.j] for lc in lcs if lc.outlier],
+                  "heading_bias_deg": float(np.rad2deg(bias)), "timings_s": timings}
+        return NavSolution(camera, body, at_images, usbl, gps, depth, heading, lcs, float(np.rad2deg(bias)),
+                           float(np.rad2deg(bias_sd)), timings, report)
+
+
+def F_adjoint(T: np.ndarray) -> np.ndarray:
+    return gtsam.Pose3(np.asarray(T, float)).AdjointMap()
+
+
+def _point(values: gtsam.Values, node: int, arm: np.ndarray) -> np.ndarray:
+    T = values.atPose3(X(int(node)))
+    return T.translation() + T.rotation().matrix() @ arm
+
+
+def _residuals(rows, values, outlier, dims=(0, 1, 2)) -> SensorResiduals:
+    d = list(dims)
+    st = np.array([r[0] for r in rows])
+    res = np.array([r[3][: len(d)] - _point(values, r[1], r[2])[d] for r in rows])
+    sig = np.array([np.sqrt(np.diag(r[4])[: len(d)]) for r in rows])
+    x2 = np.array([float(e @ np.linalg.solve(r[4][: len(d), : len(d)], e)) for e, r in zip(res, rows)])
+    used = np.array([r[5] >= 0 for r in rows])
+    return SensorResiduals(st, res, sig, x2, used, np.asarray(outlier, bool))
+
+
+def marginal_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int],
+                         ordering: str = "colamd") -> dict[int, np.ndarray]:
+    """Marginal covariance of every key, from one Bayes tree (see the module docstring); matches gtsam.Marginals."""
+    lin = graph.linearize(values)
+    order = (gtsam.Ordering.MetisGaussianFactorGraph(lin) if ordering == "metis"
+             else gtsam.Ordering.ColamdGaussianFactorGraph(lin))
+    bt = lin.eliminateMultifrontal(order)
+    cliques: dict[int, tuple] = {}  # first frontal key -> (frontal keys, separator keys, R, S, parent ffk)
+    for k in keys:
+        c = bt[k]
+        cond = c.conditional()
+        ffk = cond.firstFrontalKey()
+        if ffk in cliques:
+            continue
+        allk = list(cond.keys())
+        R = cond.R()
+        nf, acc = 0, 0
+        while acc < R.shape[0]:
+            acc += _key_dim(values, allk[nf])
+            nf += 1
+        model = cond.get_model()
+        S = cond.S() if len(allk) > nf else np.zeros((R.shape[0], 0))
+        if model is not None:
+            sig = np.asarray(model.sigmas())
+            if not np.allclose(sig, 1.0):
+                R, S = R / sig[:, None], S / sig[:, None]
+        p = c.parent()
+        pk = None if (p is None or c.isRoot()) else p.conditional().firstFrontalKey()
+        cliques[ffk] = (allk[:nf], allk[nf:], R, S, pk)
+    # depth-first top-down order
+    children: dict[int | None, list[int]] = {}
+    for ffk, (_, _, _, _, pk) in cliques.items():
+        children.setdefault(pk, []).append(ffk)
+    out: dict[int, np.ndarray] = {}
+    joints: dict[int, tuple[dict[int, slice], np.ndarray]] = {}
+    stack = list(children.get(None, []))
+    while stack:
+        ffk = stack.pop()
+        fk, sk, R, S, pk = cliques[ffk]
+        Rinv = solve_triangular(R, np.eye(R.shape[0]), lower=False)
+        P = Rinv @ Rinv.T
+        if sk:
+            pidx, pJ = joints[pk]
+            sel = np.concatenate([np.arange(pidx[k].start, pidx[k].stop) for k in sk])
+            Sss = pJ[np.ix_(sel, sel)]
+            M = Rinv @ S
+            Sfs = -M @ Sss
+            Sff = P + M @ Sss @ M.T
+            J = np.block([[Sff, Sfs], [Sfs.T, Sss]])
+        else:
+            J = P
+        idx, o = {}, 0
+        for k in fk + sk:
+            d = _key_dim(values, k)
+            idx[k] = slice(o, o + d)
+            o += d
+        for k in fk:
+            blk = J[idx[k], idx[k]]
+            out[k] = 0.5 * (blk + blk.T)
+        kids = children.get(ffk, [])
+        if kids:
+            joints[ffk] = (idx, J)
+            stack.extend(kids)
+        # a parent's joint is no longer needed once all its children are done: free lazily
+        if pk is not None and pk in joints and all(ch in out or cliques[ch][0][0] in out
+                                                   for ch in children.get(pk, [])):
+            del joints[pk]
+    return {k: out[k] for k in keys}
+
+
+def _key_dim(values: gtsam.Values, key: int) -> int:
+    return 6  # every variable of the nav graph is a Pose3 (poses and the heading-bias pose)
+
+
+def solve(nav: NavMeasurements, body_T_sensors: dict[str, np.ndarray], cfg: NavConfig,
+          loop_closures: list[RelativePoseConstraint] | tuple = (), usbl_mode: str | None = None) -> NavSolution:
+    """Build the graph and solve it (see NavGraph for repeated solves with growing loop-closure sets)."""
+    g = NavGraph(nav, body_T_sensors, cfg, usbl_mode=usbl_mode)
+    sol = g.solve(loop_closures)
+    logger.info("slam (%s USBL, %d loop closures): %d poses, %d USBL outliers, %d closure outliers in %.1f s",
+                g.usbl_mode, len(loop_closures), g.n, sol.report["usbl_outliers"],
+                sol.report["loop_closure_outliers"], sum(sol.timings_s.values()))
+    return sol
