@@ -66,12 +66,10 @@ def _rel(p: Path, root: Path) -> str:
     return p.relative_to(root).as_posix()
 
 
-def _scan_labels(path: Path, max_lines: int = 200_000) -> dict[str, int]:
+def _scan_labels(path: Path) -> dict[str, int]:
     counts: dict[str, int] = {}
     with open(path, encoding="utf-8", errors="replace") as f:
-        for i, line in enumerate(f):
-            if i >= max_lines:
-                break
+        for line in f:
             head = line.split(None, 1)[0] if line.strip() else ""
             if head.endswith(":") or ":" in head:
                 lab = head.split(":", 1)[0]
@@ -516,11 +514,18 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
         res.streams.append(stream_stats("depth", nav.depth.stamp_s,
                                         f"{dep.min():.1f}-{dep.max():.1f} m" if len(dep) else ""))
         res.streams.append(stream_stats("attitude", nav.attitude.stamp_s, f"source {nav.attitude.source}"))
+        required = list(res.streams)
+        if 0 < nvalid < len(d.valid):  # stretches without bottom lock, which dead reckoning has to bridge
+            lock = stream_stats("DVL lock", d.stamp_s[d.valid], "valid pings only")
+            res.streams.append(lock)
+            if lock.n_gaps:
+                res.problem(False, "navigation", f"DVL bottom lock lost {lock.n_gaps} time(s), longest "
+                                                 f"{lock.largest_gap_s:.1f} s after {_fmt_t(lock.largest_gap_at_s)} UTC")
         if nav.usbl is not None:
             res.streams.append(stream_stats("USBL", nav.usbl.stamp_s, min_gap_s=30.0))
         if nav.gps is not None:
             res.streams.append(stream_stats("GPS", nav.gps.stamp_s, min_gap_s=30.0))
-        for s in res.streams[:3]:
+        for s in required:
             if s.count == 0:
                 res.problem(True, "navigation", f"no {s.name} readings")
             elif s.n_gaps:

@@ -210,3 +210,14 @@ def test_init_finds_the_native_image_folder_from_images_csv(tmp_path):
     assert spec.images.folder == "images" and spec.images.format == "native"
     (dive / "images" / nav.images.right[2]).unlink()
     assert main(["check", str(dive)]) == 0
+
+
+def test_check_reports_loss_of_bottom_lock(tmp_path, capsys):
+    nav = make_nav(n_s=30.0)
+    nav.dvl.valid[(nav.dvl.stamp_s > T0 + 10) & (nav.dvl.stamp_s < T0 + 18)] = False
+    dive = write_acfr_dive(tmp_path / "d", nav=nav)
+    assert main(["init", str(dive)]) == 0
+    capsys.readouterr()
+    assert main(["check", "--pairs", "0", str(dive)]) == 0
+    out = capsys.readouterr().out
+    assert "DVL lock" in out and "DVL bottom lock lost 1 time(s), longest 8.0 s after 2024-05-12 03:15:10.000" in out
