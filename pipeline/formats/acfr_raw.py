@@ -276,7 +276,7 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
     n_lines = 0
     n_bad = 0
     bad_examples: list[str] = []
-    last_t: dict[str, float] = {}
+    hist: dict[str, list] = {}  # stream -> the last two accepted (stamp, where, undo)
     seen_vis: set[str] = set()
     if lines and lines[0].startswith("\ufeff"):
         lines[0] = lines[0][1:]
@@ -317,13 +317,19 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
                 except ValueError:
                     report.add("VIS image of unknown camera side (skipped)", f"{where} {name}")
                     continue
-            prev = last_t.get(stream)
-            if prev is not None and t == prev and label != "VIS":
+            h = hist.setdefault(stream, [])
+            if h and t == h[-1][0] and label != "VIS":
                 report.add(f"duplicate stamp ({label})", where)
                 continue
-            if prev is not None and t < prev:
-                report.add(f"backwards stamp ({label})", where)
-                continue
+            if h and t < h[-1][0]:
+                if len(h) == 2 and t > h[0][0]:
+                    # The previous reading jumped forward (a clock glitch); drop it rather than all that follow.
+                    _, where_bad, undo = h.pop()
+                    undo()
+                    report.add(f"forward time jump ({label})", where_bad)
+                else:
+                    report.add(f"backwards stamp ({label})", where)
+                    continue
             rec = _parse_fields(label, t, pos, kv, opt, report, where)
             if label == "VIS":
                 if name in seen_vis:
@@ -338,14 +344,24 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
             continue
         if rec is None:
             continue
-        last_t[stream] = t
         s.lines[label] = s.lines.get(label, 0) + 1
         if label == "RDI":
-            s.dvl.append(rec[0])
-            s.rdi_att.append(rec[1])
+            targets = [(s.dvl, rec[0]), (s.rdi_att, rec[1])]
         else:
-            {"PAROSCI": s.depth, "PHINS_COMPASS": s.phins, "3DM": s.dm3, "SSBL_FIX": s.usbl, "GPS_FIX": s.gps,
-             "VIS": s.vis}[label].append(rec)
+            targets = [({"PAROSCI": s.depth, "PHINS_COMPASS": s.phins, "3DM": s.dm3, "SSBL_FIX": s.usbl,
+                         "GPS_FIX": s.gps, "VIS": s.vis}[label], rec)]
+        for lst, r in targets:
+            lst.append(r)
+
+        def undo(targets=targets, label=label, name=(rec[1] if label == "VIS" else None)) -> None:
+            for lst, _ in targets:
+                lst.pop()
+            s.lines[label] -= 1
+            if name is not None:
+                seen_vis.discard(name)
+
+        h.append((t, where, undo))
+        del h[:-2]
     if n_lines == 0:
         raise SensorDataError(f"{path}: empty navigation log (no sensor lines)")
     if n_bad > opt.max_bad_fraction * n_lines:

@@ -270,3 +270,16 @@ def test_writer_interpolates_heading_across_north_for_rdi(tmp_path):
     write_raw_auv(p, nav)
     rdi = next(ln for ln in p.read_text().splitlines() if ln.startswith("RDI"))
     assert " h:0 " in rdi or " h:360 " in rdi  # not 180
+
+
+def test_a_forward_clock_glitch_drops_one_line_not_the_rest(tmp_path):
+    stamps = [T0 + i for i in range(10)]
+    stamps[4] = T0 + 86400.0  # one reading a day in the future
+    text = "".join(f"PAROSCI: {t:.3f} {i}\n" for i, t in enumerate(stamps))
+    text += "".join(f"RDI: {t:.3f} alt:2 vx:0.5 vy:0 vz:0 bt_status:0\n" for t in (T0, T0 + 1, T0 + 5000, T0 + 2))
+    p = _write(tmp_path, text)
+    nav, report = read_raw_auv(p)
+    assert nav.depth.depth_m.tolist() == [0, 1, 2, 3, 5, 6, 7, 8, 9]
+    assert report.examples["forward time jump (PAROSCI)"] == [f"{p}:5"]
+    assert np.allclose(nav.dvl.stamp_s, [T0, T0 + 1, T0 + 2]) and report.counts["forward time jump (RDI)"] == 1
+    assert "backwards stamp (PAROSCI)" not in report.counts
