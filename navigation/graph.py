@@ -269,6 +269,8 @@ class NavGraph:
     def _optimise_isam2(self, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values) -> gtsam.Values:
         """Feed poses in time order, cfg.isam2_batch_poses at a time, each factor once all its keys exist."""
         params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(0.01)
+        params.relinearizeSkip = 1
         isam = gtsam.ISAM2(params)
         # node index of each factor = max pose index among its keys (the bias key counts as 0)
         factor_node = np.zeros(graph.size(), int)
@@ -302,7 +304,8 @@ class NavGraph:
                 new_v.insert(X(i), T)
             isam.update(new_f, new_v)
             est = isam.calculateEstimate()
-        isam.update()
+        for _ in range(3):  # let the last relinearisations settle
+            isam.update()
         return isam.calculateEstimate()
 
     def solve(self, loop_closures: list[RelativePoseConstraint] | tuple = (), covariances: bool | None = None,

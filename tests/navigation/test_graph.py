@@ -1,0 +1,114 @@
+"""Truth-based tests of the navigation graph on the simulator's demo dive (the must-show points of issue 4)."""
+import gtsam
+import numpy as np
+import pytest
+
+from navigation import metrics
+from navigation.config import NavConfig
+from navigation.dead_reckoning import dead_reckon
+from navigation.graph import NavGraph, marginal_covariances, solve
+
+
+@pytest.fixture(scope="module")
+def graph_da(demo_sim):
+    return NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="descent_ascent")
+
+
+@pytest.fixture(scope="module")
+def runs(demo_sim, demo_closures, graph_da):
+    lcs, wrong = demo_closures
+    clean = [c for c, w in zip(lcs, wrong) if not w]
+    dr = dead_reckon(demo_sim.nav, demo_sim.body_T_sensors, NavConfig())
+    return {"dr": dr.camera, "with_wrong": graph_da.solve(lcs), "clean": graph_da.solve(clean, covariances=False)}
+
+
+def test_slam_descent_ascent_with_closures_beats_dr_fivefold(demo_sim, runs):
+    truth = demo_sim.truth_cam
+    ate_dr = metrics.ate_m(runs["dr"], truth, align=True)
+    ate_slam = metrics.ate_m(runs["with_wrong"].camera, truth, align=True)
+    assert ate_dr > 0.2  # the demo dive's DR really drifts (compass deviation, DVL scale error)
+    assert ate_slam <= ate_dr / 5, (ate_slam, ate_dr)
+
+
+def test_wrong_closures_are_rejected_and_flagged(demo_sim, demo_closures, runs):
+    _, wrong = demo_closures
+    truth = demo_sim.truth_cam
+    flags = runs["with_wrong"].loop_closure_outliers
+    assert wrong.sum() == 15
+    np.testing.assert_array_equal(flags, wrong)  # each wrong one flagged, no right one
+    a = metrics.ate_m(runs["with_wrong"].camera, truth, align=True)
+    b = metrics.ate_m(runs["clean"].camera, truth, align=True)
+    assert abs(a - b) <= 0.1 * b
+    assert runs["with_wrong"].report["loop_closure_outliers"] == 15
+
+
+def test_covariances_are_consistent_with_closures(demo_sim, runs):
+    n = metrics.nees(runs["with_wrong"].camera, demo_sim.truth_cam)
+    assert n["inside_2sigma_share"] >= 0.90
+    assert n["mean_nees"] < 6.0  # not grossly over-confident...
+    assert n["mean_nees"] > 0.1  # ...nor uselessly pessimistic
+
+
+def test_all_usbl_no_closures_within_usbl_noise_and_rejects_outliers(demo_sim):
+    cfg = NavConfig()
+    sol = solve(demo_sim.nav, demo_sim.body_T_sensors, cfg, usbl_mode="all")
+    err = metrics.position_errors(sol.camera, demo_sim.truth_cam)
+    horiz = np.linalg.norm(err[:, :2], axis=1)
+    usbl_sigma_h = cfg.usbl_range_sigma_m  # the horizontal USBL noise is a few metres here
+    assert np.sqrt(np.mean(horiz ** 2)) < usbl_sigma_h / 2
+    assert horiz.max() < usbl_sigma_h
+    true_out = demo_sim.errors.usbl_outlier
+    assert true_out.sum() >= 1
+    # the flagged fixes are exactly the simulated gross outliers (stamps compared)
+    t_flag = sol.usbl.stamp_s[sol.usbl.outlier]
+    t_true = demo_sim.nav.usbl.stamp_s[true_out]
+    np.testing.assert_allclose(np.sort(t_flag), np.sort(t_true))
+
+
+def test_usbl_modes_use_the_right_fixes(demo_sim, graph_da):
+    img = demo_sim.nav.images.stamp_s
+    used = np.array([r[5] >= 0 for r in graph_da.usbl_rows])
+    t = np.array([r[0] for r in graph_da.usbl_rows])
+    assert used.sum() > 5
+    assert np.all((t[used] < img[0]) | (t[used] > img[-1]))
+
+
+def test_isam2_matches_batch(demo_sim):
+    a = solve(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(compute_covariances=False), usbl_mode="all")
+    b = solve(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(solver="isam2", compute_covariances=False),
+              usbl_mode="all")
+    d = np.linalg.norm(a.camera.positions_xyz - b.camera.positions_xyz, axis=1)
+    assert d.max() < 0.05
+
+
+def test_bulk_marginals_match_gtsam_marginals(demo_sim, demo_closures):
+    """Compare on a small graph (the first 120 s of the dive) with loop closures."""
+    lcs, wrong = demo_closures
+    g = NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="all")
+    graph = gtsam.NonlinearFactorGraph(g.graph)
+    for c, w in zip(lcs, wrong):
+        if not w:
+            graph.add(g.closure_factor(c, None))
+    values = g.optimise(graph, g.initial)
+    keys = [gtsam.symbol("x", i) for i in range(g.n)] + [gtsam.symbol("w", 0)]
+    ours = marginal_covariances(graph, values, keys)
+    ref = gtsam.Marginals(graph, values)
+    for k in keys[:: 7] + keys[-2:]:
+        np.testing.assert_allclose(ours[k], ref.marginalCovariance(k), rtol=1e-6, atol=1e-12)
+
+
+def test_dr_reports_dropouts_and_bad_input(demo_sim):
+    import copy
+
+    nav = copy.deepcopy(demo_sim.nav)
+    d = nav.dvl
+    d.valid[600:700] = False  # a 20 s dropout at 5 Hz
+    d.velocity_body_mps[50] = np.nan
+    d.stamp_s[80] = d.stamp_s[79]  # duplicate
+    d.stamp_s[[90, 91]] = d.stamp_s[[91, 90]]  # backwards
+    r = dead_reckon(nav, demo_sim.body_T_sensors, NavConfig())
+    c = r.report["counts"]
+    assert c["dvl_dropouts"] == 1 and 19.5 < c["dvl_longest_gap_s"] < 21
+    assert c["dvl_nan"] == 1 and c["dvl_duplicate"] == 1 and c["dvl_backwards"] == 1
+    assert c["heading_wraps"] >= 0
+    assert r.camera is not None and np.all(np.isfinite(r.camera.positions_xyz))
