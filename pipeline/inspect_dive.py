@@ -556,6 +556,15 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
                 res.problem(len(missing) == len(names), str(folder), f"{len(missing)} of {len(names)} paired images "
                                                                      f"are not on disk, e.g. {missing[0]}")
             vis = _vis_names(root, spec) if spec.nav.format == "acfr_raw" else set()
+            if vis and spec.images.format == "acfr":
+                from pipeline.formats.acfr_images import is_acfr_image_name, parse_acfr_image_name
+
+                dt = [t - parse_acfr_image_name(n)[0] for t, n in zip(nav.images.stamp_s, nav.images.left)
+                      if is_acfr_image_name(n)]
+                if dt and abs(float(np.median(dt))) > 1.0:
+                    res.problem(False, "images", f"the pairs' times differ from the times in their names by "
+                                                 f"{float(np.median(dt)):+.1f} s (median); check the VIS clock "
+                                                 "and time_offsets_s.images")
             if vis:
                 extra = sorted(set(list_image_files(folder)) - vis)
                 if extra:
@@ -563,6 +572,7 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
                                                     f"lines, e.g. {extra[0]}")
         if res.n_pairs == 0:
             res.problem(True, "images", f"no stereo image pairs (folder {spec.images.folder})")
+        _check_time_overlap(res, nav)
     try:
         calib = load_calibration(root, spec)
         res.calibration = calibration_summary(calib)
@@ -587,6 +597,35 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
     except SeafloorError as e:
         res.problem(True, spec.calibration.file, str(e))
     return res
+
+
+def _check_time_overlap(res: CheckResult, nav) -> None:
+    """Streams that do not overlap in time point at a clock offset (e.g. a log in local time, not UTC)."""
+    spans = {name: (t[0], t[-1]) for name, t in (("DVL", nav.dvl.stamp_s), ("depth", nav.depth.stamp_s),
+                                                  ("attitude", nav.attitude.stamp_s)) if len(t)}
+    if not spans:
+        return
+    t0 = max(a for a, _ in spans.values())
+    t1 = min(b for _, b in spans.values())
+    for name, (a, b) in spans.items():
+        others = [v for k, v in spans.items() if k != name]
+        if others and (b < max(o[0] for o in others) or a > min(o[1] for o in others)):
+            off = np.median([x for o in others for x in o]) - (a + b) / 2
+            res.problem(True, "navigation", f"{name} readings ({_fmt_t(a)} to {_fmt_t(b)}) do not overlap the "
+                                            f"other sensors in time; a clock offset of about {off / 3600:+.2f} h? "
+                                            "(dive.yaml time_offsets_s)")
+    if nav.images is None or len(nav.images) == 0 or t1 <= t0:
+        return
+    ti = nav.images.stamp_s
+    outside = int(np.sum((ti < t0) | (ti > t1)))
+    if outside == len(ti):
+        off = (t0 + t1) / 2 - np.median(ti)
+        res.problem(True, "images", f"no image pair lies within the navigation's time span ({_fmt_t(t0)} to "
+                                    f"{_fmt_t(t1)}); a clock offset of about {off / 3600:+.2f} h? "
+                                    "(dive.yaml time_offsets_s.images)")
+    elif outside:
+        res.problem(False, "images", f"{outside} of {len(ti)} image pairs lie outside the navigation's time span "
+                                     f"({_fmt_t(t0)} to {_fmt_t(t1)}); they cannot be positioned")
 
 
 def _vis_names(root: Path, spec) -> set[str]:

@@ -88,6 +88,8 @@ def load_nav(dive_root: Path, spec: DiveSpec) -> NavMeasurements:
     else:  # the schema's Literal keeps this out, but a hand-built spec might not
         raise DiveLayoutError(f"nav.format {spec.nav.format!r} is not one of acfr_raw, native")
     if nav.images is None or len(nav.images) == 0:
+        if nav.images is not None:
+            report.add("VIS lines gave no stereo pair; pairs taken from the image folder's names", str(dive_root))
         try:
             nav.images = load_images(dive_root, spec, report)
         except DiveLayoutError as e:

@@ -221,3 +221,26 @@ def test_check_reports_loss_of_bottom_lock(tmp_path, capsys):
     assert main(["check", "--pairs", "0", str(dive)]) == 0
     out = capsys.readouterr().out
     assert "DVL lock" in out and "DVL bottom lock lost 1 time(s), longest 8.0 s after 2024-05-12 03:15:10.000" in out
+
+
+def test_check_spots_a_clock_offset_between_images_and_navigation(tmp_path, capsys):
+    import json
+
+    from pipeline.formats.acfr_raw import write_raw_auv
+
+    nav = make_nav()
+    dive = write_acfr_dive(tmp_path / "d", nav=nav)
+    nav.images.stamp_s = nav.images.stamp_s + 9 * 3600  # the camera computer logged its VIS times in JST
+    write_raw_auv(dive / "dRAWLOGS_cv" / "combined.RAW.auv", nav, right_stamps_s=nav.images.stamp_s + 0.002)
+    assert main(["init", str(dive)]) == 0
+    capsys.readouterr()
+    out_json = tmp_path / "check.json"
+    assert main(["check", "--pairs", "0", "--json", str(out_json), str(dive)]) == 1
+    out = capsys.readouterr().out
+    assert "no image pair lies within the navigation's time span" in out and "about -9.00 h?" in out
+    assert "differ from the times in their names by +32400.0 s" in out
+    doc = json.loads(out_json.read_text())
+    assert doc["ok"] is False and doc["n_pairs"] == 10 and any(p["fatal"] for p in doc["problems"])
+    spec_text = (dive / "dive.yaml").read_text().replace("images: 0.0}", f"images: {-9 * 3600.0}}}")
+    (dive / "dive.yaml").write_text(spec_text)
+    assert main(["check", "--pairs", "0", str(dive)]) == 0
