@@ -45,16 +45,22 @@ def write_dive(out: str | os.PathLike, preset_or_config: str | SimConfig = "tiny
                overrides: dict | None = None, images: bool | None = None, workers: int | None = None,
                progress: bool = True) -> Path:
     """Simulate and write a dive folder; returns its path. See the module docstring for the layout."""
+    from simulation.dive import simulate_nav
+
+    sim = simulate_nav(preset_or_config, seed, overrides)
+    return write_simulated(out, sim, sim.config.images if images is None else images, workers, progress)
+
+
+def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: int | None = None,
+                    progress: bool = True) -> Path:
+    """Write an in-memory SimulatedNav as a dive folder (resuming a partial one made with the same settings)."""
     import yaml
 
     from pipeline.dataclass_yaml import to_dict
-    from simulation.dive import simulate_nav
 
     t_wall = time.perf_counter()
     out = Path(out)
-    sim = simulate_nav(preset_or_config, seed, overrides)
-    cfg = sim.config
-    do_images = cfg.images if images is None else images
+    cfg, seed = sim.config, sim.seed
     marker = out / "truth" / "sim_config.yaml"
     config_text = yaml.safe_dump({"seed": seed, "config": to_dict(cfg)}, sort_keys=False)
     if out.exists() and any(out.iterdir()):
@@ -69,7 +75,7 @@ def write_dive(out: str | os.PathLike, preset_or_config: str | SimConfig = "tiny
     write_nav_files(out, sim)
     write_truth(out, sim)
     n_rendered = 0
-    if do_images:
+    if images:
         n_rendered = write_images(out, sim, workers or cfg.render.workers, progress)
     logger.info("simulate: %s -> %s: %d pairs (%d rendered now), %d DVL pings, in %.1f s", cfg.name, out,
                 len(sim.images), n_rendered, len(sim.nav.dvl.stamp_s), time.perf_counter() - t_wall)
@@ -227,14 +233,17 @@ def _render_and_write(job: tuple) -> int:
     return index
 
 
-def write_images(out: Path, sim, workers: int = 1, progress: bool = True) -> int:
-    """Render and write the pairs whose two images are not both on disk yet; returns how many were rendered."""
+def write_images(out: Path, sim, workers: int = 1, progress: bool = True, only: list[int] | None = None) -> int:
+    """Render and write the pairs (all, or the indices in `only`) whose two images are not both on disk yet.
+
+    Returns how many pairs were rendered."""
     folder = out / sim.spec.images.folder
     folder.mkdir(parents=True, exist_ok=True)
     im = sim.images
     R_body = sim.motion.rotation(im.stamp_s)
     jobs = [(i, sim.truth_cam.world_T_x[i], R_body[i], folder / im.left[i], folder / im.right[i])
-            for i in range(len(im)) if not ((folder / im.left[i]).exists() and (folder / im.right[i]).exists())]
+            for i in (range(len(im)) if only is None else only)
+            if not ((folder / im.left[i]).exists() and (folder / im.right[i]).exists())]
     if not jobs:
         return 0
     args = (sim.terrain, sim.calibration, sim.config.render, sim.config.survey.altitude_m, sim.config.camera.bits,
