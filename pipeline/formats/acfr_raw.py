@@ -13,7 +13,8 @@ then fields, some positional and most `key:value` or `key: value`. Line types (d
     VIS: <t> [<image t>] <filename> exp: <us>
     GPS_FIX: <t> north: <m> east: <m> [lat: <deg> lon: <deg>]     (seafloor extension; ACFR's GPS layout is unknown)
 
-RDI velocities are the DVL's bottom-track velocity in the DVL's axes (body axes when the DVL is mounted aligned);
+RDI velocities are the DVL's bottom-track velocity in the DVL's axes (body axes when the DVL is mounted aligned;
+the navigation stages rotate them with dive.yaml's body_T_dvl, unless RawReadOptions.body_R_dvl does it here);
 an invalid ping has bt_status != 0 and/or the -32.768 m/s sentinel in vx/vy/vz. Altitude 0 means unknown.
 The reader keeps invalid pings with `valid=False` (sentinel velocities become NaN) and altitude 0 becomes NaN.
 """
@@ -168,9 +169,11 @@ class RawReadOptions:
     time_offsets_s: dict = field(default_factory=dict)
     """Seconds added per sensor: keys dvl, depth, attitude, usbl, images, gps (missing keys are 0)."""
     body_R_dvl: tuple | None = None
-    """DVL mounting rotation (3x3 nested tuple): v_body = body_R_dvl v_dvl. None = aligned with the body."""
+    """DVL mounting rotation (3x3 nested tuple) to apply in the reader: v_body = body_R_dvl v_dvl. None by default:
+    navigation/dead_reckoning.py rotates by dive.yaml's body_T_dvl itself."""
     body_R_attitude: tuple | None = None
-    """Attitude sensor mounting rotation, removed from its readings: world_R_body = world_R_sensor body_R_att^T."""
+    """Attitude sensor mounting rotation to remove from its readings (world_R_body = world_R_sensor body_R_att^T).
+    None by default: navigation/dead_reckoning.py removes dive.yaml's body_T_attitude itself."""
     valid_bt_status: tuple[int, ...] = (0,)
     """RDI bt_status values meaning a valid bottom lock (oplab-written logs use 32768 for every ping)."""
     max_bad_fraction: float = 0.5
@@ -179,20 +182,26 @@ class RawReadOptions:
     """A pipeline.geo.LocalFrame, needed only for GPS_FIX lines that carry lat/lon and no north/east."""
 
     @classmethod
-    def from_spec(cls, spec, **overrides) -> "RawReadOptions":
-        """Options from a DiveSpec: attitude source, clock offsets, DVL and attitude mounting rotations, origin."""
+    def from_spec(cls, spec, *, apply_mountings: bool = False, **overrides) -> "RawReadOptions":
+        """Options from a DiveSpec: attitude source, clock offsets and origin.
+
+        The DVL and attitude mounting rotations of dive.yaml's lever arms are NOT applied by default: the navigation
+        stages apply body_T_dvl and body_T_attitude (navigation/dead_reckoning.py), and each must be applied exactly
+        once. `apply_mountings=True` applies them in the reader instead (for consumers that use the lever arms'
+        translations only)."""
         from navigation.frames import lever_arm_pose
         from pipeline.geo import LocalFrame
 
         lv = spec.lever_arms
         to = spec.time_offsets_s
         offs = {"dvl": to.dvl, "depth": to.depth, "attitude": to.attitude, "usbl": to.usbl, "images": to.images}
-        R_dvl = lever_arm_pose(lv.body_T_dvl[:3], lv.body_T_dvl[3:])[:3, :3]
-        R_att = lever_arm_pose(lv.body_T_attitude[:3], lv.body_T_attitude[3:])[:3, :3]
         kw = dict(attitude_source=spec.nav.attitude_source, time_offsets_s=offs,
-                  body_R_dvl=None if np.allclose(R_dvl, np.eye(3)) else tuple(map(tuple, R_dvl)),
-                  body_R_attitude=None if np.allclose(R_att, np.eye(3)) else tuple(map(tuple, R_att)),
                   local_frame=LocalFrame(spec.origin.latitude_deg, spec.origin.longitude_deg))
+        if apply_mountings:
+            R_dvl = lever_arm_pose(lv.body_T_dvl[:3], lv.body_T_dvl[3:])[:3, :3]
+            R_att = lever_arm_pose(lv.body_T_attitude[:3], lv.body_T_attitude[3:])[:3, :3]
+            kw["body_R_dvl"] = None if np.allclose(R_dvl, np.eye(3)) else tuple(map(tuple, R_dvl))
+            kw["body_R_attitude"] = None if np.allclose(R_att, np.eye(3)) else tuple(map(tuple, R_att))
         kw.update(overrides)
         return cls(**kw)
 

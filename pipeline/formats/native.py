@@ -117,7 +117,7 @@ def _col(t: dict, name: str, n: int) -> np.ndarray:
 
 
 def read_native_nav(folder: str | os.PathLike, options=None) -> tuple[NavMeasurements, ReadReport]:
-    """Read a native navigation folder. `options`: a RawReadOptions or DiveSpec (offsets, mountings, origin)."""
+    """Read a native navigation folder. `options`: a RawReadOptions or DiveSpec (offsets, origin; see RawReadOptions.from_spec)."""
     from pipeline.formats.acfr_raw import RawReadOptions, _attitude
 
     if options is None:

@@ -196,7 +196,10 @@ def test_options_from_dive_spec(tmp_path):
     text = f"RDI: {T0:.3f} alt:2 h:15 p:0 r:0 vx:1.0 vy:0 vz:0 bt_status:0\nPAROSCI: {T0:.3f} 5\n"
     nav, _ = read_raw_auv(_write(tmp_path, text), spec)
     assert nav.attitude.source == "RDI" and nav.dvl.stamp_s[0] == pytest.approx(T0 + 1.5)
-    assert np.allclose(nav.dvl.velocity_body_mps[0], [0, 1, 0], atol=1e-12)  # dvl x -> body starboard
+    # By default the mounting stays for navigation to apply (once): the velocity is as logged.
+    assert np.allclose(nav.dvl.velocity_body_mps[0], [1, 0, 0], atol=1e-12)
+    rotated, _ = read_raw_auv(tmp_path / "log.RAW.auv", RawReadOptions.from_spec(spec, apply_mountings=True))
+    assert np.allclose(rotated.dvl.velocity_body_mps[0], [0, 1, 0], atol=1e-12)  # dvl x -> body starboard
 
 
 def test_multiple_files_are_merged_in_time_order(tmp_path):
