@@ -75,6 +75,10 @@ class RelativePoseConfig:
     """Rejected as weak geometry when the estimate's largest rotation standard deviation exceeds this."""
     max_translation_sigma_m: float = 0.015
     """Rejected as weak geometry when the estimate's largest translation standard deviation exceeds this."""
+    min_sigma_rot_deg: float = 0.02
+    """Floor added to the estimate's rotation standard deviation (errors the point covariances do not model)."""
+    min_sigma_m: float = 0.001
+    """Floor added to the estimate's translation standard deviation."""
     huber_sigma: float = 2.5
     """Scale of the redescending (Geman-McClure) M-estimator in the refinement, in Mahalanobis units."""
     refine_iterations: int = 15

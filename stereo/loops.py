@@ -198,3 +198,42 @@ def registration_errors(traj: Trajectory, results: Sequence[RelativePoseResult],
         wj = Pj @ Tj[:3, :3].T + Tj[:3, 3]
         errs.append(float(np.median(np.linalg.norm(wi - wj, axis=1))))
     return np.asarray(errs)
+
+
+def odometry_pose_graph(trajectory: Trajectory, step_sigmas: np.ndarray, prior_sigmas: np.ndarray | None = None):
+    """A small GTSAM pose graph over a navigation trajectory: a prior on the first pose, between factors of its
+    consecutive steps, and the loop-closure constraints given to solve(). It stands in for the navigation graph in
+    tests and when the navigation package offers no solver; it is not georeferenced beyond the first pose.
+
+    Args:
+        step_sigmas: (6,) or (N-1, 6) standard deviations of each step (rotation rad, translation m).
+    Returns:
+        solve(constraints) -> Trajectory with marginal covariances.
+    """
+    import gtsam
+
+    T = trajectory.world_T_x
+    n = len(T)
+    sig = np.broadcast_to(np.asarray(step_sigmas, float), (max(n - 1, 1), 6))
+
+    def solve(constraints: Sequence[RelativePoseConstraint]) -> Trajectory:
+        g = gtsam.NonlinearFactorGraph()
+        v = gtsam.Values()
+        X = gtsam.symbol_shorthand.X
+        ps = prior_sigmas if prior_sigmas is not None else np.array([1e-4] * 3 + [1e-3] * 3)
+        g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T[0]), gtsam.noiseModel.Diagonal.Sigmas(ps)))
+        for k in range(n):
+            v.insert(X(k), gtsam.Pose3(T[k]))
+            if k:
+                g.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(np.linalg.inv(T[k - 1]) @ T[k]),
+                                               gtsam.noiseModel.Diagonal.Sigmas(np.array(sig[k - 1]))))
+        for c in constraints:
+            g.add(gtsam.BetweenFactorPose3(X(c.i), X(c.j), gtsam.Pose3(c.cam_i_T_cam_j),
+                                           gtsam.noiseModel.Gaussian.Covariance(np.asarray(c.covariance))))
+        res = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
+        marg = gtsam.Marginals(g, res)
+        out = np.array([res.atPose3(X(k)).matrix() for k in range(n)])
+        cov = np.array([marg.marginalCovariance(X(k)) for k in range(n)])
+        return Trajectory(trajectory.stamp_s, out, cov, trajectory.ids, dict(trajectory.meta))
+
+    return solve

@@ -207,6 +207,8 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
     except np.linalg.LinAlgError:
         return reject("singular information matrix", n_matches=n, n_inliers=k)
     cov = 0.5 * (cov + cov.T)
+    # floor for what the point covariances do not model (calibration, rolling texture, time sync)
+    cov += np.diag([np.radians(cfg.min_sigma_rot_deg) ** 2] * 3 + [cfg.min_sigma_m ** 2] * 3)
     res = RelativePoseResult(i, j, T, cov, True, "ok", n, k, rms, inliers_i, inliers_j)
     spread = np.linalg.svd(P_j[inl] - P_j[inl].mean(0), compute_uv=False) / np.sqrt(k)
     if spread[1] < cfg.min_spread_m:

@@ -126,31 +126,7 @@ def make_survey(seed: int = 0, n_legs: int = 4, leg_m: float = 8.0, spacing_m: f
 
 
 def pose_graph_solver(dead_reckoning: Trajectory, odometry_sigmas: np.ndarray, prior_sigmas: np.ndarray | None = None):
-    """A small GTSAM pose graph standing in for the navigation graph: a prior on the first pose, between factors of
-    the dead-reckoned steps, and the given loop-closure constraints. Returns solve(constraints) -> Trajectory."""
-    import gtsam
+    """The small GTSAM pose graph standing in for the navigation graph (stereo.loops.odometry_pose_graph)."""
+    from stereo.loops import odometry_pose_graph
 
-    T = dead_reckoning.world_T_x
-    n = len(T)
-
-    def solve(constraints) -> Trajectory:
-        g = gtsam.NonlinearFactorGraph()
-        v = gtsam.Values()
-        X = gtsam.symbol_shorthand.X
-        ps = prior_sigmas if prior_sigmas is not None else np.array([1e-4] * 3 + [1e-3] * 3)
-        g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T[0]), gtsam.noiseModel.Diagonal.Sigmas(ps)))
-        odo = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(odometry_sigmas, float))
-        for k in range(n):
-            v.insert(X(k), gtsam.Pose3(T[k]))
-            if k:
-                g.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(np.linalg.inv(T[k - 1]) @ T[k]), odo))
-        for c in constraints:
-            g.add(gtsam.BetweenFactorPose3(X(c.i), X(c.j), gtsam.Pose3(c.cam_i_T_cam_j),
-                                           gtsam.noiseModel.Gaussian.Covariance(np.asarray(c.covariance))))
-        res = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
-        marg = gtsam.Marginals(g, res)
-        out = np.array([res.atPose3(X(k)).matrix() for k in range(n)])
-        cov = np.array([marg.marginalCovariance(X(k)) for k in range(n)])
-        return Trajectory(dead_reckoning.stamp_s, out, cov)
-
-    return solve
+    return odometry_pose_graph(dead_reckoning, odometry_sigmas, prior_sigmas)

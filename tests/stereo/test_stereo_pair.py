@@ -90,3 +90,22 @@ def test_triangulation_recovers_points_through_distortion_and_rectification():
     mc, _ = triangulate_rectified(np.column_stack([ul, v]), np.column_stack([ur, v]), rect, 0.5)
     emp = np.cov(mc.T)
     assert np.allclose(np.sqrt(np.diag(emp)), np.sqrt(np.diag(cov[i])), rtol=0.1)
+
+
+def test_banded_matching_equals_masked_matching():
+    from stereo.matching import epipolar_mask, match_banded
+
+    rng = np.random.default_rng(2)
+    n = 600
+    uvl = np.column_stack([rng.uniform(0, 680, n), rng.uniform(0, 512, n)])
+    disp = rng.uniform(5, 60, n)
+    uvr = np.column_stack([uvl[:, 0] - disp, uvl[:, 1] + rng.normal(0, 0.5, n)])
+    dl = rng.normal(size=(n, 128)).astype(np.float32)
+    dr = (dl + 0.3 * rng.normal(size=(n, 128))).astype(np.float32)
+    perm = rng.permutation(n)
+    uvr, dr = uvr[perm], dr[perm]
+    cfg = MatchingConfig()
+    a, b, _ = match_descriptors(dl, dr, cfg.ratio, True, epipolar_mask(uvl, uvr, cfg))
+    c, d = match_banded(uvl, dl, uvr, dr, cfg)
+    assert len(a) > 0.8 * n
+    assert set(zip(a.tolist(), b.tolist())) == set(zip(c.tolist(), d.tolist()))

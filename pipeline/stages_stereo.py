@@ -1,0 +1,406 @@
+"""Stereo stages of `seafloor process`: colour_model, stereo_pairs, loop_closures, bundle_adjust.
+
+Products (relative to the dive's products folder):
+  stereo/colour_model.npz         stereo.preprocess.ColourModel of the left camera
+  stereo/pairs/<left_stem>.npz    per pair: points_cam_m, points_cov_m2, uv_left_px, descriptors, stamp_s,
+                                  feature_scale (+ uv_rect_left_px, uv_rect_right_px, n_left, n_right)
+  stereo/loop_closures.csv        every verified hypothesis (navigation.constraints_io), accepted or not, with reason
+  stereo/pose_graph.npz           covariances of the pose-graph SLAM and the inliers of the accepted closures
+  stereo/registration_errors.csv  per accepted closure, feature registration error under each trajectory
+  nav/slam_pose_graph.tum         navigation + visual loop closures
+  nav/slam.tum                    refined by stereo bundle adjustment
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+PAIRS_DIR = "stereo/pairs"
+
+
+# --- per-pair product I/O -------------------------------------------------------------------------------------
+
+def write_pair_product(path: str | os.PathLike, sp) -> None:
+    """Write a stereo.pair.StereoPoints as the per-pair .npz product, atomically."""
+    from pipeline.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **sp.to_arrays())
+
+
+def read_pair_product(path: str | os.PathLike):
+    """Read a per-pair .npz product -> stereo.pair.StereoPoints."""
+    from pipeline.errors import SensorDataError
+    from stereo.pair import StereoPoints
+
+    try:
+        with np.load(path) as z:
+            return StereoPoints.from_arrays(z)
+    except FileNotFoundError:
+        raise SensorDataError(f"{path}: missing per-pair stereo product (run the stereo_pairs stage)") from None
+    except (OSError, KeyError, ValueError) as e:
+        raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
+
+
+def _bayer(dive) -> str | None:
+    b = str(dive.spec.images.bayer)
+    return None if b.lower() == "none" else b.lower()
+
+
+def _pairs(dive):
+    pairs = dive.nav.images
+    if pairs is None or len(pairs) == 0:
+        from pipeline.errors import DiveLayoutError
+
+        raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs found")
+    return pairs
+
+
+def _pair_stems(pairs) -> list[str]:
+    return [Path(name).stem for name in pairs.left]
+
+
+def _altitudes_at(nav, stamps: np.ndarray) -> np.ndarray:
+    dvl = nav.dvl
+    ok = np.asarray(dvl.valid, bool) & np.isfinite(dvl.altitude_m) & (np.asarray(dvl.altitude_m) > 0)
+    if ok.sum() < 2:
+        return np.full(len(stamps), np.nan)
+    return np.interp(stamps, dvl.stamp_s[ok], dvl.altitude_m[ok], left=np.nan, right=np.nan)
+
+
+# --- colour_model ---------------------------------------------------------------------------------------------
+
+def colour_model(ctx) -> dict:
+    """Learn the left camera's colour / lighting model over images sampled evenly through the dive."""
+    import cv2
+
+    from stereo.preprocess import ColourModel, load_raw_image
+
+    dive, cfg = ctx.dive, ctx.cfg.stereo
+    pairs = _pairs(dive)
+    n = min(max(cfg.colour_model_images, 1), len(pairs))
+    idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
+    alts = _altitudes_at(dive.nav, pairs.stamp_s[idx])
+    bayer = _bayer(dive)
+
+    def images():
+        for k in idx:
+            img = load_raw_image(dive.image_path(pairs.left[k]), bayer)
+            # statistics live on a 64 px grid: a quarter-size image is plenty and 16x cheaper to carry
+            h, w = img.shape[:2]
+            yield cv2.resize(img, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
+
+    model = ColourModel.fit(images(), alts)
+    model.save(dive.product("stereo/colour_model.npz"))
+    return {"n_images": len(idx), "atten_per_m": model.atten_per_m.tolist(),
+            "ref_altitude_m": model.ref_altitude_m,
+            "summary": f"colour model from {len(idx)} images, attenuation {np.round(model.atten_per_m, 3).tolist()} /m"}
+
+
+# --- stereo_pairs ---------------------------------------------------------------------------------------------
+
+def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None) -> dict:
+    """One pair: load, SIFT, match, triangulate, write. Top-level so that Dask can pickle it."""
+    from stereo.pair import process_pair
+    from stereo.preprocess import load_raw_image, to_grey
+
+    left_path, right_path, out_path, stamp = item
+    if os.path.exists(out_path):
+        return {"skipped": True}
+    left = load_raw_image(left_path, bayer)
+    right = load_raw_image(right_path, None)
+    if right.ndim == 3:
+        right = to_grey(right)
+    sp = process_pair(left, right, calib, cfg, stamp)
+    write_pair_product(out_path, sp)
+    return {"skipped": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right}
+
+
+def stereo_pairs(ctx) -> dict:
+    """SIFT stereo per pair -> stereo/pairs/<left_stem>.npz; pairs already on disk are skipped (resumable)."""
+    dive, cfg = ctx.dive, ctx.cfg.stereo
+    pairs = _pairs(dive)
+    calib = dive.calibration
+    out_dir = dive.product(f"{PAIRS_DIR}/x").parent
+    if ctx.force:
+        for p in out_dir.glob("*.npz"):
+            p.unlink()
+    items = [(str(dive.image_path(l)), str(dive.image_path(r)), str(out_dir / f"{Path(l).stem}.npz"), float(t))
+             for l, r, t in zip(pairs.left, pairs.right, pairs.stamp_s)]
+    results = ctx.map(_pair_task, items, calib, cfg, _bayer(dive), desc="stereo pairs", unit="pair")
+    done = [r for r in results if not r["skipped"]]
+    pts = [r["n_points"] for r in done]
+    return {"n_pairs": len(items), "n_processed": len(done), "n_skipped": len(items) - len(done),
+            "points_per_pair_median": float(np.median(pts)) if pts else None,
+            "points_per_pair_min": int(min(pts)) if pts else None,
+            "summary": f"{len(items)} pairs ({len(items) - len(done)} already done), "
+                       f"median {np.median(pts) if pts else float('nan'):.0f} points per pair"}
+
+
+# --- loop_closures --------------------------------------------------------------------------------------------
+
+def _verify_task(h, pair_files: list[str], rp_cfg, gate_sigma: float):
+    from stereo.loops import verify_hypothesis
+
+    return verify_hypothesis(h, read_pair_product(pair_files[h.i]), read_pair_product(pair_files[h.j]), rp_cfg,
+                             gate_sigma)
+
+
+def _vo_task(ij: tuple[int, int], pair_files: list[str], rp_cfg):
+    from stereo.relative_pose import relative_pose
+
+    i, j = ij
+    return relative_pose(read_pair_product(pair_files[i]), read_pair_product(pair_files[j]), rp_cfg, i, j)
+
+
+def _as_cam_trajectory(sol):
+    """The world_T_cam Trajectory in whatever the navigation solver returns."""
+    from navigation.trajectory import Trajectory
+
+    if isinstance(sol, Trajectory):
+        return sol
+    for name in ("camera", "cam", "camera_trajectory", "trajectory_cam", "world_T_cam", "trajectory"):
+        t = getattr(sol, name, None)
+        if isinstance(t, Trajectory):
+            return t
+    from pipeline.errors import StageError
+
+    raise StageError(f"navigation.graph.solve returned {type(sol).__name__} without a camera Trajectory")
+
+
+def _solver(ctx, n_pairs: int):
+    """(initial trajectory, solve(constraints), name): the navigation graph (built once, re-solved with each new set
+    of closures), or an odometry pose graph over nav/slam_initial.tum when the navigation graph cannot be used."""
+    from navigation.trajectory import read_tum
+
+    why = "navigation.graph not available"
+    try:
+        from navigation.graph import NavGraph
+
+        g = NavGraph(ctx.dive.nav, ctx.dive.body_T_sensors, ctx.cfg.nav)
+
+        def solve(constraints):
+            return _as_cam_trajectory(g.solve(list(constraints)))
+
+        initial = solve([])
+        if len(initial) == n_pairs:
+            return initial, solve, "navigation.graph"
+        why = f"navigation.graph returned {len(initial)} camera poses for {n_pairs} pairs"
+    except ImportError:
+        pass
+    except (RuntimeError, ValueError) as e:  # e.g. gtsam IndeterminateLinearSystem on a dive without USBL
+        why = f"navigation.graph failed: {str(e).strip().splitlines()[0][:200]}"
+    from stereo.loops import odometry_pose_graph
+
+    init = read_tum(ctx.dive.require("nav/slam_initial.tum"))
+    if len(init) != n_pairs:
+        from pipeline.errors import StageError
+
+        raise StageError(f"nav/slam_initial.tum has {len(init)} poses, expected one per pair ({n_pairs})")
+    steps = np.linalg.norm(np.diff(init.world_T_x[:, :3, 3], axis=0), axis=1)
+    # dead-reckoning-like step noise: 0.1 deg per step and 1% of the step + 2 mm
+    sig = np.column_stack([np.full((len(steps), 3), np.radians(0.1)),
+                           np.repeat((0.01 * steps + 0.002)[:, None], 3, axis=1)])
+    solve = odometry_pose_graph(init, sig, np.array([np.radians(0.5)] * 3 + [0.5] * 3))
+    ctx.log.warning("loop_closures: %s; using an odometry pose graph over nav/slam_initial.tum instead "
+                    "(not georeferenced by USBL)", why)
+    return solve([]), solve, f"odometry_pose_graph ({why})"
+
+
+def _footprints(sp_list_alt: np.ndarray, calib) -> np.ndarray:
+    w, h = calib.image_size
+    fx, fy = calib.K_left[0, 0], calib.K_left[1, 1]
+    half_angle = min(np.arctan2(w / 2, fx), np.arctan2(h / 2, fy))
+    return sp_list_alt * np.tan(half_angle)
+
+
+def _truth(dive):
+    from navigation.trajectory import read_tum
+
+    t = dive.truth_dir
+    if t is None or not (t / "camera_poses.tum").exists():
+        return None
+    return read_tum(t / "camera_poses.tum")
+
+
+def _ate(traj, truth) -> dict:
+    """Unaligned and rigidly aligned (Umeyama, no scale) position RMSE, m, matched by index."""
+    A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
+    if len(A) != len(B):
+        return {}
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    al = (A - ca) @ R.T + cb
+    return {"ate_m": float(np.sqrt(np.mean(np.sum((A - B) ** 2, 1)))),
+            "ate_aligned_m": float(np.sqrt(np.mean(np.sum((al - B) ** 2, 1))))}
+
+
+def loop_closures(ctx) -> dict:
+    """Propose / verify / optimise visual loop closures -> loop_closures.csv and nav/slam_pose_graph.tum."""
+    from navigation.constraints_io import LoopClosureRow, write_loop_closures_csv
+    from navigation.measurements import RelativePoseConstraint
+    from navigation.trajectory import read_tum, write_tum
+    from pipeline.atomic import atomic_path, atomic_write_text
+    from stereo.loops import close_loops, registration_errors
+    from stereo.relative_pose import pose_error
+
+    dive, cfg = ctx.dive, ctx.cfg.stereo
+    pairs = _pairs(dive)
+    n = len(pairs)
+    pair_files = [str(dive.products / PAIRS_DIR / f"{s}.npz") for s in _pair_stems(pairs)]
+    alt = np.full(n, np.nan)
+    for k, f in enumerate(pair_files):
+        sp = read_pair_product(f)
+        if len(sp) >= 10:
+            alt[k] = float(np.median(sp.points_cam_m[:, 2]))
+    half = _footprints(alt, dive.calibration)
+    initial, solve, solver_name = _solver(ctx, n)
+    fixed: list[RelativePoseConstraint] = []
+    vo = []
+    if cfg.loops.visual_odometry:
+        vo = ctx.map(_vo_task, [(k, k + 1) for k in range(n - 1)], pair_files, cfg.relative_pose,
+                     desc="visual odometry", unit="pair")
+        fixed = [RelativePoseConstraint(r.i, r.j, r.cam_i_T_cam_j, r.covariance, "visual_odometry", r.n_inliers)
+                 for r in vo if r.accepted]
+
+    def verify(batch):
+        return ctx.map(_verify_task, batch, pair_files, cfg.relative_pose, cfg.loops.prior_gate_sigma,
+                       desc="loop closures", unit="hypothesis")
+
+    res = close_loops(initial, alt, half, verify, solve, cfg.loops, fixed)
+    traj = res.trajectory if (res.constraints or fixed) else (solve(fixed) if fixed else initial)
+    stamps = pairs.stamp_s
+    rows = [LoopClosureRow(RelativePoseConstraint(h.i, h.j, h.cam_i_T_cam_j, h.covariance, "visual", h.n_inliers),
+                           float(stamps[h.i]), float(stamps[h.j]), h.accepted, h.reason) for h in res.hypotheses]
+    write_loop_closures_csv(dive.product("stereo/loop_closures.csv"), rows)
+    write_tum(dive.product("nav/slam_pose_graph.tum"), traj)
+    acc = [h for h in res.hypotheses if h.accepted]
+    with atomic_path(dive.product("stereo/pose_graph.npz")) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, covariance=traj.covariance if traj.covariance is not None else np.zeros((0, 6, 6)),
+                     closure_ij=np.array([[h.i, h.j] for h in acc], dtype=np.int64).reshape(-1, 2),
+                     inliers_i=np.concatenate([h.inliers_i for h in acc]) if acc else np.zeros(0, np.int64),
+                     inliers_j=np.concatenate([h.inliers_j for h in acc]) if acc else np.zeros(0, np.int64),
+                     inlier_counts=np.array([len(h.inliers_i) for h in acc], dtype=np.int64))
+    # the loop-closure feature registration error under each trajectory (Williams 2010 fig. 9b)
+    cache: dict[int, np.ndarray] = {}
+
+    def pts(k: int) -> np.ndarray:
+        if k not in cache:
+            cache[k] = read_pair_product(pair_files[k]).points_cam_m
+        return cache[k]
+
+    trajs = {"slam_initial": initial, "slam_pose_graph": traj}
+    dr_path = dive.products / "nav/dead_reckoning.tum"
+    if dr_path.exists():
+        dr = read_tum(dr_path)
+        if len(dr) == n:
+            trajs = {"dead_reckoning": dr, **trajs}
+    reg = {name: registration_errors(t, acc, pts) for name, t in trajs.items()}
+    lines = ["i,j," + ",".join(f"{k}_m" for k in reg)]
+    for k, h in enumerate(acc):
+        lines.append(f"{h.i},{h.j}," + ",".join(f"{reg[name][k]:.6f}" for name in reg))
+    atomic_write_text(dive.product("stereo/registration_errors.csv"), "\n".join(lines) + "\n")
+    reasons: dict[str, int] = {}
+    for h in res.hypotheses:
+        key = h.reason.split(":")[0].split("(")[0].strip()
+        reasons[key] = reasons.get(key, 0) + 1
+    verify_times = [h.time_s for h in res.hypotheses]
+    out = {"solver": solver_name, "n_hypotheses": len(res.hypotheses), "n_accepted": len(acc),
+           "rounds": res.iterations, "reasons": reasons, "n_visual_odometry": len(fixed),
+           "verify_time_s_median": float(np.median(verify_times)) if verify_times else None,
+           "registration_error_median_m": {k: float(np.median(v)) if len(v) else None for k, v in reg.items()}}
+    truth = _truth(dive)
+    if truth is not None and len(truth) == n:
+        errs = np.array([pose_error(h.cam_i_T_cam_j, np.linalg.inv(truth.world_T_x[h.i]) @ truth.world_T_x[h.j])
+                         for h in acc]).reshape(-1, 2)
+        ok = (errs[:, 0] < 0.05) & (errs[:, 1] < 1.0)
+        out["truth"] = {"closures_correct_fraction": float(ok.mean()) if len(ok) else None,
+                        "closure_error_m_median": float(np.median(errs[:, 0])) if len(errs) else None,
+                        **{name: _ate(t, truth) for name, t in trajs.items()}}
+    out["summary"] = (f"{len(acc)} of {len(res.hypotheses)} loop closures accepted in {len(res.iterations)} rounds, "
+                      f"registration error median {out['registration_error_median_m'].get('slam_pose_graph')} m")
+    return out
+
+
+# --- bundle_adjust --------------------------------------------------------------------------------------------
+
+def bundle_adjust(ctx) -> dict:
+    """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
+    import shutil
+
+    from navigation.trajectory import read_tum, write_tum
+    from stereo.bundle import Link, bundle_adjust as run_bundle
+    from stereo.loops import registration_errors
+    from stereo.pair import feature_rectification
+
+    dive, cfg = ctx.dive, ctx.cfg.stereo
+    pairs = _pairs(dive)
+    n = len(pairs)
+    pg = read_tum(dive.require("nav/slam_pose_graph.tum"))
+    if not cfg.bundle.enabled:
+        from pipeline.atomic import atomic_path
+
+        with atomic_path(dive.product("nav/slam.tum")) as tmp:
+            shutil.copyfile(dive.products / "nav/slam_pose_graph.tum", tmp)
+        return {"enabled": False, "summary": "bundle adjustment off: nav/slam.tum = nav/slam_pose_graph.tum"}
+    pair_files = [str(dive.products / PAIRS_DIR / f"{s}.npz") for s in _pair_stems(pairs)]
+    with np.load(dive.require("stereo/pose_graph.npz")) as z:
+        cov = z["covariance"]
+        ij, ii, jj, counts = z["closure_ij"], z["inliers_i"], z["inliers_j"], z["inlier_counts"]
+    if len(cov) == n:
+        pg.covariance = cov
+    links: list[Link] = []
+    off = np.concatenate([[0], np.cumsum(counts)])
+    for k, (i, j) in enumerate(ij):
+        links.append(Link(int(i), int(j), ii[off[k]:off[k + 1]], jj[off[k]:off[k + 1]]))
+    neighbours = [(k, k + d) for k in range(n) for d in (1, 2) if k + d < n]
+    vo = ctx.map(_vo_task, neighbours, pair_files, cfg.relative_pose, desc="bundle tracks", unit="pair")
+    links += [Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]
+    _, rect = feature_rectification(dive.calibration, cfg)
+    cache: dict = {}
+
+    def load(k: int):
+        if k not in cache:
+            cache[k] = read_pair_product(pair_files[k])
+        return cache[k]
+
+    res = run_bundle(pg, load, links, rect, cfg.bundle)
+    write_tum(dive.product("nav/slam.tum"), res.trajectory)
+    acc_links = links[: len(ij)]
+
+    class _R:  # registration_errors wants accepted results with inlier indices
+        def __init__(self, ln):
+            self.i, self.j, self.inliers_i, self.inliers_j, self.accepted = ln.i, ln.j, ln.idx_i, ln.idx_j, True
+
+    closures = [_R(ln) for ln in acc_links]
+    pts = lambda k: load(k).points_cam_m  # noqa: E731
+    reg = registration_errors(res.trajectory, closures, pts)
+    out = {"n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
+           "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
+           "registration_error_median_m": float(np.median(reg)) if len(reg) else None}
+    truth = _truth(dive)
+    if truth is not None and len(truth) == n:
+        out["truth"] = {"slam_pose_graph": _ate(pg, truth), "slam": _ate(res.trajectory, truth)}
+    out["summary"] = (f"{res.n_tracks} tracks, {res.n_observations} observations, error {res.initial_error:.3g} -> "
+                      f"{res.final_error:.3g}")
+    return out
+
+
+STAGES = [
+    ("colour_model", colour_model, ["raw:*"], ["stereo/colour_model.npz"], "stereo"),
+    ("stereo_pairs", stereo_pairs, ["raw:*"], [PAIRS_DIR], "stereo"),
+    ("loop_closures", loop_closures, [PAIRS_DIR, "nav/slam_initial.tum"],
+     ["stereo/loop_closures.csv", "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
+      "stereo/registration_errors.csv"], "stereo"),
+    ("bundle_adjust", bundle_adjust, [PAIRS_DIR, "nav/slam_pose_graph.tum", "stereo/pose_graph.npz"],
+     ["nav/slam.tum"], "stereo"),
+]
