@@ -1,4 +1,13 @@
-"""seafloor: formats."""
+"""seafloor: readers and writers of raw AUV data formats (docs/formats.md). Nothing heavy is imported here.
+
+    acfr_raw     ACFR *.RAW.auv navigation logs (RDI, PAROSCI, PHINS_COMPASS, 3DM, SSBL_FIX, VIS, GPS_FIX)
+    acfr_calib   ACFR .calib stereo calibration (55/57/100 numbers)
+    opencv_yaml  OpenCV FileStorage stereo calibration (oplab left/right/extrinsics, or M1 D1 M2 D2 R T)
+    acfr_images  PR_YYYYMMDD_HHMMSS_mmm_LC16.tif names, left/right pairing by time
+    acfr_pose    stereo_pose_est.data (V1, V2) and vehicle_pose_est.data
+    native       seafloor's CSV navigation format (docs/native-format.md)
+    load         load_nav / load_calibration: a dive as its dive.yaml describes it
+"""
 
 import logging
 
