@@ -44,16 +44,31 @@ def _overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float
     return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
 
 
-def plan_cells(pair_bounds_xy: list[tuple[float, float, float, float]], cfg: MeshConfig) -> list[tuple[Cell, list[int]]]:
-    """The cells touched by any pair footprint, each with the (sorted) indices of the pairs that touch its fuse area.
+def occupied_cells(vertices_xy: np.ndarray, cell_size_m: float) -> np.ndarray:
+    """(K, 2) int indices (i, j) of the cells that hold any of the points."""
+    if len(vertices_xy) == 0:
+        return np.zeros((0, 2), np.int64)
+    return np.unique(np.floor(np.asarray(vertices_xy, float)[:, :2] / cell_size_m).astype(np.int64), axis=0)
+
+
+def plan_cells(pair_bounds_xy: list[tuple[float, float, float, float]], cfg: MeshConfig,
+               pair_cells: list[np.ndarray] | None = None) -> list[tuple[Cell, list[int]]]:
+    """The cells that hold pair geometry, each with the (sorted) indices of the pairs that touch its fuse area.
 
     Args:
         pair_bounds_xy: per pair (x_min, y_min, x_max, y_max) of its placed mesh, m (world north/east).
+        pair_cells: per pair `occupied_cells(its vertices, cfg.cell_size_m)`; a cell is made only where a pair has
+            vertices (a rotated footprint's bounding box covers cells it does not reach). Without them, every cell
+            under a bounding box is made.
     """
     s = cfg.cell_size_m
     cells: dict[tuple[int, int], list[int]] = {}
     for k, b in enumerate(pair_bounds_xy):
         if not np.all(np.isfinite(b)):
+            continue
+        if pair_cells is not None:
+            for i, j in np.asarray(pair_cells[k], np.int64).reshape(-1, 2):
+                cells.setdefault((int(i), int(j)), [])
             continue
         for i in range(int(np.floor(b[0] / s)), int(np.floor(b[2] / s)) + 1):
             for j in range(int(np.floor(b[1] / s)), int(np.floor(b[3] / s)) + 1):

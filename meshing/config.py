@@ -39,8 +39,9 @@ class MeshConfig:
     """Depth images rendered from the placed pair meshes at this fraction of the full image size."""
     depth_max_m: float = 10.0
     """Depth beyond this is not integrated."""
-    weight_threshold: float = 1.0
-    """Voxels integrated fewer times than this are not meshed."""
+    weight_threshold: float = 0.5
+    """Voxels with less integration weight than this are not meshed (Open3D keeps weight > threshold, so 0.5
+    keeps surfaces seen by a single pair; 1.5 needs two)."""
     cell_size_m: float = 5.0
     """Fusion cells are squares of this size in x/y (north/east) aligned to the world origin."""
     cell_margin_m: float = 0.5

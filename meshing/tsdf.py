@@ -19,6 +19,24 @@ from meshing.raycast import make_scene, raycast_pixels
 logger = logging.getLogger(__name__)
 
 
+def fusion_camera(calib, scale: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """A pinhole camera (K, (w, h)) at `scale` of the left camera's focal length that covers the whole undistorted
+    field of view of the (distorted) left image: barrel distortion sees further at the corners than a pinhole of
+    the same size, and a pair mesh reaches those corners."""
+    import cv2
+
+    w, h = calib.image_size
+    u = np.concatenate([np.linspace(0, w - 1, 33), np.full(33, w - 1.0), np.linspace(0, w - 1, 33), np.zeros(33)])
+    v = np.concatenate([np.zeros(33), np.linspace(0, h - 1, 33), np.full(33, h - 1.0), np.linspace(0, h - 1, 33)])
+    norm = cv2.undistortPoints(np.stack([u, v], 1).reshape(-1, 1, 2), calib.K_left, calib.dist_left).reshape(-1, 2)
+    fx, fy = calib.K_left[0, 0] * scale, calib.K_left[1, 1] * scale
+    x0, y0 = norm.min(axis=0)
+    x1, y1 = norm.max(axis=0)
+    W, H = int(np.ceil((x1 - x0) * fx)) + 3, int(np.ceil((y1 - y0) * fy)) + 3
+    K = np.array([[fx, 0.0, -x0 * fx + 1.0], [0.0, fy, -y0 * fy + 1.0], [0.0, 0.0, 1.0]])
+    return K, (W, H)
+
+
 def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int],
                       bounds_xy: tuple[float, float, float, float] | None = None) -> np.ndarray:
     """Depth image (h, w) float32 in m of a placed pair mesh seen from its own camera; 0 where empty or outside
@@ -67,12 +85,24 @@ def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, in
             continue
         depth = o3d.t.geometry.Image(o3c.Tensor(depth_np[..., None])).to(device)
         extrinsic = o3c.Tensor(np.linalg.inv(mesh.world_T_cam))
-        coords = vbg.compute_unique_block_coordinates(depth, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        try:
+            coords = vbg.compute_unique_block_coordinates(depth, intrinsic, extrinsic, 1.0, cfg.depth_max_m,
+                                                          trunc_mult)
+        except RuntimeError:
+            # Open3D samples the depth image with a stride: a pair that only grazes the cell touches no block
+            logger.debug("pair at %.3f: %d depth pixels touch no block; skipped", mesh.stamp_s,
+                         int((depth_np > 0).sum()))
+            continue
         vbg.integrate(coords, depth, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
         n_integrated += 1
     if n_integrated == 0:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
-    tm = vbg.extract_triangle_mesh(weight_threshold=cfg.weight_threshold)
+    try:
+        tm = vbg.extract_triangle_mesh(weight_threshold=cfg.weight_threshold)
+    except RuntimeError:
+        # Open3D raises instead of returning an empty mesh when no voxel passes the weight threshold
+        logger.debug("no surface above weight %.2f from %d frames", cfg.weight_threshold, n_integrated)
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
     V = tm.vertex.positions.cpu().numpy().astype(np.float64)
     F = tm.triangle.indices.cpu().numpy().astype(np.int32) if "indices" in tm.triangle else np.zeros((0, 3), np.int32)
     return V, F

@@ -1,0 +1,591 @@
+"""Meshing stages: pair_meshes -> fuse -> texture -> lod -> ortho (issue 6).
+
+Paths live here; the algorithms are in meshing/. Per-pair and per-cell work goes through `ctx.map` with top-level
+functions that take everything they need as arguments (picklable for Dask) and skip items already on disk.
+Intermediate products (beside the contract's): `meshing/pairs_index.json` (per pair: stem, stamp, pose, bounds),
+`meshing/cells/<cell>.ply` (fused, cropped cell), `meshing/cells/<cell>.colour.ply` (vertex colours),
+`meshing/cells/<cell>.tex.npz` + `.atlas.png` (textured simplified cell), `meshing/fused.ply` (stitched, uncoloured).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import resource
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.atomic import atomic_open, atomic_path, atomic_write_text
+from pipeline.errors import StageError
+
+logger = logging.getLogger(__name__)
+
+TRAJECTORY = "nav/slam.tum"
+PAIRS_DIR = "stereo/pairs"
+COLOUR_MODEL = "stereo/colour_model.npz"
+STAMP_TOL_S = 0.05
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+
+
+def _right_name(left_stem: str) -> str:
+    for a, b in (("LC16", "RC16"), ("_LC", "_RC"), ("left", "right"), ("LEFT", "RIGHT")):
+        if a in left_stem:
+            return left_stem.replace(a, b)
+    return left_stem
+
+
+def _find_image(folder: Path, stem: str) -> Path | None:
+    for ext in (".tif", ".tiff", ".png", ".jpg"):
+        p = folder / f"{stem}{ext}"
+        if p.exists():
+            return p
+    return None
+
+
+def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
+    """Index of the trajectory row of each stamp (-1 where none within STAMP_TOL_S)."""
+    order = np.argsort(traj.stamp_s)
+    ts = traj.stamp_s[order]
+    k = np.clip(np.searchsorted(ts, stamps), 1, len(ts) - 1) if len(ts) > 1 else np.zeros(len(stamps), int)
+    best = np.where(np.abs(ts[k - 1] - stamps) < np.abs(ts[k] - stamps), k - 1, k) if len(ts) > 1 else k
+    out = order[best]
+    return np.where(np.abs(traj.stamp_s[out] - stamps) <= STAMP_TOL_S, out, -1)
+
+
+# --- pair_meshes ----------------------------------------------------------------------------------------------
+
+def _pair_mesh_item(item: dict, cfg, calib) -> dict:
+    from meshing.export import ply_bytes, read_ply
+    from meshing.pair_mesh import PairMesh, build_pair_mesh, dense_points_sgbm
+
+    out = Path(item["out"])
+    T = np.asarray(item["world_T_cam"])
+    if out.exists():
+        V, F, _ = read_ply(out)
+        pm = PairMesh(V, F, T, item["stamp_s"])
+        return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
+                "cells": _cells_of(pm, cfg)}
+    with np.load(item["npz"]) as z:
+        pts = np.asarray(z["points_cam_m"], float)
+        uv = np.asarray(z["uv_left_px"], float)
+    n_dense = 0
+    if cfg.dense and item.get("left") and item.get("right"):
+        from stereo.preprocess import load_raw_image, to_uint8
+
+        left = to_uint8(load_raw_image(item["left"], item.get("bayer")))
+        right = to_uint8(load_raw_image(item["right"], None))
+        dp, duv = dense_points_sgbm(left, right, calib, cfg)
+        n_dense = len(dp)
+        pts, uv = np.concatenate([pts, dp]), np.concatenate([uv, duv])
+    pm = build_pair_mesh(pts, uv, T, cfg, item["stamp_s"])
+    with atomic_path(out) as tmp:
+        tmp.write_bytes(ply_bytes(pm.vertices_world, pm.triangles))
+    return {"stem": item["stem"], "n_triangles": len(pm.triangles), "n_dense": n_dense, "bounds_xy": pm.bounds_xy,
+            "skipped": False, "cells": _cells_of(pm, cfg)}
+
+
+MIN_CELL_VERTICES = 20
+"""A pair counts towards a cell only with at least this many vertices in it (corner slivers make empty cells)."""
+
+
+def _cells_of(pm, cfg) -> list:
+    if len(pm.triangles) == 0:
+        return []
+    ij = np.floor(pm.vertices_world[np.unique(pm.triangles), :2] / cfg.cell_size_m).astype(np.int64)
+    cells, counts = np.unique(ij, axis=0, return_counts=True)
+    return cells[counts >= MIN_CELL_VERTICES].tolist()
+
+
+def pair_meshes(ctx) -> dict:
+    """Per-pair Delaunay meshes placed by the SLAM trajectory: meshing/pairs/<stem>.ply."""
+    from navigation.trajectory import read_tum
+
+    cfg = ctx.cfg.mesh
+    dive = ctx.dive
+    traj = read_tum(dive.require(TRAJECTORY))
+    npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
+    if not npzs:
+        raise StageError(f"{dive.products / PAIRS_DIR}: no per-pair stereo points (run stereo_pairs first)")
+    stamps = []
+    for p in npzs:
+        with np.load(p) as z:
+            if "stamp_s" not in z:
+                raise StageError(f"{p}: no stamp_s key (expected the stereo_pairs npz layout)")
+            stamps.append(float(z["stamp_s"]))
+    rows = _match_poses(np.asarray(stamps), traj)
+    calib = dive.calibration if cfg.dense else None
+    bayer = None
+    if cfg.dense:
+        b = dive.spec.images.bayer
+        bayer = None if b == "none" else b.lower()
+    items, unmatched = [], 0
+    for p, t, r in zip(npzs, stamps, rows):
+        if r < 0:
+            unmatched += 1
+            continue
+        item = {"npz": str(p), "stem": p.stem, "stamp_s": t, "world_T_cam": traj.world_T_x[r].tolist(),
+                "out": str(dive.product(f"meshing/pairs/{p.stem}.ply"))}
+        if cfg.dense:
+            left = _find_image(dive.image_dir, p.stem)
+            right = _find_image(dive.image_dir, _right_name(p.stem))
+            item.update(left=str(left) if left else None, right=str(right) if right else None, bayer=bayer)
+        items.append(item)
+    if unmatched:
+        ctx.log.warning("pair_meshes: %d of %d pairs have no pose in %s within %.2f s; skipped", unmatched,
+                        len(npzs), TRAJECTORY, STAMP_TOL_S)
+    t0 = time.perf_counter()
+    results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
+    index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
+              "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"], "cell_size_m": cfg.cell_size_m,
+              "left_image": it.get("left")} for it, r in zip(items, results)]
+    atomic_write_text(dive.product("meshing/pairs_index.json"), json.dumps(index))
+    wall = time.perf_counter() - t0
+    n_tri = int(sum(r["n_triangles"] for r in results))
+    ctx.log.info("pair_meshes: %d pairs -> %d triangles in %.1f s", len(items), n_tri, wall)
+    return {"n_pairs": len(items), "n_unmatched": unmatched, "n_triangles": n_tri,
+            "n_skipped_existing": int(sum(r["skipped"] for r in results)),
+            "n_empty": int(sum(r["n_triangles"] == 0 for r in results)),
+            "s_per_pair": wall / max(1, len(items))}
+
+
+# --- fuse -----------------------------------------------------------------------------------------------------
+
+def _load_index(dive) -> list[dict]:
+    p = dive.require("meshing/pairs_index.json")
+    return json.loads(p.read_text())
+
+
+def _fuse_cell_item(item: dict, K: np.ndarray, image_size: tuple[int, int], cfg) -> dict:
+    from meshing.cells import Cell
+    from meshing.export import ply_bytes, read_ply
+    from meshing.pair_mesh import PairMesh
+    from meshing.tsdf import fuse_cell
+
+    out = Path(item["out"])
+    cell = Cell(**item["cell"])
+    if out.exists():
+        V, F, _ = read_ply(out)
+        return {"cell": cell.name, "n_vertices": len(V), "n_triangles": len(F), "skipped": True,
+                "peak_rss_mb": _peak_rss_mb()}
+    meshes = []
+    for ply, T in zip(item["plys"], item["poses"]):
+        V, F, _ = read_ply(ply)
+        meshes.append(PairMesh(V, F, np.asarray(T)))
+    V, F = fuse_cell(cell, meshes, K, image_size, cfg)
+    with atomic_path(out) as tmp:
+        tmp.write_bytes(ply_bytes(V, F))
+    return {"cell": cell.name, "n_vertices": len(V), "n_triangles": len(F), "skipped": False,
+            "peak_rss_mb": _peak_rss_mb()}
+
+
+def _cell_plan(dive, cfg) -> tuple[list[dict], list]:
+    from meshing.cells import plan_cells
+
+    index = _load_index(dive)
+    if any(r.get("cell_size_m") != cfg.cell_size_m for r in index):
+        raise StageError("meshing/pairs_index.json was made for another mesh.cell_size_m; rerun pair_meshes")
+    plan = plan_cells([tuple(r["bounds_xy"]) for r in index], cfg, [np.asarray(r["cells"]) for r in index])
+    return index, plan
+
+
+def fuse(ctx) -> dict:
+    """TSDF fusion in cells: meshing/cells/<cell>.ply, stitched into meshing/fused.ply."""
+    from dataclasses import asdict
+
+    from meshing.cells import stitch
+    from meshing.export import ply_bytes, read_ply
+
+    cfg = ctx.cfg.mesh
+    dive = ctx.dive
+    index, plan = _cell_plan(dive, cfg)
+    from meshing.tsdf import fusion_camera
+
+    K_fuse, size_fuse = fusion_camera(dive.calibration, cfg.fuse_image_scale)
+    items = []
+    for cell, members in plan:
+        items.append({"cell": asdict(cell), "out": str(dive.product(f"meshing/cells/{cell.name}.ply")),
+                      "plys": [str(dive.products / "meshing/pairs" / f"{index[k]['stem']}.ply") for k in members],
+                      "poses": [index[k]["world_T_cam"] for k in members]})
+    t0 = time.perf_counter()
+    results = ctx.map(_fuse_cell_item, items, K_fuse, size_fuse, cfg, desc="fuse cells", unit="cell")
+    wall = time.perf_counter() - t0
+    parts = []
+    for it in items:
+        V, F, _ = read_ply(it["out"])
+        parts.append((V, F))
+    V, F, _ = stitch(parts)
+    with atomic_path(dive.product("meshing/fused.ply")) as tmp:
+        tmp.write_bytes(ply_bytes(V, F))
+    empty = [r["cell"] for r in results if r["n_triangles"] == 0]
+    if empty:
+        ctx.log.warning("fuse: %d cells came out empty: %s", len(empty), ", ".join(empty[:10]))
+    ctx.log.info("fuse: %d pair meshes in %d cells -> %d vertices, %d triangles in %.1f s", len(index), len(items),
+                 len(V), len(F), wall)
+    return {"n_pairs": len(index), "n_cells": len(items), "n_empty_cells": len(empty), "n_vertices": len(V),
+            "n_triangles": len(F), "s_per_pair": wall / max(1, len(index)),
+            "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
+
+
+# --- texture --------------------------------------------------------------------------------------------------
+
+def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour_model: str | None,
+                     altitude_m: float | None) -> np.ndarray:
+    """A view's colour-corrected RGB image (float 0..255) at `size` (w, h)."""
+    import cv2
+
+    from stereo.preprocess import load_raw_image
+
+    img = load_raw_image(path, bayer)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if colour_model:
+        from stereo.preprocess import ColourModel
+
+        img = ColourModel.load(colour_model).apply(img, altitude_m)
+    img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
+    return img.astype(np.float32) * 255.0
+
+
+def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
+    cal = dive.calibration.scaled(cfg.texture_image_scale)
+    b = dive.spec.images.bayer
+    bayer = None if b == "none" else b.lower()
+    cm = dive.products / COLOUR_MODEL
+    out = []
+    for k in members[: max(len(members), 0)]:
+        r = index[k]
+        path = r.get("left_image") or (str(_find_image(dive.image_dir, r["stem"]) or ""))
+        if not path:
+            continue
+        out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),
+                    "dist": cal.dist_left.tolist(), "world_T_cam": r["world_T_cam"],
+                    "colour_model": str(cm) if cm.exists() else None})
+    return out
+
+
+def _make_views(view_specs: list[dict], altitude_m: float | None):
+    from meshing.texture import View, image_sharpness, normalise_sharpness
+
+    views = []
+    for v in view_specs:
+        loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], altitude_m)
+        views.append(View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
+                          loader=loader))
+    for view in views:
+        view.sharpness = image_sharpness(view.pixels())
+    normalise_sharpness(views)
+    return views
+
+
+def _texture_cell_item(item: dict, cfg) -> dict:
+    import cv2
+
+    from meshing.export import ply_bytes, read_ply
+    from meshing.lod import simplify
+    from meshing.raycast import make_scene
+    from meshing.texture import texture_mesh, vertex_colours, vertex_normals
+
+    col_out, tex_out, png_out = Path(item["colour_out"]), Path(item["tex_out"]), Path(item["png_out"])
+    if col_out.exists() and tex_out.exists() and png_out.exists():
+        return {"cell": item["name"], "skipped": True, "peak_rss_mb": _peak_rss_mb()}
+    V, F, _ = read_ply(item["ply"])
+    if len(F) == 0:
+        with atomic_path(col_out) as tmp:
+            tmp.write_bytes(ply_bytes(V, F, np.zeros((len(V), 3), np.uint8)))
+        with atomic_path(tex_out) as tmp:
+            np.savez(tmp, vertices=np.zeros((0, 3)), triangles=np.zeros((0, 3), np.int32), uv=np.zeros((0, 2)))
+        with atomic_path(png_out) as tmp:
+            cv2.imwrite(str(tmp), np.zeros((1, 1, 3), np.uint8))
+        return {"cell": item["name"], "skipped": False, "n_views": 0, "peak_rss_mb": _peak_rss_mb()}
+    poses = np.array([v["world_T_cam"] for v in item["views"]]) if item["views"] else np.zeros((0, 4, 4))
+    altitude = float(np.median(V[:, 2]) - np.median(poses[:, 2, 3])) if len(poses) else None
+    views = _make_views(item["views"], altitude)
+    scene = make_scene(V, F)
+    colours = vertex_colours(V, vertex_normals(V, F), views, cfg, scene)
+    with atomic_path(col_out) as tmp:
+        tmp.write_bytes(ply_bytes(V, F, colours))
+    frac = cfg.lod_face_fractions[1] if len(cfg.lod_face_fractions) > 1 else 1.0
+    Vs, Fs, _ = simplify(V, F, max(cfg.lod_min_faces, int(len(F) * frac)))
+    tm = texture_mesh(Vs, Fs, views, cfg, scene)
+    with atomic_path(tex_out) as tmp:
+        np.savez(tmp, vertices=tm.vertices, triangles=tm.triangles, uv=tm.uv)
+    with atomic_path(png_out) as tmp:
+        cv2.imwrite(str(tmp), tm.atlas[..., ::-1])
+    return {"cell": item["name"], "skipped": False, "n_views": len(views), "atlas_px": int(tm.atlas.shape[0]),
+            "peak_rss_mb": _peak_rss_mb()}
+
+
+def _frame(dive):
+    from pipeline.geo import LocalFrame
+
+    o = dive.spec.origin
+    return LocalFrame(o.latitude_deg, o.longitude_deg)
+
+
+def texture(ctx) -> dict:
+    """Vertex colours and atlases per cell; meshing/model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
+    from meshing.cells import stitch
+    from meshing.export import (TexturedPart, glb_bytes, make_georef, ned_to_crs, obj_files, ply_bytes, prj_text,
+                                read_ply, sidecar_json)
+
+    cfg = ctx.cfg.mesh
+    dive = ctx.dive
+    index, plan = _cell_plan(dive, cfg)
+    items = []
+    for cell, members in plan:
+        base = f"meshing/cells/{cell.name}"
+        # The views that see the cell most: those whose footprint centre is nearest the cell centre
+        x0, y0, x1, y1 = cell.core_bounds
+        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        members = sorted(members, key=lambda k: float(np.hypot(*(np.array(index[k]["world_T_cam"])[:2, 3] - centre))))
+        members = sorted(members[: cfg.view_max_candidates])
+        items.append({"name": cell.name, "ply": str(dive.require(f"{base}.ply")),
+                      "colour_out": str(dive.product(f"{base}.colour.ply")),
+                      "tex_out": str(dive.product(f"{base}.tex.npz")), "png_out": str(dive.product(f"{base}.atlas.png")),
+                      "views": _cell_views(dive, cfg, index, members)})
+    t0 = time.perf_counter()
+    results = ctx.map(_texture_cell_item, items, cfg, desc="texture cells", unit="cell")
+    wall = time.perf_counter() - t0
+    frame = _frame(dive)
+    georef = make_georef(frame, cfg.crs_epsg)
+    parts, colour_parts, colour_attrs = [], [], []
+    for it in items:
+        V, F, C = read_ply(it["colour_out"])
+        colour_parts.append((V, F))
+        colour_attrs.append(C if C is not None else np.zeros((len(V), 3), np.uint8))
+        with np.load(it["tex_out"]) as z:
+            if len(z["triangles"]) == 0:
+                continue
+            parts.append(TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
+                                      Path(it["png_out"]).read_bytes(), it["name"]))
+    V, F, C = stitch(colour_parts, attributes=colour_attrs)
+    with atomic_path(dive.product("meshing/model.ply")) as tmp:
+        tmp.write_bytes(ply_bytes(V, F, C))
+    for name, data in obj_files(parts, "model").items():
+        _write_bytes(dive.product(f"meshing/{name}"), data)
+    _write_bytes(dive.product("meshing/model.glb"), glb_bytes(parts))
+    atomic_write_text(dive.product("meshing/model.crs.json"), sidecar_json(georef, frame))
+    atomic_write_text(dive.product("meshing/model.prj"), prj_text(georef.epsg))
+    ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), len(V),
+                 georef.epsg, wall)
+    return {"n_cells": len(items), "n_vertices": len(V), "n_triangles": len(F), "epsg": georef.epsg,
+            "s_per_pair": wall / max(1, len(index)),
+            "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
+
+
+# --- lod ------------------------------------------------------------------------------------------------------
+
+def _lod_cell_item(item: dict, cfg) -> dict:
+    from meshing.export import read_ply
+    from meshing.lod import bounding_box, build_levels, glb_tile
+
+    V, F, C = read_ply(item["ply"])
+    if len(F) == 0:
+        return {"name": item["name"], "levels": []}
+    outs = [Path(p) for p in item["outs"]]
+    levels = build_levels(V, F, C, cfg)
+    info = []
+    for lev, out in zip(levels, outs):
+        if not out.exists():
+            with atomic_path(out) as tmp:
+                tmp.write_bytes(glb_tile(lev["vertices"], lev["triangles"], lev["colours"]))
+        info.append({"uri": out.name, "geometric_error_m": lev["geometric_error_m"],
+                     "n_triangles": len(lev["triangles"])})
+    return {"name": item["name"], "box": bounding_box(V), "levels": info}
+
+
+def lod(ctx) -> dict:
+    """Simplified levels per cell as GLB tiles and a 3D Tiles tileset.json (meshing/tiles/)."""
+    from meshing.lod import tileset
+
+    cfg = ctx.cfg.mesh
+    dive = ctx.dive
+    _, plan = _cell_plan(dive, cfg)
+    items = []
+    for cell, _ in plan:
+        ply = dive.products / f"meshing/cells/{cell.name}.colour.ply"
+        if not ply.exists():
+            raise StageError(f"{ply}: missing (run the texture stage first)")
+        items.append({"name": cell.name, "ply": str(ply),
+                      "outs": [str(dive.product(f"meshing/tiles/{cell.name}_L{k}.glb"))
+                               for k in range(len(cfg.lod_face_fractions))]})
+    results = ctx.map(_lod_cell_item, items, cfg, desc="lod cells", unit="cell")
+    cells = [r for r in results if r["levels"]]
+    o = dive.spec.origin
+    ts = tileset(cells, o.latitude_deg, o.longitude_deg)
+    atomic_write_text(dive.product("meshing/tiles/tileset.json"), json.dumps(ts, indent=1))
+    n_tiles = sum(len(r["levels"]) for r in cells)
+    ctx.log.info("lod: %d cells -> %d tiles", len(cells), n_tiles)
+    return {"n_cells": len(cells), "n_tiles": n_tiles,
+            "geometric_error_m_per_level": [float(np.max([r["levels"][k]["geometric_error_m"] for r in cells]))
+                                            for k in range(len(cfg.lod_face_fractions))] if cells else []}
+
+
+# --- ortho ----------------------------------------------------------------------------------------------------
+
+def _cells_near(cell_plys: list[tuple[tuple[float, float, float, float], str]], bounds, margin: float) -> list[str]:
+    x0, y0, x1, y1 = bounds
+    return [p for (b, p) in cell_plys if b[0] <= x1 + margin and x0 - margin <= b[2] and b[1] <= y1 + margin
+            and y0 - margin <= b[3]]
+
+
+def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
+    from meshing.cells import stitch
+    from meshing.export import read_ply
+    from meshing.ortho import bathymetry_tile, ortho_tile
+    from meshing.raycast import make_scene
+
+    out = Path(item["out"])
+    if out.exists():
+        return {"out": str(out), "skipped": True, "peak_rss_mb": _peak_rss_mb()}
+    parts = [read_ply(p)[:2] for p in item["cells"]]
+    V, F, _ = stitch(parts)
+    rs, cs = slice(*item["rows"]), slice(*item["cols"])
+    if len(F) == 0:
+        rgb = np.zeros((rs.stop - rs.start, cs.stop - cs.start, 3), np.float32)
+        valid = np.zeros(rgb.shape[:2], bool)
+        bathy = None
+    else:
+        scene = make_scene(V, F)
+        z_top = float(V[:, 2].min() - 1.0)
+        views = _make_views(item["views"], None) if item["views"] else []
+        rgb, valid = ortho_tile(grid, frame, rs, cs, scene, z_top, views, cfg)
+        bathy = None
+        if item.get("bathy"):
+            bgrid = item["bathy"]["grid"]
+            pair_scenes = []
+            for ply in item["bathy"]["pair_plys"]:
+                pv, pf, _ = read_ply(ply)
+                pair_scenes.append(make_scene(pv, pf))
+            bathy = bathymetry_tile(bgrid, frame, slice(*item["bathy"]["rows"]), slice(*item["bathy"]["cols"]),
+                                    scene, z_top, pair_scenes)
+    with atomic_path(out) as tmp:
+        kw = {}
+        if bathy is not None:
+            kw = {"depth": bathy[0], "uncertainty": bathy[1], "count": bathy[2]}
+        with open(tmp, "wb") as f:
+            np.savez(f, rgb=np.clip(rgb, 0, 255).round().astype(np.uint8), valid=valid, **kw)
+    return {"out": str(out), "skipped": False, "peak_rss_mb": _peak_rss_mb()}
+
+
+def ortho(ctx) -> dict:
+    """Orthomosaic (RGB COG, ortho/orthomosaic.tif) and bathymetry (depth, uncertainty, count; ortho/bathymetry.tif)."""
+    import rasterio
+
+    from meshing.export import read_ply
+    from meshing.ortho import MapGrid, make_grid, write_geotiff
+
+    cfg = ctx.cfg.mesh
+    dive = ctx.dive
+    frame = _frame(dive)
+    index, plan = _cell_plan(dive, cfg)
+    cell_plys, lo, hi = [], np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
+    for cell, _ in plan:
+        p = dive.require(f"meshing/cells/{cell.name}.ply")
+        V, F, _ = read_ply(p)
+        if len(F) == 0:
+            continue
+        b = (*V[:, :2].min(0), *V[:, :2].max(0))
+        lo, hi = np.minimum(lo, b[:2]), np.maximum(hi, b[2:])
+        cell_plys.append((tuple(float(v) for v in b), str(p)))
+    if not cell_plys:
+        raise StageError("ortho: the fused model is empty (see the fuse report)")
+    bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    grid = make_grid(bounds, cfg.ortho_resolution_m, frame, cfg.crs_epsg)
+    ratio = max(1, int(round(cfg.bathymetry_resolution_m / cfg.ortho_resolution_m)))
+    tile = max(ratio, (cfg.ortho_tile_px // ratio) * ratio)
+    bgrid = MapGrid(grid.x0, grid.y0, grid.resolution_m * ratio, -(-grid.width // ratio), -(-grid.height // ratio),
+                    grid.epsg)
+    margin_px = 2 ** cfg.blend_levels * 2
+    pair_bounds = [tuple(r["bounds_xy"]) for r in index]
+    items = []
+    from meshing.ortho import tiles
+
+    for k, (rows, cols, inner_r, inner_c) in enumerate(tiles(grid, tile, margin_px)):
+        rr = np.array([rows.start, rows.start, rows.stop - 1, rows.stop - 1])
+        cc = np.array([cols.start, cols.stop - 1, cols.start, cols.stop - 1])
+        n, e = grid.local_ne(frame, rr, cc)
+        tb = (float(n.min()), float(e.min()), float(n.max()), float(e.max()))
+        near = _cells_near(cell_plys, tb, 0.3)
+        members = [j for j, b in enumerate(pair_bounds) if b[0] <= tb[2] and tb[0] <= b[2] and b[1] <= tb[3]
+                   and tb[1] <= b[3]]
+        r0, c0 = rows.start + inner_r.start, cols.start + inner_c.start
+        br = (r0 // ratio, -(-(rows.start + inner_r.stop) // ratio))
+        bc = (c0 // ratio, -(-(cols.start + inner_c.stop) // ratio))
+        items.append({"out": str(dive.product(f"ortho/tiles/tile_{k:05d}.npz")), "cells": near,
+                      "rows": (rows.start, rows.stop), "cols": (cols.start, cols.stop),
+                      "inner": ((inner_r.start, inner_r.stop), (inner_c.start, inner_c.stop)),
+                      "views": _cell_views(dive, cfg, index, members),
+                      "bathy": {"grid": bgrid, "rows": br, "cols": bc,
+                                "pair_plys": [str(dive.products / "meshing/pairs" / f"{index[j]['stem']}.ply")
+                                              for j in members]}})
+    t0 = time.perf_counter()
+    results = ctx.map(_ortho_tile_item, items, grid, frame, cfg, desc="ortho tiles", unit="tile")
+    wall = time.perf_counter() - t0
+    # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs
+    from rasterio.crs import CRS
+    from rasterio.windows import Window
+
+    prof = dict(driver="GTiff", crs=CRS.from_epsg(grid.epsg), tiled=True, blockxsize=256, blockysize=256,
+                compress="deflate")
+    tmp_rgb = dive.product("ortho/.orthomosaic.assembly.tif")
+    tmp_bat = dive.product("ortho/.bathymetry.assembly.tif")
+    n_valid = 0
+    with rasterio.open(tmp_rgb, "w", width=grid.width, height=grid.height, count=4, dtype="uint8",
+                       transform=grid.transform, **prof) as dst_rgb, \
+            rasterio.open(tmp_bat, "w", width=bgrid.width, height=bgrid.height, count=3, dtype="float32",
+                          transform=bgrid.transform, nodata=np.nan, **prof) as dst_bat:
+        for it in items:
+            with np.load(it["out"]) as z:
+                (ir0, ir1), (ic0, ic1) = it["inner"]
+                rgb = z["rgb"][ir0:ir1, ic0:ic1]
+                valid = z["valid"][ir0:ir1, ic0:ic1]
+                n_valid += int(valid.sum())
+                bands = np.concatenate([rgb.transpose(2, 0, 1), (valid[None] * 255).astype(np.uint8)])
+                win = Window(it["cols"][0] + ic0, it["rows"][0] + ir0, ic1 - ic0, ir1 - ir0)
+                dst_rgb.write(bands, window=win)
+                if "depth" in z:
+                    (br0, br1), (bc0, bc1) = it["bathy"]["rows"], it["bathy"]["cols"]
+                    b = np.stack([z["depth"], z["uncertainty"], z["count"].astype(np.float32)]).astype(np.float32)
+                    dst_bat.write(b, window=Window(bc0, br0, bc1 - bc0, br1 - br0))
+        for i, d in enumerate(["red", "green", "blue", "alpha"], 1):
+            dst_rgb.set_band_description(i, d)
+        for i, d in enumerate(["depth_m", "uncertainty_m", "count"], 1):
+            dst_bat.set_band_description(i, d)
+    from rasterio.shutil import copy as rio_copy
+
+    with atomic_path(dive.product("ortho/orthomosaic.tif")) as tmp:
+        rio_copy(str(tmp_rgb), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average")
+    with atomic_path(dive.product("ortho/bathymetry.tif")) as tmp:
+        rio_copy(str(tmp_bat), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average")
+    tmp_rgb.unlink()
+    tmp_bat.unlink()
+    _ = write_geotiff  # the single-array writer is for callers with the whole map in memory
+    ctx.log.info("ortho: %dx%d px at %.3f m (EPSG:%d), %d tiles in %.1f s", grid.width, grid.height,
+                 grid.resolution_m, grid.epsg, len(items), wall)
+    return {"width_px": grid.width, "height_px": grid.height, "resolution_m": grid.resolution_m, "epsg": grid.epsg,
+            "coverage": n_valid / max(1, grid.width * grid.height), "n_tiles": len(items),
+            "s_per_pair": wall / max(1, len(index)),
+            "peak_rss_mb_tiles": max([r["peak_rss_mb"] for r in results] + [0.0])}
+
+
+STAGES = [
+    ("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR], ["meshing/pairs", "meshing/pairs_index.json"], "mesh"),
+    ("fuse", fuse, ["meshing/pairs_index.json", "meshing/pairs"], ["meshing/fused.ply"], "mesh"),
+    ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
+     ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),
+    ("lod", lod, ["meshing/model.ply"], ["meshing/tiles/tileset.json"], "mesh"),
+    ("ortho", ortho, ["meshing/fused.ply", "meshing/pairs_index.json"],
+     ["ortho/orthomosaic.tif", "ortho/bathymetry.tif"], "mesh"),
+]
