@@ -122,13 +122,14 @@ class ColourModel:
     @classmethod
     def fit(cls, images_iter: Iterable[np.ndarray], altitudes: Iterable[float | None] | None = None,
             grid_width_px: int = 64, target_mean: float = 0.45, target_std: float = 0.15,
-            min_std: float = 1e-3) -> "ColourModel":
+            min_std: float = 1e-3, min_altitude_range_m: float = 0.5) -> "ColourModel":
         """Learn the model from the dive's images (streamed: only the coarse sums are kept in memory).
 
         Args:
             images_iter: float images in [0, 1], (H, W, 3) or (H, W), all the same shape.
             altitudes: altitude (m) of each image, or None/NaN where unknown. None: no altitude model.
             grid_width_px: width of the statistics grid; the height follows the aspect ratio.
+            min_altitude_range_m: fit the attenuation only when the altitudes span at least this much.
         """
         import cv2
 
@@ -161,7 +162,8 @@ class ColourModel:
         log_gain = np.log(means).mean(axis=0)
         atten = np.zeros(C)
         ref_alt = float(np.median(alt[ok])) if ok.any() else 0.0
-        if ok.sum() >= 3 and np.ptp(alt[ok]) > 0.05:
+        # the attenuation is only observable over a useful altitude range; below it, albedo changes would alias
+        if ok.sum() >= 3 and np.ptp(alt[ok]) > min_altitude_range_m:
             A = np.column_stack([np.ones(ok.sum()), -alt[ok]])
             coef, *_ = np.linalg.lstsq(A, np.log(means[ok]), rcond=None)
             log_gain, atten = coef[0], coef[1]
