@@ -255,7 +255,7 @@ def _split_line(line: str) -> tuple[str, list[str]] | None:
     if ":" not in head:
         return None
     label, _, after = head.partition(":")
-    if not label or not all(c.isalnum() or c == "_" for c in label):
+    if not label or not label.replace("_", "").isalnum() or not label.isascii():
         return None
     rest = ([after] if after else []) + toks[1:]
     return label, rest
@@ -309,7 +309,7 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
             if not rest:
                 raise _Malformed("no timestamp")
             t = _num(rest[0], "timestamp")
-            if not np.isfinite(t) or t <= 0:
+            if not math.isfinite(t) or t <= 0:
                 raise _Malformed(f"timestamp {rest[0]!r} is not a positive epoch time")
             pos, kv = _tokenise(rest[1:])
             stream = label
@@ -386,38 +386,38 @@ def _parse_fields(label: str, t: float, pos: list[str], kv: dict, opt: RawReadOp
     off = opt.time_offsets_s
     if label == "RDI":
         td = t + off.get("dvl", 0.0)
-        v = np.array([_num(kv.get(k), k) for k in ("vx", "vy", "vz")])
+        v = [_num(kv.get(k), k) for k in ("vx", "vy", "vz")]
         alt = _num(kv.get("alt"), "alt", required=False)
         bt = _num(kv.get("bt_status"), "bt_status", required=False)
-        sentinel = bool(np.any(np.abs(v - DVL_INVALID_MPS) < 1e-6) or np.any(np.abs(v + 32.786) < 1e-6))
-        finite = bool(np.all(np.isfinite(v)))
+        sentinel = any(abs(x - DVL_INVALID_MPS) < 1e-6 or abs(x + 32.786) < 1e-6 for x in v)
+        finite = all(math.isfinite(x) for x in v)
         if not finite:
             report.add("non-finite RDI velocity (kept as invalid)", where)
-        bt_ok = not np.isfinite(bt) or int(bt) in opt.valid_bt_status
+        bt_ok = not math.isfinite(bt) or int(bt) in opt.valid_bt_status
         valid = finite and not sentinel and bt_ok
         if not valid and finite:
             report.add("RDI ping without valid bottom track (kept as invalid)", where)
-        if not np.isfinite(alt) or alt <= 0:
+        if not math.isfinite(alt) or alt <= 0:
             alt = math.nan
         att = (td, _num(kv.get("r"), "r", False), _num(kv.get("p"), "p", False), _num(kv.get("h"), "h", False))
         if sentinel:
-            v = np.full(3, math.nan)  # never let -32.768 m/s leak into a solver
+            v = [math.nan] * 3  # never let -32.768 m/s leak into a solver
         return (td, *v, alt, valid), att
     if label == "PAROSCI":
         tok = pos[0] if pos else kv.get("depth")
         d = _num(tok, "depth")
-        if not np.isfinite(d):
+        if not math.isfinite(d):
             raise _Malformed(f"depth {tok!r} is not finite")
         return (t + off.get("depth", 0.0), d)
     if label in ("PHINS_COMPASS", "3DM"):
         keys = ("r", "p", "h") if label == "PHINS_COMPASS" else ("roll", "pitch", "heading")
         vals = [_num(kv.get(k), k) for k in keys]
-        if not np.all(np.isfinite(vals)):
+        if not all(math.isfinite(x) for x in vals):
             raise _Malformed(f"non-finite attitude {vals}")
         return (t + off.get("attitude", 0.0), *vals)
     if label == "SSBL_FIX":
         n, e, z = (_num(kv.get(k), k) for k in ("target_x", "target_y", "target_z"))
-        if not np.all(np.isfinite([n, e, z])):
+        if not (math.isfinite(n) and math.isfinite(e) and math.isfinite(z)):
             raise _Malformed("non-finite target position")
         sn, se = (_num(kv.get(k), k, False) for k in ("ship_x", "ship_y"))
         sr = _num(kv.get("target_sr"), "target_sr", False)
@@ -426,7 +426,7 @@ def _parse_fields(label: str, t: float, pos: list[str], kv: dict, opt: RawReadOp
     if label == "GPS_FIX":
         n = _num(kv.get("north"), "north", False)
         e = _num(kv.get("east"), "east", False)
-        if not (np.isfinite(n) and np.isfinite(e)):
+        if not (math.isfinite(n) and math.isfinite(e)):
             lat = _num(kv.get("lat"), "lat or north", True)
             lon = _num(kv.get("lon"), "lon or east", True)
             if opt.local_frame is None:
