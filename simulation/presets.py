@@ -3,7 +3,7 @@
 tiny    ~44 pairs at 340x256: one small square loop (2.4 m sides) that overlaps itself for ~1 m, so loop closures
         can be tested; no descent (the dive starts and ends at altitude). For tests: seconds to generate.
 demo    a 12 x 12 m grid, 4 lines each way, ~480 pairs at 680x512.
-survey  a 40 x 40 m grid, 4 lines each way, ~1,300 pairs at 1360x1024 (benchmarks).
+survey  a 40 x 40 m grid, 3 lines each way, ~1,300 pairs at 1360x1024 (benchmarks).
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
 """
@@ -36,7 +36,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "survey": {
         "name": "survey",
         "camera": {"width_px": 1360, "height_px": 1024},
-        "survey": {"pattern": "lawnmower", "length_m": 40.0, "width_m": 40.0, "lines": 4, "cross_lines": True},
+        "survey": {"pattern": "lawnmower", "length_m": 40.0, "width_m": 40.0, "lines": 3, "cross_lines": True},
         "terrain": {"cell_m": 0.04, "margin_m": 3.0},
         "vehicle": {"surface_time_s": 10.0},
         "render": {"workers": 2},
