@@ -585,8 +585,12 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
             res.problem(False, spec.calibration.file, f"rectified valid area only {min(c['rect_roi_fraction']):.0%} "
                         "of the image; check the extrinsics")
         if _check_image_size(res, root, spec, calib) and n_image_pairs > 0:
-            pairs = _load_pairs_for_check(root / spec.images.folder, nav.images if nav else None,
-                                          spec.images.bayer, n_image_pairs)
+            try:
+                pairs = _load_pairs_for_check(root / spec.images.folder, nav.images if nav else None,
+                                              spec.images.bayer, n_image_pairs)
+            except SeafloorError as e:  # an unreadable image is the images' problem, not the calibration's
+                res.problem(False, "images", str(e))
+                pairs = []
             if pairs:
                 fe = feature_rectification_error(calib, pairs)
                 c["features"] = fe

@@ -244,3 +244,17 @@ def test_check_spots_a_clock_offset_between_images_and_navigation(tmp_path, caps
     spec_text = (dive / "dive.yaml").read_text().replace("images: 0.0}", f"images: {-9 * 3600.0}}}")
     (dive / "dive.yaml").write_text(spec_text)
     assert main(["check", "--pairs", "0", str(dive)]) == 0
+
+
+def test_check_reports_an_unreadable_image_as_an_image_problem(acfr_dive, capsys):
+    assert main(["init", str(acfr_dive)]) == 0
+    spec = load_dive_spec(acfr_dive / "dive.yaml")
+    from pipeline.formats.load import load_nav
+
+    first = load_nav(acfr_dive, spec).images.right[0]
+    (acfr_dive / spec.images.folder / first).write_bytes(b"not a tiff")
+    capsys.readouterr()
+    rc = main(["check", "--pairs", "1", str(acfr_dive)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "warning: images: " in out and "cannot read the image" in out
+    assert "ERROR" not in out
