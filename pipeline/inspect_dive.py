@@ -137,6 +137,11 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> 
     files = list(_walk(root))
     # Navigation: ACFR logs first, then the native CSV folder.
     raws = [p for p in files if p.is_file() and p.name.endswith(".RAW.auv")]
+    combined = [p for p in raws if p.name.lower().startswith("combined")]
+    if combined and len(combined) < len(raws):  # a combined log already interlaces the others
+        det.notes.append(f"nav: using {', '.join(p.name for p in combined)}, not the other {len(raws) - len(combined)}"
+                         " .RAW.auv file(s) it combines; REVIEW nav.files")
+        raws = combined
     if raws:
         det.nav_format = "acfr_raw"
         det.nav_files = [_rel(p, root) for p in raws]

@@ -258,3 +258,10 @@ def test_check_reports_an_unreadable_image_as_an_image_problem(acfr_dive, capsys
     out = capsys.readouterr().out
     assert rc == 0 and "warning: images: " in out and "cannot read the image" in out
     assert "ERROR" not in out
+
+
+def test_init_prefers_a_combined_log_over_the_logs_it_combines(acfr_dive):
+    (acfr_dive / "dRAWLOGS_cv" / "20240512_0315.RAW.auv").write_text(f"PAROSCI: {T0:.3f} 1\n")
+    assert main(["init", str(acfr_dive)]) == 0
+    assert load_dive_spec(acfr_dive / "dive.yaml").nav.files == ("dRAWLOGS_cv/combined.RAW.auv",)
+    assert "not the other 1 .RAW.auv file(s) it combines" in (acfr_dive / "dive.yaml").read_text()
