@@ -113,7 +113,7 @@ def dense_points_sgbm(left: np.ndarray, right: np.ndarray, calib: StereoCalibrat
     L = cv2.resize(grey8(left), (w, h), interpolation=cv2.INTER_AREA)
     R = cv2.resize(grey8(right), (w, h), interpolation=cv2.INTER_AREA)
     R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(cal.K_left, cal.dist_left, cal.K_right, cal.dist_right, (w, h),
-                                                cal.right_R_left, cal.right_t_left_m, alpha=0)
+                                                cal.right_R_left, cal.right_t_left_m.reshape(3, 1), alpha=0)
     m1 = cv2.initUndistortRectifyMap(cal.K_left, cal.dist_left, R1, P1, (w, h), cv2.CV_32FC1)
     m2 = cv2.initUndistortRectifyMap(cal.K_right, cal.dist_right, R2, P2, (w, h), cv2.CV_32FC1)
     Lr = cv2.remap(L, *m1, cv2.INTER_LINEAR)

@@ -79,8 +79,9 @@ def imaged_points(points_world: np.ndarray, poses: np.ndarray, K: np.ndarray, di
 
 
 def write_stereo_stand_in(dive_root: Path, products: Path, n_points: int = 1500, disparity_noise_px: float = 0.1,
-                          seed: int = 0) -> None:
-    """products/stereo/pairs/<stem>.npz and products/nav/slam.tum for a simulated dive, from its truth.
+                          seed: int = 0, colour_model: bool = True) -> None:
+    """products/stereo/pairs/<stem>.npz, products/nav/slam.tum and products/stereo/colour_model.npz for a simulated
+    dive, from its truth (stand-ins for the stereo and SLAM stages).
 
     Points sit at random pixels of the (distorted) left image, on the true terrain seen from the true camera pose,
     with the depth noise of a stereo pair (sigma_z = z^2 sigma_d / (f b)); the trajectory is the true one.
@@ -128,3 +129,18 @@ def write_stereo_stand_in(dive_root: Path, products: Path, n_points: int = 1500,
         cov[:, 2, 2] = sigma**2
         np.savez(out / f"{p.stem}.npz", points_cam_m=pts, points_cov_m2=cov, uv_left_px=uv[ok],
                  descriptors=np.zeros((len(z), 0), np.float32), stamp_s=float(stamp), feature_scale=1.0)
+    if colour_model:
+        from stereo.preprocess import ColourModel, load_raw_image
+
+        lefts = sorted(dive.image_dir.glob("*_LC16.tif"))
+        bayer = dive.spec.images.bayer.lower()
+        model = ColourModel.fit(load_raw_image(p, bayer) for p in lefts)
+        model.save(products / "stereo" / "colour_model.npz")
+
+
+@pytest.fixture(scope="session")
+def helpers():
+    """The module's helper functions and the small config, for tests (conftest is not importable by name)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(imaged_points=imaged_points, write_stereo_stand_in=write_stereo_stand_in, cfg=CFG)
