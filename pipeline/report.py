@@ -35,6 +35,7 @@ SECTION_TITLES = {
     "texture": "Texturing",
     "lod": "Levels of detail",
     "ortho": "Orthomosaic and bathymetry",
+    "evaluate": "Accuracy against the simulation's truth",
 }
 
 CSS = """

@@ -31,10 +31,10 @@ VERSION = "0.1.0"
 
 # Modules that contribute stages. Each defines STAGES = [(name, fn, inputs, outputs, section)].
 STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
-                 "pipeline.stages_report"]
+                 "pipeline.stages_evaluate", "pipeline.stages_report"]
 # The pipeline order (issue 7); a stage not named here runs after the named ones of its module.
 ORDER = ["check", "colour_model", "dead_reckoning", "slam_initial", "stereo_pairs", "loop_closures", "bundle_adjust",
-         "pair_meshes", "fuse", "texture", "lod", "ortho", "report"]
+         "pair_meshes", "fuse", "texture", "lod", "ortho", "evaluate", "report"]
 
 
 @dataclass

@@ -1,0 +1,217 @@
+"""Accuracy of a processed simulated dive against its truth (`truth/`): the figures the issues ask for, in one place.
+
+Every function takes arrays or typed objects; `evaluate_dive` and the `evaluate` stage read the files. On a real dive
+(no truth) the stage records that there is nothing to compare.
+
+Definitions (also in the report):
+* Trajectories: navigation.metrics (ATE unaligned and SE(3)-aligned, RPE per 10 m, 2-sigma share, crossovers).
+* Imaged area: terrain points (on a `grid_m` grid) that project inside at least one true left image.
+* Mesh accuracy: unsigned distance from each model vertex over the imaged area to the true terrain mesh.
+* Coverage: share of imaged-area grid points where a vertical ray meets the model within 10 cm of the truth.
+* Bathymetry: RMSE of the depth band against the true terrain at each valid pixel centre over the imaged area.
+* Orthomosaic geometric error: the true albedo ortho is resampled onto the orthomosaic's grid; SIFT matches between
+  the two (ratio test, displacement under 20 px) give the displacement in orthomosaic pixels.
+* Loop closures: an accepted closure is correct when its error against the true relative pose is under 5 cm and
+  1 deg. A true crossover pose is a pose whose true footprint overlaps (centres closer than half the footprint)
+  that of a pose at least `min_gap` pairs away; it is covered when an accepted closure links it to such a pose.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+
+def terrain_scene(terrain_mesh):
+    """An Open3D RaycastingScene of a trimesh/open3d mesh (float32)."""
+    import open3d as o3d
+
+    if not isinstance(terrain_mesh, o3d.t.geometry.TriangleMesh):
+        v = np.asarray(terrain_mesh.vertices, dtype=np.float32)
+        f = np.asarray(terrain_mesh.faces if hasattr(terrain_mesh, "faces") else terrain_mesh.triangles,
+                       dtype=np.uint32)
+        m = o3d.t.geometry.TriangleMesh()
+        m.vertex.positions = o3d.core.Tensor(v)
+        m.triangle.indices = o3d.core.Tensor(f)
+        terrain_mesh = m
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(terrain_mesh)
+    return scene
+
+
+def vertical_hits(scene, north_m: np.ndarray, east_m: np.ndarray) -> np.ndarray:
+    """Depth (z down, m) where a vertical ray from above meets the scene at each (north, east); NaN on a miss."""
+    import open3d as o3d
+
+    rays = np.zeros((len(north_m), 6), np.float32)
+    rays[:, 0], rays[:, 1], rays[:, 2] = north_m, east_m, -1000.0
+    rays[:, 5] = 1.0
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
+    z = -1000.0 + t
+    z[~np.isfinite(t)] = np.nan
+    return z
+
+
+def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float], grid_m: float = 0.05
+                ) -> np.ndarray:
+    """(M, 3) terrain points on a grid that at least one true left camera sees (inside the image, in front)."""
+    n0, n1, e0, e1 = bounds_ne
+    N, E = np.meshgrid(np.arange(n0, n1, grid_m), np.arange(e0, e1, grid_m), indexing="ij")
+    n, e = N.ravel(), E.ravel()
+    z = vertical_hits(scene, n, e)
+    ok = np.isfinite(z)
+    pts = np.column_stack([n[ok], e[ok], z[ok]])
+    seen = np.zeros(len(pts), bool)
+    w, h = calib.image_size
+    K = calib.K_left
+    for T in truth_cam.world_T_x:
+        cam_T_world = np.linalg.inv(T)
+        c = T[:3, 3]
+        near = np.abs(pts[:, 0] - c[0]) + np.abs(pts[:, 1] - c[1]) < 3 * max(1.0, abs(pts[:, 2].mean() - c[2]))
+        if not near.any():
+            continue
+        p = pts[near] @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+        front = p[:, 2] > 0.05
+        u = K[0, 0] * p[:, 0] / np.where(front, p[:, 2], 1) + K[0, 2]
+        v = K[1, 1] * p[:, 1] / np.where(front, p[:, 2], 1) + K[1, 2]
+        inside = front & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+        idx = np.flatnonzero(near)
+        seen[idx[inside]] = True
+    return pts[seen]
+
+
+def mesh_accuracy(model_vertices: np.ndarray, model_faces: np.ndarray, truth_scene, imaged_pts: np.ndarray,
+                  grid_m: float = 0.05) -> dict:
+    """Distance of the model to the truth over the imaged area, and the share of the imaged area it covers."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(imaged_pts[:, :2])
+    d_near, _ = tree.query(model_vertices[:, :2], distance_upper_bound=grid_m)
+    inside = np.isfinite(d_near)
+    v = model_vertices[inside].astype(np.float32)
+    dist = truth_scene.compute_distance(o3d.core.Tensor(v)).numpy().astype(float) if len(v) else np.zeros(0)
+    model_scene = terrain_scene(_Mesh(model_vertices, model_faces))
+    z_model = vertical_hits(model_scene, imaged_pts[:, 0], imaged_pts[:, 1])
+    covered = np.isfinite(z_model) & (np.abs(z_model - imaged_pts[:, 2]) < 0.10)
+    return {
+        "mesh_vertices_in_imaged_area": int(inside.sum()),
+        "mesh_error_median_m": float(np.median(dist)) if len(dist) else float("nan"),
+        "mesh_error_p95_m": float(np.percentile(dist, 95)) if len(dist) else float("nan"),
+        "imaged_area_m2": float(len(imaged_pts) * grid_m**2),
+        "coverage_share": float(covered.mean()) if len(covered) else 0.0,
+    }
+
+
+class _Mesh:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.vertices, self.faces = vertices, faces
+
+
+def raster_pixel_centres_local(path: Path, frame) -> tuple[np.ndarray, np.ndarray, object]:
+    """(north, east) of every pixel centre of a GeoTIFF in the dive's local frame, whatever its CRS."""
+    import rasterio
+    from pyproj import Transformer
+
+    with rasterio.open(path) as ds:
+        rows, cols = np.mgrid[0:ds.height, 0:ds.width]
+        xs, ys = rasterio.transform.xy(ds.transform, rows.ravel(), cols.ravel(), offset="center")
+        t = Transformer.from_crs(ds.crs, frame.proj4, always_xy=True)
+        east, north = t.transform(np.asarray(xs), np.asarray(ys))
+        return np.asarray(north), np.asarray(east), ds.profile
+
+
+def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, grid_m: float = 0.05) -> dict:
+    import rasterio
+    from scipy.spatial import cKDTree
+
+    north, east, _ = raster_pixel_centres_local(path, frame)
+    with rasterio.open(path) as ds:
+        depth = ds.read(1).astype(float).ravel()
+        nodata = ds.nodata
+    valid = np.isfinite(depth) & ((depth != nodata) if nodata is not None else True)
+    d, _ = cKDTree(imaged_pts[:, :2]).query(np.column_stack([north, east]), distance_upper_bound=grid_m)
+    valid &= np.isfinite(d)
+    z_true = vertical_hits(truth_scene, north[valid], east[valid])
+    err = depth[valid] - z_true
+    err = err[np.isfinite(err)]
+    return {"bathymetry_rmse_m": float(np.sqrt(np.mean(err**2))) if len(err) else float("nan"),
+            "bathymetry_bias_m": float(np.mean(err)) if len(err) else float("nan"),
+            "bathymetry_pixels_compared": int(len(err))}
+
+
+def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, max_px: int = 3000) -> dict:
+    """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho."""
+    import cv2
+    import rasterio
+    from rasterio.warp import Resampling, reproject
+
+    with rasterio.open(ortho_path) as o:
+        ortho = o.read([1, 2, 3]).astype(np.float32)
+        alpha = o.read(4) if o.count >= 4 else None
+        dst_transform, dst_crs, shape = o.transform, o.crs, (o.height, o.width)
+    truth = np.zeros((3, *shape), np.float32)
+    with rasterio.open(truth_texture_path) as t:
+        for b in range(3):
+            reproject(t.read(b + 1).astype(np.float32), truth[b], src_transform=t.transform, src_crs=t.crs,
+                      dst_transform=dst_transform, dst_crs=dst_crs, resampling=Resampling.bilinear)
+
+    def grey(img: np.ndarray) -> np.ndarray:
+        g = img.mean(axis=0)
+        lo, hi = np.percentile(g[g > 0], [1, 99]) if (g > 0).any() else (0, 1)
+        return np.clip((g - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
+
+    a, b = grey(ortho), grey(truth)
+    mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)).astype(np.uint8) * 255
+    sift = cv2.SIFT_create(nfeatures=8000)
+    ka, da = sift.detectAndCompute(a, mask)
+    kb, db = sift.detectAndCompute(b, mask)
+    if da is None or db is None or len(ka) < 10 or len(kb) < 10:
+        return {"ortho_matches": 0, "ortho_error_median_px": float("nan")}
+    matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m for m, n in (p for p in matches if len(p) == 2) if m.distance < 0.8 * n.distance]
+    pa = np.array([ka[m.queryIdx].pt for m in good])
+    pb = np.array([kb[m.trainIdx].pt for m in good])
+    d = np.linalg.norm(pa - pb, axis=1) if len(good) else np.zeros(0)
+    d = d[d < 20]
+    return {"ortho_matches": int(len(d)), "ortho_error_median_px": float(np.median(d)) if len(d) else float("nan"),
+            "ortho_error_p90_px": float(np.percentile(d, 90)) if len(d) else float("nan")}
+
+
+def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dict:
+    """Correctness of accepted closures and their coverage of the true crossovers (see the module docstring)."""
+    from scipy.spatial import cKDTree
+
+    from navigation.frames import invert_pose
+
+    acc = [r for r in rows if r.accepted]
+    T = truth_cam.world_T_x
+    ok = []
+    for r in acc:
+        c = r.constraint
+        true_rel = invert_pose(T[c.i]) @ T[c.j]
+        err = invert_pose(true_rel) @ c.cam_i_T_cam_j
+        ang = np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1)))
+        ok.append(np.linalg.norm(err[:3, 3]) < 0.05 and ang < 1.0)
+    pos = T[:, :3, 3]
+    pairs = cKDTree(pos[:, :2]).query_pairs(0.5 * footprint_m, output_type="ndarray")
+    pairs = pairs[np.abs(pairs[:, 0] - pairs[:, 1]) >= min_gap] if len(pairs) else pairs
+    crossover_poses = set(pairs.ravel().tolist()) if len(pairs) else set()
+    partners: dict[int, set[int]] = {}
+    for i, j in pairs:
+        partners.setdefault(int(i), set()).add(int(j))
+        partners.setdefault(int(j), set()).add(int(i))
+    covered = set()
+    for r, good in zip(acc, ok):
+        i, j = r.constraint.i, r.constraint.j
+        if good and abs(i - j) >= min_gap:
+            covered.update({i, j})
+    covered &= crossover_poses
+    return {"closures_accepted": len(acc), "closures_correct_share": float(np.mean(ok)) if ok else float("nan"),
+            "true_crossover_poses": len(crossover_poses),
+            "crossover_poses_covered_share": (len(covered) / len(crossover_poses)) if crossover_poses else
+            float("nan")}

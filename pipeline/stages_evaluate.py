@@ -1,0 +1,120 @@
+"""The `evaluate` stage: on a simulated dive, every accuracy figure against `truth/`, for the report.
+
+It reads whatever products exist (a run stopped with --to is evaluated as far as it went) and is re-made each run.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from pipeline.atomic import atomic_write_text
+
+logger = logging.getLogger(__name__)
+
+TRAJECTORIES = ["dead_reckoning", "slam_initial", "slam_pose_graph", "slam"]
+
+
+def _trajectory(products, stem: str):
+    """The trajectory product with covariances (CSV) when the exporter wrote one, else the TUM file."""
+    from navigation.trajectory import read_tum
+
+    tum = products / "nav" / f"{stem}.tum"
+    if not tum.exists():
+        return None
+    try:
+        from pipeline.nav_export import read_trajectory_csv
+
+        csv = products / "nav" / f"{stem}.csv"
+        if csv.exists():
+            return read_trajectory_csv(csv)
+    except ImportError:
+        pass
+    return read_tum(tum)
+
+
+def evaluate(ctx) -> dict:
+    import json
+
+    dive = ctx.dive
+    truth_dir = dive.truth_dir
+    if truth_dir is None or not (truth_dir / "camera_poses.tum").exists():
+        return {"summary": "no truth/ folder: a real dive, nothing to compare"}
+    from navigation import metrics
+    from navigation.trajectory import read_tum
+    from pipeline import evaluate as ev
+    from pipeline.geo import LocalFrame
+
+    truth = read_tum(truth_dir / "camera_poses.tum")
+    figures: dict[str, float] = {}
+    nav_table: dict[str, dict] = {}
+    for stem in TRAJECTORIES:
+        traj = _trajectory(dive.products, stem)
+        if traj is None:
+            continue
+        try:
+            nav_table[stem] = metrics.summary(traj, truth)
+        except Exception as e:  # noqa: BLE001 - one bad product must not hide the others' figures
+            logger.warning("evaluate: %s: %s", stem, e)
+            continue
+        for k in ("ate_unaligned_m", "ate_aligned_m", "inside_2sigma_share"):
+            if k in nav_table[stem]:
+                figures[f"{stem} {k}"] = nav_table[stem][k]
+    if "dead_reckoning" in nav_table:
+        dr = nav_table["dead_reckoning"]["ate_aligned_m"]
+        for stem in ("slam_initial", "slam_pose_graph", "slam"):
+            if stem in nav_table and dr > 0:
+                figures[f"{stem} aligned ATE / dead reckoning's"] = nav_table[stem]["ate_aligned_m"] / dr
+
+    lc_path = dive.products / "stereo" / "loop_closures.csv"
+    if lc_path.exists():
+        from navigation.constraints_io import read_loop_closures_csv
+
+        calib = dive.calibration
+        alt = 2.0
+        footprint = 2 * alt * np.tan(0.5 * 2 * np.arctan2(calib.image_size[1] / 2, calib.K_left[1, 1]))
+        min_gap = getattr(getattr(ctx.cfg, "stereo", None), "loops", None)
+        min_gap = getattr(min_gap, "min_index_gap", 10)
+        figures.update(ev.loop_closure_truth(read_loop_closures_csv(lc_path), truth, footprint, min_gap))
+    lc_report = dive.load_report("loop_closures") or {}
+    reg = (lc_report.get("result") or {}).get("registration_error_median_m") or {}
+    for k, v in reg.items():
+        figures[f"loop-closure registration error median, {k} (m)"] = v
+
+    model = dive.products / "meshing" / "model.ply"
+    terrain = truth_dir / "terrain.ply"
+    if terrain.exists() and (model.exists() or (dive.products / "ortho" / "bathymetry.tif").exists()):
+        import trimesh
+
+        tmesh = trimesh.load(terrain, process=False)
+        scene = ev.terrain_scene(tmesh)
+        lo, hi = tmesh.bounds
+        imaged = ev.imaged_grid(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
+        if model.exists():
+            m = trimesh.load(model, process=False)
+            figures.update(ev.mesh_accuracy(np.asarray(m.vertices), np.asarray(m.faces), scene, imaged))
+        bathy = dive.products / "ortho" / "bathymetry.tif"
+        frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
+        if bathy.exists():
+            figures.update(ev.bathymetry_error(bathy, frame, scene, imaged))
+        ortho = dive.products / "ortho" / "orthomosaic.tif"
+        if ortho.exists() and (truth_dir / "texture_ortho.tif").exists():
+            figures.update(ev.ortho_geometric_error(ortho, truth_dir / "texture_ortho.tif"))
+
+    atomic_write_text(dive.product("evaluation/truth.json"),
+                      json.dumps({"figures": figures, "navigation": nav_table}, indent=2, default=float) + "\n")
+    rows = "".join(f"<tr><td>{k}</td>" + "".join(f"<td class='num'>{v.get(c, float('nan')):.4g}</td>"
+                                                  for c in ("ate_unaligned_m", "ate_aligned_m", "rpe_rmse_m",
+                                                            "inside_2sigma_share")) + "</tr>"
+                   for k, v in nav_table.items())
+    atomic_write_text(dive.product("evaluation/navigation.html"),
+                      "<table><tr><th>solution</th><th>ATE unaligned (m)</th><th>ATE aligned (m)</th>"
+                      "<th>RPE per 10 m (m)</th><th>inside 2 sigma</th></tr>" + rows + "</table>\n")
+    summary = ", ".join(f"{k} {v:.3g}" for k, v in figures.items()
+                        if k in ("slam ate_aligned_m", "mesh_error_median_m", "bathymetry_rmse_m"))
+    return {"summary": f"against truth: {summary or 'no products to compare yet'}", "metrics": figures,
+            "html": ["evaluation/navigation.html"]}
+
+
+STAGES = [("evaluate", evaluate, [], ["evaluation/truth.json"], None, True)]
