@@ -20,10 +20,11 @@ def _check_len(name: str, n: int, **arrays: np.ndarray) -> None:
 
 @dataclass
 class DvlSamples:
-    """Bottom-track velocity of the DVL, rotated into the body frame (the DVL lever arm is applied later)."""
+    """Bottom-track velocity as the DVL logs it (its own axes); dead reckoning applies body_T_dvl, rotation and lever
+    arm, exactly once (the readers leave mountings to navigation)."""
 
     stamp_s: np.ndarray  # (N,)
-    velocity_body_mps: np.ndarray  # (N, 3) DVL velocity expressed in body axes
+    velocity_body_mps: np.ndarray  # (N, 3) DVL velocity in the DVL's axes (body axes when mounted without rotation)
     altitude_m: np.ndarray  # (N,) NaN where unknown
     valid: np.ndarray  # (N,) bool: bottom lock and no sentinel values
 
