@@ -1,0 +1,173 @@
+"""Multi-band blending, view selection, texture atlas, vertex colours, orthomosaic and bathymetry against truth."""
+
+import numpy as np
+import pytest
+
+from meshing.blend import MultibandBlender
+from meshing.config import MeshConfig
+from pipeline.geo import LocalFrame
+
+FRAME = LocalFrame(-33.84, 151.26)
+
+
+def _noise(h, w, seed=0):
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, (h, w, 3)).astype(np.float32), (0, 0), 1.5)
+    return 60 + (img - img.mean()) * 3 + 60
+
+
+def _blend_halves(levels):
+    T = _noise(128, 160)
+    b = MultibandBlender((128, 160), 3, levels)
+    left = np.zeros((128, 160), np.float32)
+    left[:, :80] = 1
+    b.add(T * 0.8, left)
+    b.add(T * 1.2, 1 - left)
+    out, valid = b.result()
+    return T, out, valid
+
+
+def test_multiband_blending_hides_a_gain_seam_and_keeps_detail():
+    T, hard, _ = _blend_halves(1)
+    _, soft, valid = _blend_halves(5)
+    assert valid.all()
+
+    def jump(img):
+        ratio = img.mean(axis=2) / T.mean(axis=2)
+        return abs(np.median(ratio[:, 79]) - np.median(ratio[:, 80]))
+
+    assert jump(hard) == pytest.approx(0.4, abs=0.02)
+    assert jump(soft) < 0.05, f"seam jump {jump(soft):.3f} after blending"
+    # Away from the seam each side keeps its own view (detail and gain) to within 3 %
+    assert np.allclose(soft[:, :20], T[:, :20] * 0.8, rtol=0.03, atol=2)
+    assert np.allclose(soft[:, -20:], T[:, -20:] * 1.2, rtol=0.03, atol=2)
+
+
+def test_blender_crops_match_full_canvas_adds():
+    T = _noise(100, 120, seed=3)
+    m = np.zeros((100, 120), np.float32)
+    m[20:60, 30:90] = 1
+    full = MultibandBlender((100, 120), 3, 4)
+    full.add(T, m)
+    full.add(T * 0.5, 1 - m)
+    crop = MultibandBlender((100, 120), 3, 4)
+    crop.add(T[5:80, 10:110], m[5:80, 10:110], offset=(5, 10))
+    crop.add(T * 0.5, 1 - m)
+    a, _ = full.result()
+    b, _ = crop.result()
+    assert np.abs(a - b)[30:50, 40:80].max() < 3.0
+
+
+@pytest.fixture(scope="module")
+def scene_fused(fused):
+    from meshing.raycast import make_scene
+
+    return make_scene(fused["vertices"], fused["triangles"])
+
+
+@pytest.fixture(scope="module")
+def orthos(syn, fused, scene_fused, views):
+    from meshing.ortho import make_grid, ortho_tile
+
+    cfg = MeshConfig()
+    grid = make_grid((0.1, 0.1, 3.1, 2.3), 0.01, FRAME)
+    z_top = float(fused["vertices"][:, 2].min() - 1)
+    out = {}
+    for levels in (1, 5):
+        rgb, valid = ortho_tile(grid, FRAME, slice(0, grid.height), slice(0, grid.width), scene_fused, z_top, views,
+                                cfg, blend_levels=levels)
+        out[levels] = (rgb, valid)
+    rr, cc = np.mgrid[0:grid.height, 0:grid.width]
+    n, e = grid.local_ne(FRAME, rr, cc)
+    return grid, out, syn.texture_at(n, e)
+
+
+def _match_error_px(a, b):
+    import cv2
+
+    g1 = cv2.cvtColor(np.clip(a, 0, 255).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    g2 = cv2.cvtColor(np.clip(b, 0, 255).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    sift = cv2.SIFT_create()
+    k1, d1 = sift.detectAndCompute(g1, None)
+    k2, d2 = sift.detectAndCompute(g2, None)
+    good = [m for m, n in cv2.BFMatcher().knnMatch(d1, d2, k=2) if m.distance < 0.7 * n.distance]
+    p1 = np.array([k1[m.queryIdx].pt for m in good])
+    p2 = np.array([k2[m.trainIdx].pt for m in good])
+    return np.linalg.norm(p1 - p2, axis=1)
+
+
+def test_orthomosaic_geometric_error_against_the_true_texture(orthos):
+    _, out, truth = orthos
+    rgb, valid = out[5]
+    assert valid.mean() > 0.95
+    err = _match_error_px(rgb, truth)
+    assert len(err) > 200
+    assert np.median(err) < 2.0 and np.mean(err < 2.0) > 0.9, f"median {np.median(err):.2f} px"
+
+
+def test_blending_removes_the_seams_between_views(orthos, syn, fused, scene_fused, views):
+    # Views differ by up to +-20 % gain and vignetting: the ratio to the true texture jumps across label borders
+    # with hard seams, and not after multi-band blending
+    from meshing.ortho import surface_points
+    from meshing.texture import colour_surface
+
+    grid, out, truth = orthos
+    rr, cc = np.mgrid[0:grid.height, 0:grid.width]
+    n, e = grid.local_ne(FRAME, rr, cc)
+    pts, normals = surface_points(scene_fused, n, e, float(fused["vertices"][:, 2].min() - 1))
+    _, _, labels = colour_surface(pts, normals, views, MeshConfig(), scene_fused, blend_levels=1)
+
+    def seam_jump(rgb):
+        import cv2
+
+        r = cv2.GaussianBlur(np.log(np.maximum(rgb.mean(2), 1) / np.maximum(truth.mean(2), 1)), (0, 0), 2)
+        border = (labels[:, 1:] != labels[:, :-1]) & (labels[:, 1:] >= 0) & (labels[:, :-1] >= 0)
+        d = np.abs(r[:, 5:] - r[:, :-5])[:, 2:]  # a 5 px step across the border
+        b = border[:, 2:-2][:, : d.shape[1]]
+        return float(np.mean(d[b]))
+
+    hard, soft = seam_jump(out[1][0]), seam_jump(out[5][0])
+    assert soft < 0.6 * hard, f"seam step {hard:.4f} hard vs {soft:.4f} blended"
+
+
+def test_bathymetry_against_the_true_terrain(syn, fused, scene_fused, pair_meshes):
+    from meshing.ortho import bathymetry_tile, make_grid
+    from meshing.raycast import make_scene
+
+    grid = make_grid((0.2, 0.2, 3.0, 2.2), 0.05, FRAME)
+    scenes = [make_scene(m.vertices_world, m.triangles) for m in pair_meshes]
+    depth, unc, count = bathymetry_tile(grid, FRAME, slice(0, grid.height), slice(0, grid.width), scene_fused,
+                                        float(fused["vertices"][:, 2].min() - 1), scenes)
+    rr, cc = np.mgrid[0:grid.height, 0:grid.width]
+    n, e = grid.local_ne(FRAME, rr, cc)
+    ok = np.isfinite(depth)
+    assert ok.mean() > 0.98
+    rmse = float(np.sqrt(np.mean((depth[ok] - syn.height(n, e)[ok]) ** 2)))
+    assert rmse < 0.02, f"bathymetry RMSE {rmse:.4f} m"
+    assert np.all(count[ok] >= 1) and np.median(count[ok]) >= 3
+    assert 0 < np.nanmedian(unc) < 0.01  # per-pair surfaces scatter by millimetres about the fused one
+
+
+def test_vertex_colours_and_atlas_follow_the_true_texture(syn, fused, scene_fused, views):
+    from meshing.cells import crop_to_core
+    from meshing.texture import rasterize_atlas, parametrize, texture_mesh, vertex_colours, vertex_normals
+
+    cell = fused["plan"][len(fused["plan"]) // 2][0]
+    V, F, _ = crop_to_core(fused["vertices"], fused["triangles"], cell)
+    cfg = MeshConfig(texture_texel_m=0.006)
+    col = vertex_colours(V, vertex_normals(V, F), views, cfg, scene_fused)
+    truth = syn.texture_at(V[:, 0], V[:, 1])
+    r = np.corrcoef(col.mean(1), truth.mean(1))[0, 1]
+    assert r > 0.8, f"vertex colour correlation {r:.3f}"
+    tm = texture_mesh(V, F, views, cfg, scene_fused)
+    assert tm.atlas.shape[0] == tm.atlas.shape[1] and tm.atlas.dtype == np.uint8
+    assert tm.uv.min() >= 0 and tm.uv.max() <= 1
+    # Texel colours against the truth at the texels' surface points
+    _, tris, uv_px, size = parametrize(tm.vertices, tm.triangles, cfg)
+    pts, _ = rasterize_atlas(tm.vertices, tris, uv_px, size)
+    ok = np.all(np.isfinite(pts), axis=2)
+    t = syn.texture_at(pts[ok][:, 0], pts[ok][:, 1]).mean(1)
+    r2 = np.corrcoef(tm.atlas[ok].mean(1), t)[0, 1]
+    assert r2 > 0.8, f"atlas correlation {r2:.3f}"
