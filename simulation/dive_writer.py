@@ -93,7 +93,8 @@ def write_nav_files(out: Path, sim) -> None:
 
     header = (f"# Simulated Sirius-style dive (seafloor simulate, preset {sim.config.name}, seed {sim.seed}).\n"
               "# Ground truth is in truth/ (see docs/simulation.md).\n")
-    atomic_write_text(out / "dive.yaml", header + yaml.safe_dump(dump_dive_spec(sim.spec), sort_keys=False))
+    atomic_write_text(out / "dive.yaml", header + yaml.safe_dump(dump_dive_spec(sim.spec), sort_keys=False,
+                                                                  default_flow_style=None))
     frame = LocalFrame(sim.config.origin_latitude_deg, sim.config.origin_longitude_deg)
     write_raw_auv(out / sim.raw_file, sim.nav, local_frame=frame)
     write_acfr_calib(out / sim.spec.calibration.file, sim.calibration)

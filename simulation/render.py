@@ -95,6 +95,7 @@ class Renderer:
         self.vignette = {side: self._vignette(K, calib.image_size) for side, K in
                          (("left", calib.K_left), ("right", calib.K_right))}
         self.gain = self._gain(altitude_m)
+        self.gain_vignette = {side: (v * np.float32(self.gain)).astype(np.float32) for side, v in self.vignette.items()}
 
     def _vignette(self, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         w, h = size
@@ -146,26 +147,30 @@ class Renderer:
             return albedo, hits64
         cfg = self.cfg
         c_rgb = np.asarray(cfg.attenuation_per_m, np.float32)
-        t = np.where(miss, np.float32(100.0), t)
-        hit = np.where(miss[:, None], np.float32(0.0), hit)
-        flip = np.einsum("ij,ij->i", normals, d) > 0
-        normals[flip] *= np.float32(-1.0)
+        if miss.any():
+            t = np.where(miss, np.float32(100.0), t)
+            hit[miss] = 0.0
+            albedo[miss] = 0.0
+        # Face the normals towards the camera (the mesh winding is not trusted).
+        normals *= np.where(np.einsum("ij,ij->i", normals, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
         cam = (world_T_cam[:3, 3] - self.offset).astype(np.float32)
         bx = world_R_body[:, 0].astype(np.float32)
         beam_axis = world_R_body[:, 2].astype(np.float32)  # strobes point down the body z axis
         irr = np.zeros((len(hit), 3), np.float32)
         for sgn in (1.0, -1.0):
-            L = (cam + np.float32(sgn * cfg.strobe_offset_m) * bx) - hit
-            dist = np.sqrt(np.einsum("ij,ij->i", L, L))
-            Ln = L / dist[:, None]
-            cos_i = np.clip(np.einsum("ij,ij->i", normals, Ln), 0.0, 1.0)
-            # The strobe's own angular falloff (cosine lobe about its axis).
-            beam = np.clip(-(Ln[:, 0] * beam_axis[0] + Ln[:, 1] * beam_axis[1] + Ln[:, 2] * beam_axis[2]), 0.0, 1.0)
-            irr += (cos_i * beam / (dist * dist))[:, None] * np.exp(-dist[:, None] * c_rgb)
+            L = (cam + np.float32(sgn * cfg.strobe_offset_m) * bx) - hit  # point -> strobe
+            d2 = np.einsum("ij,ij->i", L, L)
+            # Incidence cosine (n.L)/|L| times the strobe's cosine beam (-L.axis)/|L|, over |L|^2.
+            g = np.clip(np.einsum("ij,ij->i", normals, L), 0.0, None) * np.clip(-(L @ beam_axis), 0.0, None)
+            g /= d2 * d2
+            dist = np.sqrt(d2)
+            for ch in range(3):
+                irr[:, ch] += g * np.exp(-c_rgb[ch] * dist)
         water = np.exp(-t[:, None] * c_rgb)  # t is the range: the rays are unit vectors
-        rad = albedo * irr * water * np.float32(self.gain)
-        rad += np.asarray(cfg.backscatter, np.float32) * (np.float32(1.0) - water)
-        rad *= self.vignette[side][:, None]
+        rad = albedo * irr
+        rad *= water
+        rad *= self.gain_vignette[side][:, None]
+        rad += np.asarray(cfg.backscatter, np.float32) * (np.float32(1.0) - water) * self.vignette[side][:, None]
         return np.clip(rad, 0.0, 1.0), hits64
 
     def render(self, world_T_cam_left: np.ndarray, world_R_body: np.ndarray, index: int = 0,
