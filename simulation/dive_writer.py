@@ -69,7 +69,11 @@ def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: i
         if marker.read_text(encoding="utf-8") != config_text:
             raise DiveLayoutError(f"{out}: holds a dive simulated with other settings or seed; remove it or choose "
                                   "another folder")
-        logger.info("simulate: resuming into %s", out)
+        # A killed run (SIGKILL, power) can leave atomic_path's temporaries: `.<stem>.<random>.tmp<suffix>`.
+        stale = [p for p in out.rglob(".*.tmp*") if p.is_file()]
+        for p in stale:
+            p.unlink()
+        logger.info("simulate: resuming into %s (%d stale temporary files removed)", out, len(stale))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(marker, config_text)
     write_nav_files(out, sim)

@@ -91,9 +91,11 @@ def test_interrupted_simulate_resumes_and_refuses_other_settings(tmp_path):
     victim = folder / sim.images.left[3]
     before = victim.read_bytes()
     victim.unlink()
+    (folder / f".{victim.stem}.k2j3.tmp.tif").write_bytes(before[:100])  # what a SIGKILL mid-write leaves
     stamp = (folder / sim.images.left[0]).stat().st_mtime_ns
-    assert write_images(out, sim, progress=False) == 1  # only the missing pair is rendered again
+    write_simulated(out, sim, images=True, progress=False)  # resume: only the missing pair is rendered again
     assert victim.read_bytes() == before and (folder / sim.images.left[0]).stat().st_mtime_ns == stamp
+    assert sorted(p.name for p in folder.iterdir()) == names
     other = simulation.simulate_nav("tiny", 6, {"survey": {"length_m": 1.2, "width_m": 1.2, "turn_radius_m": 0.4,
                                                            "loop_overrun_m": 0.2}})
     with pytest.raises(DiveLayoutError, match="other settings or seed"):
