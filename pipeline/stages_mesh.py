@@ -153,7 +153,8 @@ def pair_meshes(ctx) -> dict:
     wall = time.perf_counter() - t0
     n_tri = int(sum(r["n_triangles"] for r in results))
     ctx.log.info("pair_meshes: %d pairs -> %d triangles in %.1f s", len(items), n_tri, wall)
-    return {"n_pairs": len(items), "n_unmatched": unmatched, "n_triangles": n_tri,
+    return {"summary": f"{len(items)} pairs -> {n_tri} triangles", "n_pairs": len(items), "n_unmatched": unmatched,
+            "n_triangles": n_tri,
             "n_skipped_existing": int(sum(r["skipped"] for r in results)),
             "n_empty": int(sum(r["n_triangles"] == 0 for r in results)),
             "s_per_pair": wall / max(1, len(items))}
@@ -232,7 +233,8 @@ def fuse(ctx) -> dict:
         ctx.log.warning("fuse: %d cells came out empty: %s", len(empty), ", ".join(empty[:10]))
     ctx.log.info("fuse: %d pair meshes in %d cells -> %d vertices, %d triangles in %.1f s", len(index), len(items),
                  len(V), len(F), wall)
-    return {"n_pairs": len(index), "n_cells": len(items), "n_empty_cells": len(empty), "n_vertices": len(V),
+    return {"summary": f"{len(index)} pair meshes in {len(items)} cells -> {len(V)} vertices",
+            "n_pairs": len(index), "n_cells": len(items), "n_empty_cells": len(empty), "n_vertices": len(V),
             "n_triangles": len(F), "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
 
@@ -379,7 +381,8 @@ def texture(ctx) -> dict:
     atomic_write_text(dive.product("meshing/model.prj"), prj_text(georef.epsg))
     ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), len(V),
                  georef.epsg, wall)
-    return {"n_cells": len(items), "n_vertices": len(V), "n_triangles": len(F), "epsg": georef.epsg,
+    return {"summary": f"{len(items)} cells textured -> model.ply/obj/glb (EPSG:{georef.epsg})",
+            "n_cells": len(items), "n_vertices": len(V), "n_triangles": len(F), "epsg": georef.epsg,
             "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
 
@@ -427,7 +430,7 @@ def lod(ctx) -> dict:
     atomic_write_text(dive.product("meshing/tiles/tileset.json"), json.dumps(ts, indent=1))
     n_tiles = sum(len(r["levels"]) for r in cells)
     ctx.log.info("lod: %d cells -> %d tiles", len(cells), n_tiles)
-    return {"n_cells": len(cells), "n_tiles": n_tiles,
+    return {"summary": f"{len(cells)} cells -> {n_tiles} tiles", "n_cells": len(cells), "n_tiles": n_tiles,
             "geometric_error_m_per_level": [float(np.max([r["levels"][k]["geometric_error_m"] for r in cells]))
                                             for k in range(len(cfg.lod_face_fractions))] if cells else []}
 
@@ -574,7 +577,8 @@ def ortho(ctx) -> dict:
     _ = write_geotiff  # the single-array writer is for callers with the whole map in memory
     ctx.log.info("ortho: %dx%d px at %.3f m (EPSG:%d), %d tiles in %.1f s", grid.width, grid.height,
                  grid.resolution_m, grid.epsg, len(items), wall)
-    return {"width_px": grid.width, "height_px": grid.height, "resolution_m": grid.resolution_m, "epsg": grid.epsg,
+    return {"summary": f"{grid.width}x{grid.height} px at {grid.resolution_m:.3f} m, EPSG:{grid.epsg}",
+            "width_px": grid.width, "height_px": grid.height, "resolution_m": grid.resolution_m, "epsg": grid.epsg,
             "coverage": n_valid / max(1, grid.width * grid.height), "n_tiles": len(items),
             "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_tiles": max([r["peak_rss_mb"] for r in results] + [0.0])}

@@ -1,0 +1,121 @@
+"""Levels of detail, 3D Tiles, georeferenced exports."""
+
+import io
+import json
+
+import numpy as np
+import pytest
+
+from meshing.config import MeshConfig
+from pipeline.geo import LocalFrame
+
+FRAME = LocalFrame(-33.84, 151.26)
+
+
+@pytest.fixture(scope="module")
+def cell_mesh(fused):
+    from meshing.cells import crop_to_core
+
+    cell = fused["plan"][len(fused["plan"]) // 2][0]
+    V, F, _ = crop_to_core(fused["vertices"], fused["triangles"], cell)
+    return cell, V, F
+
+
+def test_lod_levels_shrink_with_bounded_error(cell_mesh):
+    from meshing.cells import boundary_edges
+    from meshing.lod import build_levels
+
+    cell, V, F = cell_mesh
+    colours = np.full((len(V), 3), 100, np.uint8)
+    levels = build_levels(V, F, colours, MeshConfig(lod_face_fractions=(1.0, 0.2, 0.04)))
+    faces = [len(lv["triangles"]) for lv in levels]
+    errors = [lv["geometric_error_m"] for lv in levels]
+    assert faces[0] == len(F) and faces[1] < 0.25 * faces[0] and faces[2] < 0.06 * faces[0]
+    assert errors[0] == 0 and 0 < errors[1] < errors[2] < 0.05
+    assert levels[2]["colours"].shape == (len(levels[2]["vertices"]), 3)
+    # Borders are preserved: the coarse level's outline stays on the cell's outline (no cracks between tiles)
+    be = boundary_edges(levels[2]["triangles"])
+    mid = levels[2]["vertices"][be].mean(1)
+    x0, y0, x1, y1 = cell.core_bounds
+    on_border = np.min(np.abs(np.stack([mid[:, 0] - x0, mid[:, 0] - x1, mid[:, 1] - y0, mid[:, 1] - y1], 1)), 1)
+    assert np.median(on_border) < 0.02
+
+
+def test_tileset_is_a_valid_refinement_tree(cell_mesh):
+    from meshing.lod import bounding_box, build_levels, enu_to_ecef, glb_tile, tileset
+
+    _, V, F = cell_mesh
+    levels = build_levels(V, F, None, MeshConfig())
+    cells = [{"box": bounding_box(V), "levels": [{"uri": f"c_L{k}.glb", "geometric_error_m": lv["geometric_error_m"]}
+                                                 for k, lv in enumerate(levels)]}]
+    ts = tileset(cells, FRAME.origin_lat_deg, FRAME.origin_lon_deg)
+    json.dumps(ts)
+    assert ts["asset"]["version"] == "1.1"
+    node, errs, uris = ts["root"], [], []
+    while True:
+        errs.append(node["geometricError"])
+        if "content" in node:
+            uris.append(node["content"]["uri"])
+        if not node.get("children"):
+            break
+        node = node["children"][0]
+    assert errs == sorted(errs, reverse=True) and errs[-1] == 0
+    assert uris == ["c_L2.glb", "c_L1.glb", "c_L0.glb"]  # coarsest first, refined down to the full mesh
+    box = ts["root"]["children"][0]["boundingVolume"]["box"]
+    enu = np.stack([V[:, 1], V[:, 0], -V[:, 2]], 1)
+    assert np.all(np.abs(enu - box[:3]) <= np.array([box[3], box[7], box[11]]) + 1e-6)
+    # The root transform puts the local origin on the WGS84 ellipsoid (|ECEF| ~ 6371 km)
+    T = np.array(ts["root"]["transform"]).reshape(4, 4).T
+    assert np.allclose(T, enu_to_ecef(FRAME.origin_lat_deg, FRAME.origin_lon_deg))
+    assert 6.35e6 < np.linalg.norm(T[:3, 3]) < 6.39e6
+    import trimesh
+
+    scene = trimesh.load(io.BytesIO(glb_tile(V, F, np.full((len(V), 3), 200, np.uint8))), file_type="glb")
+    mesh = next(iter(scene.geometry.values()))
+    assert len(mesh.faces) == len(F)
+    # glTF axes: y up = -NED z
+    assert np.allclose(np.sort(mesh.vertices[:, 1]), np.sort(-V[:, 2]), atol=1e-4)
+
+
+def test_ned_to_crs_round_trips_and_defaults_to_utm():
+    from pyproj import Transformer
+
+    from meshing.export import make_georef, ned_to_crs
+
+    g = make_georef(FRAME)
+    assert g.epsg == 32756  # 151.26 E, 33.84 S: UTM zone 56 south
+    pts = np.array([[0.0, 0.0, 20.0], [10.0, -5.0, 22.5], [-30.0, 40.0, 18.0]])
+    xyz = ned_to_crs(pts, FRAME, g)
+    e, n = Transformer.from_crs("EPSG:32756", FRAME.proj4, always_xy=True).transform(xyz[:, 0] + g.offset_xyz[0],
+                                                                                    xyz[:, 1] + g.offset_xyz[1])
+    assert np.allclose(n, pts[:, 0], atol=1e-4) and np.allclose(e, pts[:, 1], atol=1e-4)
+    assert np.allclose(xyz[:, 2], -pts[:, 2])
+    assert np.all(np.abs(xyz[:, :2]) < 1000)  # offset keeps float32 (glTF) coordinates small
+    g2 = make_georef(FRAME, 28356)  # GDA94 / MGA zone 56
+    assert g2.epsg == 28356
+    assert "GDA94" in g2.sidecar(FRAME)["crs_wkt"]
+
+
+def test_ply_obj_glb_files_load_back(cell_mesh, tmp_path):
+    import trimesh
+
+    from meshing.export import TexturedPart, glb_bytes, make_georef, ned_to_crs, obj_files, ply_bytes, read_ply
+
+    _, V, F = cell_mesh
+    C = (np.arange(len(V) * 3) % 255).astype(np.uint8).reshape(-1, 3)
+    (tmp_path / "m.ply").write_bytes(ply_bytes(V, F, C))
+    V2, F2, C2 = read_ply(tmp_path / "m.ply")
+    assert np.allclose(V2, V) and np.array_equal(F2, F) and np.array_equal(C2, C)
+    import cv2
+
+    g = make_georef(FRAME)
+    uv = np.random.default_rng(0).uniform(0, 1, (len(V), 2))
+    png = cv2.imencode(".png", np.zeros((8, 8, 3), np.uint8))[1].tobytes()
+    part = TexturedPart(ned_to_crs(V, FRAME, g), F, uv, png, "c0")
+    for name, data in obj_files([part]).items():
+        (tmp_path / name).write_bytes(data)
+    obj = trimesh.load(tmp_path / "model.obj", process=False)
+    assert len(obj.faces) == len(F)
+    assert np.allclose(obj.visual.uv, uv, atol=1e-5)
+    glb = trimesh.load(io.BytesIO(glb_bytes([part])), file_type="glb")
+    assert sum(len(g.faces) for g in glb.geometry.values()) == len(F)
