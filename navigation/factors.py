@@ -99,7 +99,7 @@ def attitude_factor(key: int, world_R_body_meas: np.ndarray, translation_guess_m
 
 def heading_bias_prior(bias_key: int, sigma_bias_rad: float) -> gtsam.PriorFactorPose3:
     """Prior on W = (Rz(-b), 0): roll/pitch of W pinned, yaw with the compass-bias prior, translation pinned."""
-    sig = np.array([1e-6, 1e-6, sigma_bias_rad, 1e-3, 1e-3, 1e-3])
+    sig = np.array([1e-4, 1e-4, sigma_bias_rad, 1e-2, 1e-2, 1e-2])  # tight, but conditioned
     return gtsam.PriorFactorPose3(bias_key, gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 

@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import W as W_KEY
 from gtsam.symbol_shorthand import X
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtri
 from scipy.stats import chi2 as chi2_dist
 
 from navigation import factors as F
@@ -158,9 +158,6 @@ class NavGraph:
             T[:3, :3], T[:3, 3] = R_rel, t_rel
             self.odometry_index.append(g.size())
             g.add(F.between_factor(X(i), X(i + 1), T, cov))
-        # weak prior on the first pose (keeps the graph solvable without fixes)
-        g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T0[0]), gtsam.noiseModel.Diagonal.Sigmas(
-            np.array([0.5, 0.5, 3.0, 1e3, 1e3, 1e3]))))
         # depth
         dep = clean_series("depth", self.nav.depth.stamp_s, self.nav.depth.depth_m, {})
         z = np.interp(self.stamps, dep.stamp_s, dep.values[:, 0])
@@ -185,6 +182,11 @@ class NavGraph:
         self.usbl_rows = None
         if self.nav.usbl is not None and len(self.nav.usbl.stamp_s):
             self._build_usbl(T0, Rm, att)
+        # weak prior on the first pose: keeps the graph solvable (and well conditioned) without fixes
+        n_fix = (self.counts.get("usbl_used", 0) + (len(self.nav.gps.stamp_s) if self.nav.gps is not None else 0))
+        sxy = 100.0 if n_fix else 1.0  # without fixes this is a gauge (GTSAM needs it well conditioned)
+        g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T0[0]), gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([0.5, 0.5, 3.0, sxy, sxy, sxy]))))
         # GPS
         self.gps_rows = None
         if self.nav.gps is not None and len(self.nav.gps.stamp_s):
@@ -361,8 +363,13 @@ class NavGraph:
         t = time.perf_counter()
         covs = None
         if covariances if covariances is not None else cfg.compute_covariances:
-            covs = marginal_covariances(final_g, values, [X(i) for i in range(self.n)] +
-                                        ([BIAS] if values.exists(BIAS) else []))
+            try:
+                covs = marginal_covariances(final_g, values, [X(i) for i in range(self.n)] +
+                                            ([BIAS] if values.exists(BIAS) else []))
+            except RuntimeError as e:  # gtsam's IndeterminateLinearSystem: report, keep the estimate
+                logger.warning("marginal covariances failed (%s); the solution has none",
+                               str(e).strip().splitlines()[0])
+                self.counts["covariances_failed"] = 1
         timings["covariances"] = time.perf_counter() - t
         return self._solution(values, covs, usbl_out, loop_closures, lc_chi2, lc_out, timings,
                               n_factors=final_g.size())
@@ -467,7 +474,9 @@ def marginal_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
     while stack:
         ffk = stack.pop()
         fk, sk, R, S, pk = cliques[ffk]
-        Rinv = solve_triangular(R, np.eye(R.shape[0]), lower=False)
+        Rinv, info = dtrtri(np.asarray(R, order="F"), lower=0)  # (scipy's solve_triangular costs ms per call)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"singular conditional at key {gtsam.DefaultKeyFormatter(ffk)}")
         P = Rinv @ Rinv.T
         if sk:
             pidx, pJ = joints[pk]

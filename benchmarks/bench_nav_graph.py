@@ -1,0 +1,92 @@
+"""Benchmark of the navigation graph on a 4-hour dive: ~26,000 poses and 5,000 loop closures.
+
+Prints: graph build, batch LM solve, all marginal covariances (bulk Bayes tree), naive gtsam.Marginals per pose
+(timed on a sample, extrapolated), peak memory. Run by hand:  nice .venv/bin/python benchmarks/bench_nav_graph.py
+Options: --closures N (5000), --naive-sample N (100), --preset nav4h.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import gtsam
+import numpy as np
+import psutil
+
+
+def rss_gb() -> float:
+    return psutil.Process().memory_info().rss / 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--preset", default="nav4h")
+    ap.add_argument("--closures", type=int, default=5000)
+    ap.add_argument("--naive-sample", type=int, default=100)
+    args = ap.parse_args()
+
+    import simulation
+    from navigation import metrics
+    from navigation.config import NavConfig
+    from navigation.graph import NavGraph, marginal_covariances
+    from navigation.synthetic import synthetic_loop_closures
+
+    t = time.perf_counter()
+    sim = simulation.simulate_nav(args.preset, seed=0)
+    print(f"simulate_nav({args.preset}): {len(sim.nav.images)} pairs, {len(sim.nav.dvl.stamp_s)} DVL samples, "
+          f"{sim.truth_body.stamp_s[-1] - sim.truth_body.stamp_s[0]:.0f} s of dive in {time.perf_counter() - t:.1f} s")
+    lcs, wrong = synthetic_loop_closures(sim.truth_cam, args.closures, np.random.default_rng(1), min_index_gap=100)
+    print(f"synthetic loop closures: {len(lcs)} ({int(wrong.sum())} wrong)")
+
+    cfg = NavConfig()
+    t = time.perf_counter()
+    g = NavGraph(sim.nav, sim.body_T_sensors, cfg, usbl_mode="descent_ascent")
+    t_build = time.perf_counter() - t
+    print(f"graph build (DR + nav factors): {g.n} poses, {g.graph.size()} factors in {t_build:.2f} s")
+
+    # One batch LM solve of the full graph (robust closures), as the benchmark asks.
+    graph = gtsam.NonlinearFactorGraph(g.graph)
+    for c in lcs:
+        graph.add(g.closure_factor(c, cfg.robust_kernel))
+    t = time.perf_counter()
+    values = g.optimise(graph, g.initial)
+    t_solve = time.perf_counter() - t
+    print(f"batch LM solve: {graph.size()} factors, {t_solve:.2f} s")
+
+    keys = [gtsam.symbol("x", i) for i in range(g.n)]
+    t = time.perf_counter()
+    covs = marginal_covariances(graph, values, keys)
+    t_marg = time.perf_counter() - t
+    print(f"all {len(covs)} marginal covariances (bulk Bayes tree): {t_marg:.2f} s")
+
+    n = min(args.naive_sample, g.n)
+    t = time.perf_counter()
+    ref = gtsam.Marginals(graph, values)
+    t_m0 = time.perf_counter() - t
+    pick = np.random.default_rng(0).choice(g.n, n, replace=False)
+    t = time.perf_counter()
+    worst = 0.0
+    for i in pick:
+        c = ref.marginalCovariance(keys[i])
+        worst = max(worst, float(np.abs(c - covs[keys[i]]).max() / np.abs(c).max()))
+    t_naive = (time.perf_counter() - t) / n
+    print(f"naive gtsam.Marginals: setup {t_m0:.2f} s, {1000 * t_naive:.1f} ms per pose on {n} poses "
+          f"-> {t_naive * g.n:.0f} s for all; max relative difference to ours {worst:.1e}")
+
+    # The full pipeline call (robust solve, flagging, final solve, covariances) for reference.
+    t = time.perf_counter()
+    sol = g.solve(lcs)
+    t_full = time.perf_counter() - t
+    m = metrics.summary(sol.camera, sim.truth_cam)
+    print(f"NavGraph.solve (robust + flag + final + covariances): {t_full:.1f} s  {sol.timings_s}")
+    print(f"  flagged {sol.report['loop_closure_outliers']} closures (wrong {int(wrong.sum())}, "
+          f"correct flags {int((sol.loop_closure_outliers & wrong).sum())}); ATE aligned {m['ate_aligned_m']:.3f} m,"
+          f" inside 2-sigma {m['inside_2sigma_share']:.3f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    print(f"peak memory (ru_maxrss): {peak:.2f} GB; rss now {rss_gb():.2f} GB; machine: {psutil.cpu_count()} cores")
+
+
+if __name__ == "__main__":
+    main()

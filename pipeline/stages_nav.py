@@ -1,0 +1,113 @@
+"""Navigation stages of `seafloor process`: dead_reckoning and slam_initial.
+
+Products (relative to the dive's products folder), each in every format of pipeline/nav_export.py:
+  nav/dead_reckoning.{tum,csv,geojson,_stereo_pose_est.data,_vehicle_pose_est.data}
+  nav/slam_initial.{...}          the nav-only SLAM (DVL, depth, attitude, GPS, USBL as nav.usbl_mode says)
+  nav/slam_initial_residuals.npz  per-sensor residuals and outlier flags (for `seafloor compare` plots)
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+
+def _altitudes(nav, stamps: np.ndarray) -> np.ndarray:
+    dvl = nav.dvl
+    ok = np.asarray(dvl.valid, bool) & np.isfinite(dvl.altitude_m)
+    if ok.sum() < 2:
+        return np.zeros(len(stamps))
+    return np.interp(stamps, dvl.stamp_s[ok], dvl.altitude_m[ok])
+
+
+def _frame(dive):
+    from pipeline.geo import LocalFrame
+
+    return LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
+
+
+def _usbl_ne(nav):
+    return None if nav.usbl is None else np.asarray(nav.usbl.position_ned_m)[:, :2]
+
+
+def dead_reckoning(ctx) -> dict:
+    from navigation.dead_reckoning import dead_reckon
+    from pipeline.errors import DiveLayoutError
+    from pipeline.nav_export import write_solution
+
+    dive, cfg = ctx.dive, ctx.cfg.nav
+    nav = dive.nav
+    if nav.images is None or len(nav.images) == 0:
+        raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs; the trajectory products are per pair")
+    t = time.perf_counter()
+    dr = dead_reckon(nav, dive.body_T_sensors, cfg)
+    body = dr.body.subset(np.arange(0, len(dr.body), max(1, len(dr.body) // 100000)))
+    paths = write_solution(dive.product("nav"), "dead_reckoning", dr.camera, dr.at_images, _frame(dive),
+                           nav.images.left, nav.images.right, _altitudes(nav, dr.camera.stamp_s), _usbl_ne(nav),
+                           stats={"solution": "dead_reckoning"})
+    del body
+    rep = {"n_poses": len(dr.camera), "wall_s": time.perf_counter() - t, **dr.report,
+           "outputs": [str(p.relative_to(dive.products)) for p in paths]}
+    ctx.log.info("dead_reckoning: %d poses, %.0f m travelled, %d DVL dropouts (longest gap %.1f s), final 1-sigma "
+                 "%.2f m", len(dr.camera), dr.report["travel_m"], dr.report["counts"]["dvl_dropouts"],
+                 dr.report["counts"]["dvl_longest_gap_s"], max(dr.report["final_sigma_ne_m"]))
+    return rep
+
+
+def save_residuals(path, sol) -> None:
+    """Per-sensor residuals of a NavSolution as .npz (read by `seafloor compare`)."""
+    from pipeline.atomic import atomic_path
+
+    arrays = {}
+    for name in ("usbl", "gps", "depth", "heading"):
+        r = getattr(sol, name)
+        if r is None:
+            continue
+        for k in ("stamp_s", "residual", "sigma", "chi2", "used", "outlier"):
+            arrays[f"{name}_{k}"] = np.asarray(getattr(r, k))
+    if sol.loop_closures:
+        arrays["lc_ij"] = np.array([[lc.i, lc.j] for lc in sol.loop_closures])
+        arrays["lc_chi2"] = np.array([lc.chi2 for lc in sol.loop_closures])
+        arrays["lc_outlier"] = np.array([lc.outlier for lc in sol.loop_closures])
+        arrays["lc_translation_error_m"] = np.array([lc.translation_error_m for lc in sol.loop_closures])
+        arrays["lc_rotation_error_deg"] = np.array([lc.rotation_error_deg for lc in sol.loop_closures])
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+
+def slam_initial(ctx) -> dict:
+    from navigation.graph import solve
+    from pipeline.errors import DiveLayoutError
+    from pipeline.nav_export import write_solution
+
+    dive, cfg = ctx.dive, ctx.cfg.nav
+    nav = dive.nav
+    if nav.images is None or len(nav.images) == 0:
+        raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs; the trajectory products are per pair")
+    t = time.perf_counter()
+    sol = solve(nav, dive.body_T_sensors, cfg, usbl_mode=cfg.usbl_mode)
+    paths = write_solution(dive.product("nav"), "slam_initial", sol.camera, sol.at_images, _frame(dive),
+                           nav.images.left, nav.images.right, _altitudes(nav, sol.camera.stamp_s), _usbl_ne(nav),
+                           None, stats={"solution": "slam_initial", "usbl_mode": cfg.usbl_mode})
+    save_residuals(dive.product("nav/slam_initial_residuals.npz"), sol)
+    rep = {"n_poses": len(sol.camera), "wall_s": time.perf_counter() - t, **sol.report,
+           "heading_bias_sigma_deg": sol.heading_bias_sigma_deg,
+           "outputs": [str(p.relative_to(dive.products)) for p in paths] + ["nav/slam_initial_residuals.npz"]}
+    ctx.log.info("slam_initial: %d poses, USBL %s (%d used, %d outliers), heading bias %.2f deg, in %.1f s",
+                 len(sol.camera), cfg.usbl_mode, sol.report["usbl_used"], sol.report["usbl_outliers"],
+                 sol.heading_bias_deg, rep["wall_s"])
+    return rep
+
+
+STAGES = [
+    ("dead_reckoning", dead_reckoning, ["raw:*"],
+     ["nav/dead_reckoning.tum", "nav/dead_reckoning.csv", "nav/dead_reckoning.geojson"], "nav"),
+    ("slam_initial", slam_initial, ["raw:*"],
+     ["nav/slam_initial.tum", "nav/slam_initial.csv", "nav/slam_initial.geojson", "nav/slam_initial_residuals.npz"],
+     "nav"),
+]
