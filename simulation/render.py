@@ -95,7 +95,6 @@ class Renderer:
         self.vignette = {side: self._vignette(K, calib.image_size) for side, K in
                          (("left", calib.K_left), ("right", calib.K_right))}
         self.gain = self._gain(altitude_m)
-        self.gain_vignette = {side: (v * np.float32(self.gain)).astype(np.float32) for side, v in self.vignette.items()}
 
     def _vignette(self, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         w, h = size
@@ -145,14 +144,34 @@ class Renderer:
         if ideal:
             albedo[miss] = 0.0
             return albedo, hits64
-        cfg = self.cfg
-        c_rgb = np.asarray(cfg.attenuation_per_m, np.float32)
         if miss.any():
             t = np.where(miss, np.float32(100.0), t)
             hit[miss] = 0.0
             albedo[miss] = 0.0
+        # Lighting varies slowly across the image (strobe cones, range, vignetting; normals per 3 cm triangle):
+        # shade every second pixel each way and interpolate, a quarter of the work.
+        w, h = self.calib.image_size if side == "left" else (self.calib.image_size_right or self.calib.image_size)
+        sub = np.arange(h * w).reshape(h, w)[::2, ::2]
+        gain, offset = self._lighting(world_T_cam, side, world_R_body, hit[sub.ravel()], t[sub.ravel()],
+                                      normals[sub.ravel()], d[sub.ravel()])
+        import cv2
+
+        hh, ww = sub.shape
+        # Sample k of the half grid sits on full pixel 2k: map full pixel x to half-grid coordinate x / 2.
+        mx, my = np.meshgrid(np.arange(w, dtype=np.float32) / 2, np.arange(h, dtype=np.float32) / 2)
+        gain = cv2.remap(gain.reshape(hh, ww, 3), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        offset = cv2.remap(offset.reshape(hh, ww, 3), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        rad = albedo * gain.reshape(-1, 3)
+        rad += offset.reshape(-1, 3)
+        return np.clip(rad, 0.0, 1.0), hits64
+
+    def _lighting(self, world_T_cam: np.ndarray, side: str, world_R_body: np.ndarray, hit: np.ndarray,
+                  t: np.ndarray, normals: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per pixel: radiance = albedo * gain + offset (strobes, water both ways, backscatter, vignetting)."""
+        cfg = self.cfg
+        c_rgb = np.asarray(cfg.attenuation_per_m, np.float32)
         # Face the normals towards the camera (the mesh winding is not trusted).
-        normals *= np.where(np.einsum("ij,ij->i", normals, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
+        normals = normals * np.where(np.einsum("ij,ij->i", normals, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
         cam = (world_T_cam[:3, 3] - self.offset).astype(np.float32)
         bx = world_R_body[:, 0].astype(np.float32)
         beam_axis = world_R_body[:, 2].astype(np.float32)  # strobes point down the body z axis
@@ -167,11 +186,11 @@ class Renderer:
             for ch in range(3):
                 irr[:, ch] += g * np.exp(-c_rgb[ch] * dist)
         water = np.exp(-t[:, None] * c_rgb)  # t is the range: the rays are unit vectors
-        rad = albedo * irr
-        rad *= water
-        rad *= self.gain_vignette[side][:, None]
-        rad += np.asarray(cfg.backscatter, np.float32) * (np.float32(1.0) - water) * self.vignette[side][:, None]
-        return np.clip(rad, 0.0, 1.0), hits64
+        h, w = (self.calib.image_size if side == "left" else (self.calib.image_size_right or self.calib.image_size))[::-1]
+        vig = self.vignette[side].reshape(h, w)[::2, ::2].ravel()[:, None]
+        gain = irr * water * (vig * np.float32(self.gain))
+        offset = np.asarray(cfg.backscatter, np.float32) * (np.float32(1.0) - water) * vig
+        return gain, offset
 
     def render(self, world_T_cam_left: np.ndarray, world_R_body: np.ndarray, index: int = 0,
                return_hits: bool = False, ideal: bool | None = None) -> RenderedPair:
