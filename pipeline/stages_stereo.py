@@ -333,11 +333,41 @@ def loop_closures(ctx) -> dict:
 
 # --- bundle_adjust --------------------------------------------------------------------------------------------
 
+def _bundle_nav(ctx, n_pairs: int):
+    """(NavFactors, camera trajectory, description): the navigation graph's factors with its loop-closure solution
+    as the starting point, or (None, None, why) when the navigation graph cannot be used."""
+    try:
+        import gtsam
+
+        from navigation.constraints_io import read_loop_closures_csv
+        from navigation.graph import NavGraph
+        from stereo.bundle import NavFactors
+
+        closures = [r.constraint for r in read_loop_closures_csv(ctx.dive.require("stereo/loop_closures.csv"))
+                    if r.accepted]
+        g = NavGraph(ctx.dive.nav, ctx.dive.body_T_sensors, ctx.cfg.nav)
+        sol = g.solve(closures)
+        cam = _as_cam_trajectory(sol)
+        if len(cam) != n_pairs:
+            return None, None, f"navigation.graph returned {len(cam)} camera poses for {n_pairs} pairs"
+        X = gtsam.symbol_shorthand.X
+        values = gtsam.Values(g.initial)
+        for i in range(g.n):
+            values.update(X(i), gtsam.Pose3(sol.body.world_T_x[i]))
+        nodes = np.asarray(g.image_nodes, int)
+        return (NavFactors(g.graph, values, lambda k: X(int(nodes[k])), np.asarray(g.body_T["cam_left"], float)),
+                cam, f"navigation.graph factors ({g.graph.size()})")
+    except ImportError:
+        return None, None, "navigation.graph not available"
+    except (RuntimeError, ValueError, AttributeError) as e:
+        return None, None, f"navigation.graph failed: {str(e).strip().splitlines()[0][:200]}"
+
+
 def bundle_adjust(ctx) -> dict:
     """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
     import shutil
 
-    from navigation.trajectory import read_tum, write_tum
+    from navigation.trajectory import Trajectory, read_tum, write_tum
     from stereo.bundle import Link, bundle_adjust as run_bundle
     from stereo.loops import registration_errors
     from stereo.pair import feature_rectification
@@ -373,7 +403,13 @@ def bundle_adjust(ctx) -> dict:
             cache[k] = read_pair_product(pair_files[k])
         return cache[k]
 
-    res = run_bundle(pg, load, links, rect, cfg.bundle)
+    nav, cam, nav_how = _bundle_nav(ctx, n)
+    if nav is None:
+        ctx.log.warning("bundle_adjust: %s; keeping the navigation as priors from the pose-graph SLAM", nav_how)
+        nav_how = f"pose-graph SLAM priors ({nav_how})"
+    else:
+        pg = Trajectory(pg.stamp_s, cam.world_T_x, cam.covariance, pg.ids, pg.meta)
+    res = run_bundle(pg, load, links, rect, cfg.bundle, nav)
     write_tum(dive.product("nav/slam.tum"), res.trajectory)
     acc_links = links[: len(ij)]
 
@@ -384,7 +420,7 @@ def bundle_adjust(ctx) -> dict:
     closures = [_R(ln) for ln in acc_links]
     pts = lambda k: load(k).points_cam_m  # noqa: E731
     reg = registration_errors(res.trajectory, closures, pts)
-    out = {"n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
+    out = {"navigation": nav_how, "n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None}
     truth = _truth(dive)

@@ -37,6 +37,20 @@ class Link:
 
 
 @dataclass
+class NavFactors:
+    """The navigation graph's own factors, kept in the bundle (rather than priors from its solution).
+
+    graph: its factors; values: initial values of all its variables (poses at every node, biases);
+    pose_key(k): the key of the body pose at pair k's time; body_T_cam: the left camera on that body.
+    """
+
+    graph: object  # gtsam.NonlinearFactorGraph
+    values: object  # gtsam.Values
+    pose_key: Callable[[int], int]
+    body_T_cam: np.ndarray
+
+
+@dataclass
 class BundleResult:
     trajectory: Trajectory
     n_tracks: int
@@ -84,15 +98,16 @@ def _prior_noise(cov: np.ndarray | None, scale: float):
 
 def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
                   rect: Rectification, cfg: BundleConfig = BundleConfig(),
-                  nav_factors: Callable | None = None) -> BundleResult:
+                  nav: NavFactors | None = None) -> BundleResult:
     """Refine world_T_cam poses by stereo bundle adjustment.
 
     Args:
         initial: world_T_cam at the pair times (the pose-graph SLAM) with covariances.
         pairs: pair index -> its StereoPoints (with uv_rect_left_px / uv_rect_right_px).
         rect: the rectification at feature scale that produced those coordinates.
-        nav_factors: optional callable(graph, X) adding navigation factors on the pose keys X(k); when None, a prior
-            per pose from `initial` and its covariance.
+        nav: the navigation graph's factors, kept as they are (the cameras then hang from its body poses, and
+            its other variables are re-estimated too); when None, a prior per pose from `initial` and its
+            covariance (standard deviations x cfg.nav_prior_scale).
     """
     import gtsam
 
@@ -107,20 +122,26 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     K = gtsam.Cal3_S2Stereo(rect.f_px, rect.f_px, 0.0, rect.cx_px, rect.cy_px, rect.baseline_m)
     cam_T_rect = np.eye(4)
     cam_T_rect[:3, :3] = rect.R1.T
-    body_P_sensor = gtsam.Pose3(cam_T_rect)
     noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.huber_k),
                                            gtsam.noiseModel.Isotropic.Sigma(3, cfg.sigma_px))
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    for k in range(n):
-        values.insert(X(k), gtsam.Pose3(initial.world_T_x[k]))
-    if nav_factors is not None:
-        nav_factors(graph, X)
+    if nav is not None:
+        graph.push_back(nav.graph)
+        values.insert(nav.values)
+        pose_key = nav.pose_key
+        cam_on_pose = np.asarray(nav.body_T_cam, float)
+        for k in range(n):  # the cameras start where the SLAM put them
+            values.update(pose_key(k), gtsam.Pose3(initial.world_T_x[k] @ np.linalg.inv(cam_on_pose)))
     else:
+        pose_key = X
+        cam_on_pose = np.eye(4)
         for k in range(n):
+            values.insert(X(k), gtsam.Pose3(initial.world_T_x[k]))
             cov = None if initial.covariance is None else initial.covariance[k]
             graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(initial.world_T_x[k]),
                                              _prior_noise(cov, cfg.nav_prior_scale)))
+    body_P_sensor = gtsam.Pose3(cam_on_pose @ cam_T_rect)
     n_obs = 0
     for m, track in enumerate(tracks):
         pts_w = []
@@ -128,7 +149,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
             sp = cache[p]
             uvl, uvr = sp.uv_rect_left_px[f], sp.uv_rect_right_px[f]
             graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(uvl[0], uvr[0], 0.5 * (uvl[1] + uvr[1])),
-                                                  noise, X(p), Lk(m), K, body_P_sensor))
+                                                  noise, pose_key(p), Lk(m), K, body_P_sensor))
             T = initial.world_T_x[p]
             pts_w.append(T[:3, :3] @ sp.points_cam_m[f] + T[:3, 3])
             n_obs += 1
@@ -140,7 +161,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     e0 = graph.error(values)
     result = opt.optimize()
     e1 = graph.error(result)
-    out = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
+    out = np.array([result.atPose3(pose_key(k)).matrix() @ cam_on_pose for k in range(n)])
     logger.info("bundle adjustment: %d poses, %d tracks, %d observations, error %.4g -> %.4g in %d iterations",
                 n, len(tracks), n_obs, e0, e1, opt.iterations())
     traj = Trajectory(initial.stamp_s, out, initial.covariance, initial.ids, dict(initial.meta))

@@ -96,9 +96,10 @@ def test_close_loops_bounds_drift_and_closures_are_correct(survey, loop_run):
     assert np.median(reg_slam) < 0.02 and np.median(reg_dr) > 1.5 * np.median(reg_slam)
 
 
-def test_bundle_adjustment_refines_the_pose_graph(survey, loop_run):
-    from stereo.bundle import Link, build_tracks, bundle_adjust
-    from stereo.config import BundleConfig
+@pytest.fixture(scope="module")
+def ba_links(survey, loop_run):
+    """Closure inliers plus the relative poses of each pair with its next two, as the bundle_adjust stage does."""
+    from stereo.bundle import Link
     from stereo.relative_pose import relative_pose
 
     s, res = survey, loop_run
@@ -110,6 +111,14 @@ def test_bundle_adjustment_refines_the_pose_graph(survey, loop_run):
                 r = relative_pose(s.pairs[k], s.pairs[k + d], RelativePoseConfig(), k, k + d)
                 if r.accepted:
                     links.append(Link(k, k + d, r.inliers_i, r.inliers_j))
+    return links
+
+
+def test_bundle_adjustment_refines_the_pose_graph(survey, loop_run, ba_links):
+    from stereo.bundle import build_tracks, bundle_adjust
+    from stereo.config import BundleConfig
+
+    s, res, links = survey, loop_run, ba_links
     tracks = build_tracks(links)
     # tracks are consistent with the simulator's landmark ids
     pure = [len({int(s.landmark_ids[p][f]) for p, f in t}) == 1 for t in tracks[:2000]]
@@ -120,3 +129,32 @@ def test_bundle_adjustment_refines_the_pose_graph(survey, loop_run):
     assert after < 0.6 * before and after < 0.004, (before, after)
     # still georeferenced: the unaligned error stays at the pose graph's level
     assert _ate(ba.trajectory, s.truth) < 1.5 * _ate(res.trajectory, s.truth)
+
+
+def test_bundle_adjustment_keeps_navigation_factors(survey, loop_run, ba_links):
+    """With the navigation's own factors (here odometry between body poses, camera on a lever arm) in the bundle."""
+    import gtsam
+
+    from navigation.frames import make_pose, rot_z
+    from stereo.bundle import NavFactors, bundle_adjust
+    from stereo.config import BundleConfig
+
+    s, res = survey, loop_run
+    n = len(s.pairs)
+    body_T_cam = make_pose(rot_z(0.1), [0.4, 0.05, 0.3])
+    cam_T_body = np.linalg.inv(body_T_cam)
+    X = gtsam.symbol_shorthand.X
+    dr_body = s.dead_reckoning.world_T_x @ cam_T_body
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(dr_body[0]),
+                                 gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4] * 3 + [1e-3] * 3))))
+    for k in range(n):
+        v.insert(X(k), gtsam.Pose3(dr_body[k]))
+        if k:
+            g.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(np.linalg.inv(dr_body[k - 1]) @ dr_body[k]),
+                                           gtsam.noiseModel.Diagonal.Sigmas(s.odometry_sigmas)))
+    ba = bundle_adjust(res.trajectory, lambda k: s.pairs[k], ba_links, s.rect, BundleConfig(),
+                       NavFactors(g, v, X, body_T_cam))
+    before, after = _ate_aligned(res.trajectory, s.truth), _ate_aligned(ba.trajectory, s.truth)
+    assert after < 0.6 * before and after < 0.005, (before, after)
