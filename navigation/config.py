@@ -65,6 +65,9 @@ class NavConfig:
     """Batch Levenberg-Marquardt or incremental iSAM2."""
     isam2_batch_poses: int = 200
     """iSAM2: poses (with their factors) added per update."""
+    python_factors: bool = False
+    """Use the Python CustomFactors for depth, USBL and GPS (exact lever arms) instead of their C++ equivalents
+    (lever arm rotated once by the measured attitude); about 50x slower inside Levenberg-Marquardt."""
     max_iterations: int = 50
     """Levenberg-Marquardt iteration limit."""
     compute_covariances: bool = True

@@ -146,3 +146,19 @@ def usbl_covariance(position_ned_m: np.ndarray, ship_ne_m: np.ndarray, range_sig
     cov = (range_sigma_m ** 2 * np.outer(u, u) + (sr * bearing_sigma_rad) ** 2 * np.outer(b, b)
            + (sr * bearing_sigma_rad) ** 2 * np.outer(c, c))
     return cov + np.eye(3) * 0.01
+
+
+# ---- C++ equivalents (gtsam.GPSFactor on the body origin), used by default for speed ----
+# A CustomFactor calls back into Python for every error and Jacobian; inside Levenberg-Marquardt that costs ~50x
+# more than the C++ factors (GIL hand-offs), so the graph uses these unless NavConfig.python_factors is set. The
+# lever arm is rotated once by the measured attitude (an error of |arm| x attitude error, about 1 cm here).
+
+def depth_factor_fast(key: int, z_body_origin_m: float, sigma_m: float) -> gtsam.GPSFactor:
+    """z of the body origin (pressure depth minus the rotated lever arm), no information on x, y."""
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([HUGE_SIGMA, HUGE_SIGMA, sigma_m]))
+    return gtsam.GPSFactor(key, np.array([0.0, 0.0, float(z_body_origin_m)]), noise)
+
+
+def position_factor_fast(key: int, p_body_origin_m: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.GPSFactor:
+    """World position of the body origin (the measured point minus the rotated lever arm)."""
+    return gtsam.GPSFactor(key, np.asarray(p_body_origin_m, float), noise)

@@ -163,8 +163,13 @@ class NavGraph:
         z = np.interp(self.stamps, dep.stamp_s, dep.values[:, 0])
         arm_d = self.body_T["depth"][:3, 3]
         self.depth_z = z
-        for i in range(self.n):
-            g.add(F.depth_factor(X(i), z[i], arm_d, cfg.depth_sigma_m))
+        if cfg.python_factors:
+            for i in range(self.n):
+                g.add(F.depth_factor(X(i), z[i], arm_d, cfg.depth_sigma_m))
+        else:
+            z0 = z - (Rm @ arm_d)[:, 2]
+            for i in range(self.n):
+                g.add(F.depth_factor_fast(X(i), z0[i], cfg.depth_sigma_m))
         # attitude (+ heading bias)
         att = attitude_track(self.nav, self.body_T["attitude"], {})
         r, p, h = att.rpy(self.stamps)
@@ -195,11 +200,16 @@ class NavGraph:
             keep = (depth_at <= cfg.gps_max_depth_m) & (gs.stamp_s >= self.stamps[0]) & (gs.stamp_s <= self.stamps[-1])
             self.counts["gps_below_surface"] = int((~keep).sum())
             noise = gtsam.noiseModel.Isotropic.Sigma(2, cfg.gps_sigma_m)
+            noise3 = gtsam.noiseModel.Diagonal.Sigmas(np.array([cfg.gps_sigma_m, cfg.gps_sigma_m, F.HUGE_SIGMA]))
             rows = []
             for t, ne in zip(gs.stamp_s[keep], gs.values[keep]):
                 node, arm = self._attach(t, self.body_T["gps"][:3, 3], T0, Rm, att)
                 fi = g.size()
-                g.add(F.position_factor(X(node), np.array([ne[0], ne[1], 0.0]), arm, noise, dims=(0, 1)))
+                if cfg.python_factors:
+                    g.add(F.position_factor(X(node), np.array([ne[0], ne[1], 0.0]), arm, noise, dims=(0, 1)))
+                else:
+                    p0 = np.array([ne[0], ne[1], 0.0]) - Rm[node] @ arm
+                    g.add(F.position_factor_fast(X(node), p0, noise3))
                 rows.append((t, node, arm, np.array([ne[0], ne[1]]), np.eye(2) * cfg.gps_sigma_m ** 2, fi))
             self.gps_rows = rows
 
@@ -238,7 +248,10 @@ class NavGraph:
             if use[k]:
                 fi = g.size()
                 noise = F.robust(gtsam.noiseModel.Gaussian.Covariance(cov), cfg.robust_kernel, cfg.robust_k)
-                g.add(F.position_factor(X(node), v[:3], arm, noise))
+                if cfg.python_factors:
+                    g.add(F.position_factor(X(node), v[:3], arm, noise))
+                else:
+                    g.add(F.position_factor_fast(X(node), v[:3] - Rm[node] @ arm, noise))
             rows.append((t, node, arm, v[:3], cov, fi))
         self.usbl_rows = rows
         self.counts["usbl_used"] = int(sum(r[5] >= 0 for r in rows))

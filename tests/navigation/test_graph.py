@@ -112,3 +112,13 @@ def test_dr_reports_dropouts_and_bad_input(demo_sim):
     assert c["dvl_nan"] == 1 and c["dvl_duplicate"] == 1 and c["dvl_backwards"] == 1
     assert c["heading_wraps"] >= 0
     assert r.camera is not None and np.all(np.isfinite(r.camera.positions_xyz))
+
+
+def test_python_and_cpp_factor_graphs_agree(demo_sim):
+    """The C++ GPSFactor forms (default) and the Python CustomFactors (exact lever arms) give the same solution."""
+    a = solve(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(compute_covariances=False), usbl_mode="all")
+    b = solve(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(compute_covariances=False, python_factors=True),
+              usbl_mode="all")
+    d = np.linalg.norm(a.camera.positions_xyz - b.camera.positions_xyz, axis=1)
+    assert d.max() < 0.1  # vs a 1-sigma of ~0.3 m with all USBL: the pre-rotated lever arm costs < 1/3 sigma
+    assert np.median(d) < 0.03
