@@ -323,7 +323,12 @@ def loop_closures(ctx) -> dict:
         errs = np.array([pose_error(h.cam_i_T_cam_j, np.linalg.inv(truth.world_T_x[h.i]) @ truth.world_T_x[h.j])
                          for h in acc]).reshape(-1, 2)
         ok = (errs[:, 0] < 0.05) & (errs[:, 1] < 1.0)
+        from stereo.loops import crossover_coverage
+
+        cover, n_true = crossover_coverage(truth.world_T_x, alt, half, [(h.i, h.j) for h in acc],
+                                           cfg.loops.min_index_gap)
         out["truth"] = {"closures_correct_fraction": float(ok.mean()) if len(ok) else None,
+                        "true_crossovers": n_true, "true_crossovers_covered_fraction": cover,
                         "closure_error_m_median": float(np.median(errs[:, 0])) if len(errs) else None,
                         **{name: _ate(t, truth) for name, t in trajs.items()}}
     out["summary"] = (f"{len(acc)} of {len(res.hypotheses)} loop closures accepted in {len(res.iterations)} rounds, "

@@ -237,3 +237,31 @@ def odometry_pose_graph(trajectory: Trajectory, step_sigmas: np.ndarray, prior_s
         return Trajectory(trajectory.stamp_s, out, cov, trajectory.ids, dict(trajectory.meta))
 
     return solve
+
+
+def crossover_coverage(truth_world_T_cam: np.ndarray, altitude_m: np.ndarray, half_size_m: np.ndarray,
+                       accepted_ij: Sequence[tuple[int, int]], min_index_gap: int, window: int = 3
+                       ) -> tuple[float, int]:
+    """Fraction of the true crossovers that an accepted closure covers, and their number.
+
+    A true crossover is a pose pair at least `min_index_gap` apart whose TRUE footprint centres are within one
+    footprint half-size (footprints overlapping by about half or more). It is covered when an accepted closure links
+    poses within `window` of both of its ends.
+    """
+    from scipy.spatial import cKDTree
+
+    c = footprint_centres(truth_world_T_cam, np.nan_to_num(np.asarray(altitude_m, float)))[:, :2]
+    half = np.asarray(half_size_m, float)
+    ok = np.isfinite(half) & np.isfinite(altitude_m)
+    tree = cKDTree(c)
+    true_pairs = [(i, j) for i, j in tree.query_pairs(float(np.nanmedian(half)))
+                  if ok[i] and ok[j] and abs(j - i) >= min_index_gap]
+    if not true_pairs:
+        return float("nan"), 0
+    acc = np.array([(min(a, b), max(a, b)) for a, b in accepted_ij]).reshape(-1, 2)
+    covered = 0
+    for i, j in true_pairs:
+        i, j = min(i, j), max(i, j)
+        if len(acc) and np.any((np.abs(acc[:, 0] - i) <= window) & (np.abs(acc[:, 1] - j) <= window)):
+            covered += 1
+    return covered / len(true_pairs), len(true_pairs)

@@ -80,11 +80,17 @@ def _ate_aligned(traj, truth):
 
 def test_close_loops_bounds_drift_and_closures_are_correct(survey, loop_run):
     s, res = survey, loop_run
+    n = len(s.pairs)
     assert len(res.constraints) > 50
     assert res.iterations[-1]["accepted"] == 0 or len(res.iterations) == LoopConfig().max_iterations
     errs = np.array([pose_error(c.cam_i_T_cam_j, _true_rel(s, c.i, c.j)) for c in res.constraints])
     correct = (errs[:, 0] < 0.05) & (errs[:, 1] < 1.0)
     assert correct.mean() >= 0.99, errs[~correct]
+    from stereo.loops import crossover_coverage
+
+    cover, n_true = crossover_coverage(s.truth.world_T_x, np.full(n, s.altitude_m), np.full(n, s.half_size_m),
+                                       [(c.i, c.j) for c in res.constraints], LoopConfig().min_index_gap)
+    assert n_true > 20 and cover >= 0.8, (cover, n_true)
     ate_dr, ate_slam = _ate(s.dead_reckoning, s.truth), _ate(res.trajectory, s.truth)
     assert ate_slam < ate_dr / 5, (ate_dr, ate_slam)
     assert all(h.reason for h in res.hypotheses)
