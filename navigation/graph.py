@@ -55,6 +55,7 @@ class SensorResiduals:
     chi2: np.ndarray  # (N,) squared Mahalanobis residual
     used: np.ndarray  # (N,) bool: in the graph
     outlier: np.ndarray  # (N,) bool: flagged (and dropped from the final solve)
+    measured: np.ndarray | None = None  # (N, k) the measurement itself (e.g. USBL north, east, depth)
 
 
 @dataclass
@@ -445,7 +446,8 @@ def _residuals(rows, values, outlier, dims=(0, 1, 2)) -> SensorResiduals:
     sig = np.array([np.sqrt(np.diag(r[4])[: len(d)]) for r in rows])
     x2 = np.array([float(e @ np.linalg.solve(r[4][: len(d), : len(d)], e)) for e, r in zip(res, rows)])
     used = np.array([r[5] >= 0 for r in rows])
-    return SensorResiduals(st, res, sig, x2, used, np.asarray(outlier, bool))
+    meas = np.array([r[3][: len(d)] for r in rows])
+    return SensorResiduals(st, res, sig, x2, used, np.asarray(outlier, bool), meas)
 
 
 def marginal_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int],

@@ -67,8 +67,9 @@ def save_residuals(path, sol) -> None:
         r = getattr(sol, name)
         if r is None:
             continue
-        for k in ("stamp_s", "residual", "sigma", "chi2", "used", "outlier"):
-            arrays[f"{name}_{k}"] = np.asarray(getattr(r, k))
+        for k in ("stamp_s", "residual", "sigma", "chi2", "used", "outlier", "measured"):
+            if getattr(r, k, None) is not None:
+                arrays[f"{name}_{k}"] = np.asarray(getattr(r, k))
     if sol.loop_closures:
         arrays["lc_ij"] = np.array([[lc.i, lc.j] for lc in sol.loop_closures])
         arrays["lc_chi2"] = np.array([lc.chi2 for lc in sol.loop_closures])

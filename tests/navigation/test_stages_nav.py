@@ -55,3 +55,32 @@ def test_stages_list_is_well_formed():
     assert names == ["dead_reckoning", "slam_initial"]
     for name, fn, inputs, outputs, section in STAGES:
         assert callable(fn) and section == "nav" and all(o.startswith("nav/") for o in outputs)
+
+
+def test_compare_writes_table_plots_and_html(tiny_dive, tmp_path):
+    from pipeline.commands.compare import _expand, compare, format_table
+    from pipeline.stages_nav import dead_reckoning, slam_initial
+
+    ctx = _ctx(tiny_dive)
+    nav = ctx.dive.products / "nav"
+    if not (nav / "slam_initial.csv").exists():
+        dead_reckoning(ctx)
+        slam_initial(ctx)
+    res = compare(_expand([str(nav)]), tiny_dive / "truth" / "camera_poses.tum", tmp_path / "cmp")
+    assert set(res["table"]) == {"dead_reckoning", "slam_initial"}
+    assert "ate_aligned_m" in res["table"]["slam_initial"]
+    names = {p.split("/")[-1] for p in res["figures"]}
+    assert {"tracks.png", "position_difference.png", "uncertainty.png", "innovations.png"} <= names
+    for f in res["figures"]:
+        assert open(f, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    html = open(res["html"]).read()
+    assert "<table>" in html and "tracks.png" in html and "<html" not in html
+    assert "slam_initial" in format_table(res["table"])
+
+
+def test_compare_cli_rejects_missing_file(tmp_path):
+    from pipeline.commands.compare import _expand
+    from pipeline.errors import SensorDataError
+
+    with pytest.raises(SensorDataError, match="no such trajectory"):
+        _expand([str(tmp_path / "nope.tum")])
