@@ -151,3 +151,13 @@ def test_check_of_the_navigation_only_nav4h_dive(tmp_path):
     assert {"DVL", "depth", "attitude", "USBL", "GPS"} <= names and res.n_pairs == n
     dvl = res.streams[0]
     assert dvl.count == len(sim.nav.dvl.stamp_s)
+
+
+def test_parallel_rendering_writes_the_same_images(tmp_path, tiny_dive, tiny_sim):
+    """Two spawned render processes give byte-identical images to the session's in-process tiny dive."""
+    out = write_simulated(tmp_path / "p", tiny_sim, images=False, progress=False)
+    assert write_images(out, tiny_sim, workers=2, progress=False, only=[0, 1, 2, 3]) == 4
+    folder = tiny_sim.spec.images.folder
+    for i in range(4):
+        for name in (tiny_sim.images.left[i], tiny_sim.images.right[i]):
+            assert (out / folder / name).read_bytes() == (tiny_dive / folder / name).read_bytes()
