@@ -75,6 +75,7 @@ def simulate_nav(preset_or_config: str | SimConfig = "tiny", seed: int = 0, over
         cfg = make_config(preset_or_config, overrides)
     else:
         cfg = preset_or_config if not overrides else make_config(None, _merge_cfg(preset_or_config, overrides))
+    validate_config(cfg)
     t0 = start_stamp(cfg)
     la = cfg.lever_arms
     body_T = {name: lever_arm_pose(arm[:3], arm[3:]) for name, arm in
@@ -122,6 +123,37 @@ def simulate_nav(preset_or_config: str | SimConfig = "tiny", seed: int = 0, over
                 len(nav.dvl.stamp_s), 0 if nav.usbl is None else len(nav.usbl.stamp_s), time.perf_counter() - t_wall)
     return SimulatedNav(cfg, seed, truth_body, truth_cam, nav, body_T, cfg.noise, spec, calib, terrain, plan,
                         motion, errors, dive_name, raw_file)
+
+
+def validate_config(cfg: SimConfig) -> None:
+    """ConfigError naming the first setting that cannot be simulated."""
+    from pipeline.errors import ConfigError
+
+    w, h = cfg.camera.width_px, cfg.camera.height_px
+    if w < 16 or abs(h - round(1024 * w / 1360)) > 1:
+        raise ConfigError(f"camera.width_px/height_px: {w}x{h} does not have the Sirius aspect ratio 1360:1024 "
+                          f"(e.g. 340x256, 680x512, 1360x1024)")
+    positive = {"vehicle.speed_mps": cfg.vehicle.speed_mps, "vehicle.rate_hz": cfg.vehicle.rate_hz,
+                "vehicle.vertical_speed_mps": cfg.vehicle.vertical_speed_mps,
+                "vehicle.altitude_tau_s": cfg.vehicle.altitude_tau_s, "camera.rate_hz": cfg.camera.rate_hz,
+                "camera.focal_px": cfg.camera.focal_px, "noise.dvl_rate_hz": cfg.noise.dvl_rate_hz,
+                "noise.depth_rate_hz": cfg.noise.depth_rate_hz, "noise.attitude_rate_hz": cfg.noise.attitude_rate_hz,
+                "noise.usbl_interval_s": cfg.noise.usbl_interval_s, "noise.gps_rate_hz": cfg.noise.gps_rate_hz,
+                "terrain.cell_m": cfg.terrain.cell_m, "survey.turn_radius_m": cfg.survey.turn_radius_m,
+                "survey.length_m": cfg.survey.length_m, "survey.width_m": cfg.survey.width_m}
+    for key, value in positive.items():
+        if not value > 0:
+            raise ConfigError(f"{key}: must be positive, got {value}")
+    if not 0.3 <= cfg.survey.altitude_m <= 20:
+        raise ConfigError(f"survey.altitude_m: {cfg.survey.altitude_m} m is outside 0.3-20 m")
+    if not 0 <= cfg.survey.side_overlap < 0.95:
+        raise ConfigError(f"survey.side_overlap: {cfg.survey.side_overlap} must be in [0, 0.95)")
+    if cfg.survey.lines < 0 or cfg.survey.repeats < 1:
+        raise ConfigError("survey.lines must be >= 0 and survey.repeats >= 1")
+    try:
+        start_stamp(cfg)
+    except ValueError:
+        raise ConfigError(f"start_time_utc: {cfg.start_time_utc!r} is not an ISO 8601 time") from None
 
 
 def _merge_cfg(cfg: SimConfig, overrides: dict) -> dict:

@@ -18,8 +18,8 @@ logger = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT", help="dive folder to write (new or empty, or a partial run to resume)")
-    parser.add_argument("--preset", default="tiny", help="tiny (~44 pairs, 340x256), demo (12x12 m grid, ~480 "
-                        "pairs, 680x512), survey (40x40 m, ~1300 pairs, 1360x1024), nav4h (4 h, no images)")
+    parser.add_argument("--preset", default="tiny", help="tiny (~42 pairs, 340x256), demo (12x12 m grid, ~480 "
+                        "pairs, 680x512), survey (40x40 m, ~1230 pairs, 1360x1024), nav4h (4 h, no images)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (the dive is deterministic for a seed)")
     parser.add_argument("--no-images", action="store_true", help="navigation and truth only; no rendering")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
