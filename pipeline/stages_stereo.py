@@ -146,6 +146,25 @@ def stereo_pairs(ctx) -> dict:
 
 # --- loop_closures --------------------------------------------------------------------------------------------
 
+def _write_nav(ctx, stem: str, cam) -> list[str]:
+    """A camera trajectory in every navigation format (pipeline.nav_export), as the navigation stages write theirs."""
+    from navigation.trajectory import Trajectory, write_tum
+
+    dive = ctx.dive
+    try:
+        from pipeline.nav_export import write_solution
+        from pipeline.stages_nav import _altitudes, _frame, _usbl_ne
+    except ImportError:
+        write_tum(dive.product(f"nav/{stem}.tum"), cam)
+        return [f"nav/{stem}.tum"]
+    nav = dive.nav
+    body_T_cam = dive.body_T_sensors.get("cam_left", np.eye(4))
+    body = Trajectory(cam.stamp_s, cam.world_T_x @ np.linalg.inv(body_T_cam), None, cam.ids, {"frame": "body"})
+    paths = write_solution(dive.product("nav"), stem, cam, body, _frame(dive), nav.images.left, nav.images.right,
+                           _altitudes(nav, cam.stamp_s), _usbl_ne(nav), None, stats={"solution": stem})
+    return [str(p.relative_to(dive.products)) for p in paths]
+
+
 def _verify_task(h, pair_files: list[str], rp_cfg, gate_sigma: float):
     from stereo.loops import verify_hypothesis
 
@@ -247,7 +266,7 @@ def loop_closures(ctx) -> dict:
     """Propose / verify / optimise visual loop closures -> loop_closures.csv and nav/slam_pose_graph.tum."""
     from navigation.constraints_io import LoopClosureRow, write_loop_closures_csv
     from navigation.measurements import RelativePoseConstraint
-    from navigation.trajectory import read_tum, write_tum
+    from navigation.trajectory import read_tum
     from pipeline.atomic import atomic_path, atomic_write_text
     from stereo.loops import close_loops, registration_errors
     from stereo.relative_pose import pose_error
@@ -281,7 +300,7 @@ def loop_closures(ctx) -> dict:
     rows = [LoopClosureRow(RelativePoseConstraint(h.i, h.j, h.cam_i_T_cam_j, h.covariance, "visual", h.n_inliers),
                            float(stamps[h.i]), float(stamps[h.j]), h.accepted, h.reason) for h in res.hypotheses]
     write_loop_closures_csv(dive.product("stereo/loop_closures.csv"), rows)
-    write_tum(dive.product("nav/slam_pose_graph.tum"), traj)
+    written = _write_nav(ctx, "slam_pose_graph", traj)
     acc = [h for h in res.hypotheses if h.accepted]
     with atomic_path(dive.product("stereo/pose_graph.npz")) as tmp:
         with open(tmp, "wb") as f:
@@ -314,7 +333,7 @@ def loop_closures(ctx) -> dict:
         key = h.reason.split(":")[0].split("(")[0].strip()
         reasons[key] = reasons.get(key, 0) + 1
     verify_times = [h.time_s for h in res.hypotheses]
-    out = {"solver": solver_name, "n_hypotheses": len(res.hypotheses), "n_accepted": len(acc),
+    out = {"outputs": written, "solver": solver_name, "n_hypotheses": len(res.hypotheses), "n_accepted": len(acc),
            "rounds": res.iterations, "reasons": reasons, "n_visual_odometry": len(fixed),
            "verify_time_s_median": float(np.median(verify_times)) if verify_times else None,
            "registration_error_median_m": {k: float(np.median(v)) if len(v) else None for k, v in reg.items()}}
@@ -370,9 +389,7 @@ def _bundle_nav(ctx, n_pairs: int):
 
 def bundle_adjust(ctx) -> dict:
     """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
-    import shutil
-
-    from navigation.trajectory import Trajectory, read_tum, write_tum
+    from navigation.trajectory import Trajectory, read_tum
     from stereo.bundle import Link, bundle_adjust as run_bundle
     from stereo.loops import registration_errors
     from stereo.pair import feature_rectification
@@ -382,11 +399,9 @@ def bundle_adjust(ctx) -> dict:
     n = len(pairs)
     pg = read_tum(dive.require("nav/slam_pose_graph.tum"))
     if not cfg.bundle.enabled:
-        from pipeline.atomic import atomic_path
-
-        with atomic_path(dive.product("nav/slam.tum")) as tmp:
-            shutil.copyfile(dive.products / "nav/slam_pose_graph.tum", tmp)
-        return {"enabled": False, "summary": "bundle adjustment off: nav/slam.tum = nav/slam_pose_graph.tum"}
+        written = _write_nav(ctx, "slam", pg)
+        return {"enabled": False, "outputs": written,
+                "summary": "bundle adjustment off: nav/slam.* = nav/slam_pose_graph"}
     pair_files = [str(dive.products / PAIRS_DIR / f"{s}.npz") for s in _pair_stems(pairs)]
     with np.load(dive.require("stereo/pose_graph.npz")) as z:
         cov = z["covariance"]
@@ -415,7 +430,7 @@ def bundle_adjust(ctx) -> dict:
     else:
         pg = Trajectory(pg.stamp_s, cam.world_T_x, cam.covariance, pg.ids, pg.meta)
     res = run_bundle(pg, load, links, rect, cfg.bundle, nav)
-    write_tum(dive.product("nav/slam.tum"), res.trajectory)
+    written = _write_nav(ctx, "slam", res.trajectory)
     acc_links = links[: len(ij)]
 
     class _R:  # registration_errors wants accepted results with inlier indices
@@ -425,7 +440,7 @@ def bundle_adjust(ctx) -> dict:
     closures = [_R(ln) for ln in acc_links]
     pts = lambda k: load(k).points_cam_m  # noqa: E731
     reg = registration_errors(res.trajectory, closures, pts)
-    out = {"navigation": nav_how, "n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
+    out = {"outputs": written, "navigation": nav_how, "n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None}
     truth = _truth(dive)
