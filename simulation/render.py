@@ -171,7 +171,8 @@ class Renderer:
         cfg = self.cfg
         c_rgb = np.asarray(cfg.attenuation_per_m, np.float32)
         # Face the normals towards the camera (the mesh winding is not trusted).
-        normals = normals * np.where(np.einsum("ij,ij->i", normals, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
+        facing = np.where(np.einsum("ij,ij->i", normals, d) > 0, np.float32(-1.0), np.float32(1.0))
+        normals = normals * facing[:, None]
         cam = (world_T_cam[:3, 3] - self.offset).astype(np.float32)
         bx = world_R_body[:, 0].astype(np.float32)
         beam_axis = world_R_body[:, 2].astype(np.float32)  # strobes point down the body z axis
@@ -186,7 +187,7 @@ class Renderer:
             for ch in range(3):
                 irr[:, ch] += g * np.exp(-c_rgb[ch] * dist)
         water = np.exp(-t[:, None] * c_rgb)  # t is the range: the rays are unit vectors
-        h, w = (self.calib.image_size if side == "left" else (self.calib.image_size_right or self.calib.image_size))[::-1]
+        w, h = self.calib.image_size if side == "left" else (self.calib.image_size_right or self.calib.image_size)
         vig = self.vignette[side].reshape(h, w)[::2, ::2].ravel()[:, None]
         gain = irr * water * (vig * np.float32(self.gain))
         offset = np.asarray(cfg.backscatter, np.float32) * (np.float32(1.0) - water) * vig

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navigation.frames import wrap_angle
 from navigation.measurements import AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, NavMeasurements, UsblFixes
 from simulation.config import NoiseConfig
 from simulation.terrain import Terrain

@@ -137,7 +137,8 @@ def predict_coverage(plan: SurveyPlan, speed_mps: float, cell_m: float | None = 
     u = (a[1] - a[0]) / np.linalg.norm(a[1] - a[0])
     w = (a[3] - a[0]) / np.linalg.norm(a[3] - a[0])
     P = np.stack([GN - a[0, 0], GE - a[0, 1]], axis=-1)
-    inside = ((P @ u >= 0) & (P @ u <= np.linalg.norm(a[1] - a[0])) & (P @ w >= 0) & (P @ w <= np.linalg.norm(a[3] - a[0])))
+    pu, pw = P @ u, P @ w
+    inside = (pu >= 0) & (pu <= np.linalg.norm(a[1] - a[0])) & (pw >= 0) & (pw <= np.linalg.norm(a[3] - a[0]))
     count = np.zeros(GN.shape, np.int32)
     # Each straight leg sweeps a rectangle footprint.across wide, extended by half the along-track footprint.
     hx, ha = plan.footprint.across_m / 2, plan.footprint.along_m / 2

@@ -1,4 +1,4 @@
-"""Rendered images against the truth: geometry of the rays, the texture where projection says, SIFT and epipolar lines."""
+"""Rendered images against the truth: ray geometry, the texture where projection says, SIFT and epipolar lines."""
 
 import cv2
 import numpy as np
