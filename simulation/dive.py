@@ -125,6 +125,28 @@ def simulate_nav(preset_or_config: str | SimConfig = "tiny", seed: int = 0, over
                         motion, errors, dive_name, raw_file)
 
 
+def image_footprints(sim: SimulatedNav) -> list[np.ndarray]:
+    """(4, 2) north/east corners of each left image on the seafloor (the plane at the depth below the camera)."""
+    w, h = sim.calibration.image_size
+    K_inv = np.linalg.inv(sim.calibration.K_left)
+    corners = np.array([[-0.5, -0.5, 1], [w - 0.5, -0.5, 1], [w - 0.5, h - 0.5, 1], [-0.5, h - 0.5, 1]]) @ K_inv.T
+    out = []
+    for T in sim.truth_cam.world_T_x:
+        c = T[:3, 3]
+        rays = corners @ T[:3, :3].T
+        z = float(sim.terrain.depth_at(c[0], c[1]))
+        s = (z - c[2]) / np.maximum(rays[:, 2], 1e-6)
+        out.append((c + s[:, None] * rays)[:, :2])
+    return out
+
+
+def realised_coverage(sim: SimulatedNav) -> dict:
+    """Coverage of the plan's L x B rectangle by the images actually taken (true poses, seafloor below)."""
+    from simulation.survey import polygon_coverage
+
+    return polygon_coverage(sim.plan.area_corners_ne, image_footprints(sim))
+
+
 def validate_config(cfg: SimConfig) -> None:
     """ConfigError naming the first setting that cannot be simulated."""
     from pipeline.errors import ConfigError

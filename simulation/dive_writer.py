@@ -14,6 +14,7 @@
     <out>/truth/bathymetry.tif               float32 seafloor depth (m, positive down), GeoTIFF
     <out>/truth/noise.yaml                   the noise configuration used and the realised errors
     <out>/truth/plan.csv, plan.geojson       the survey plan and its predicted coverage
+    <out>/truth/coverage.json                coverage of the L x B area: predicted by the plan, realised by the images
     <out>/truth/sim_config.yaml              the full SimConfig and seed (used to resume an interrupted run)
 
 The GeoTIFFs use the dive's local transverse Mercator (pipeline.geo.LocalFrame.proj4: +proj=tmerc through the
@@ -27,6 +28,7 @@ different configuration is refused.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import time
@@ -139,6 +141,10 @@ def write_truth(out: Path, sim) -> None:
     frame = LocalFrame(sim.config.origin_latitude_deg, sim.config.origin_longitude_deg)
     atomic_write_text(truth / "plan.csv", plan_csv_text(sim.plan, frame.to_lat_lon))
     atomic_write_text(truth / "plan.geojson", plan_geojson_text(sim.plan, frame.to_lat_lon))
+    from simulation.dive import realised_coverage
+
+    coverage = {"predicted_by_plan": sim.plan.coverage, "realised_by_images": realised_coverage(sim)}
+    atomic_write_text(truth / "coverage.json", json.dumps(coverage, indent=1) + "\n")
     write_terrain_ply(truth / "terrain.ply", sim.terrain)
     write_rasters(truth, sim.terrain, frame.proj4)
 

@@ -281,3 +281,32 @@ def plan_geojson(plan: SurveyPlan, to_lat_lon: Callable[[np.ndarray, np.ndarray]
 
 def plan_geojson_text(plan: SurveyPlan, to_lat_lon: Callable) -> str:
     return json.dumps(plan_geojson(plan, to_lat_lon), indent=1) + "\n"
+
+
+def polygon_coverage(area_corners_ne: np.ndarray, polygons_ne: list[np.ndarray], cell_m: float = 0.05) -> dict:
+    """Fraction of a rectangle (4 corners, north/east) covered at least once / twice by polygons (image footprints)."""
+    import cv2
+
+    a = np.asarray(area_corners_ne, dtype=float)
+    u = a[1] - a[0]
+    w = a[3] - a[0]
+    L, B = float(np.linalg.norm(u)), float(np.linalg.norm(w))
+    u, w = u / L, w / B
+    nx, ny = int(np.ceil(L / cell_m)), int(np.ceil(B / cell_m))
+    count = np.zeros((ny, nx), np.uint16)
+    for poly in polygons_ne:
+        rel = np.asarray(poly, dtype=float) - a[0]
+        px = np.column_stack([rel @ u, rel @ w]) / cell_m - 0.5  # raster x along u, y along w
+        x0, y0 = np.floor(px.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 1
+        x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, nx), min(y1, ny)
+        if x1c <= x0c or y1c <= y0c:
+            continue
+        mask = np.zeros((y1c - y0c, x1c - x0c), np.uint8)
+        pts = np.round((px - [x0c, y0c]) * 16).astype(np.int32)  # 4 fractional bits
+        cv2.fillPoly(mask, [pts.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
+        count[y0c:y1c, x0c:x1c] += mask
+    n = max(count.size, 1)
+    return {"covered_fraction": float((count >= 1).sum() / n),
+            "in_two_or_more_images_fraction": float((count >= 2).sum() / n),
+            "n_footprints": len(polygons_ne), "cell_m": cell_m}

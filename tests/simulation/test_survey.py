@@ -105,3 +105,27 @@ def test_simulate_and_plan_commands_import_nothing_heavy():
             "print(heavy); sys.exit(1 if heavy else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_polygon_coverage_of_known_squares():
+    from simulation.survey import polygon_coverage
+
+    area = np.array([[0, 0], [2, 0], [2, 1], [0, 1]], float)  # 2 m north x 1 m east
+    sq = lambda n0, e0, s: np.array([[n0, e0], [n0 + s, e0], [n0 + s, e0 + s], [n0, e0 + s]])  # noqa: E731
+    c = polygon_coverage(area, [sq(0, 0, 1), sq(1, 0, 1)], cell_m=0.01)
+    assert c["covered_fraction"] == pytest.approx(1.0, abs=0.01) and c["in_two_or_more_images_fraction"] < 0.01
+    c = polygon_coverage(area, [sq(0, 0, 1), sq(0.5, 0, 1)], cell_m=0.01)
+    assert c["covered_fraction"] == pytest.approx(0.75, abs=0.01)
+    assert c["in_two_or_more_images_fraction"] == pytest.approx(0.25, abs=0.01)
+
+
+def test_realised_coverage_of_a_dense_lawnmower():
+    import simulation
+    from simulation.dive import realised_coverage
+
+    sim = simulation.simulate_nav("demo", 0, {"survey": {"length_m": 6, "width_m": 5, "lines": 0, "side_overlap": 0.3,
+                                                         "cross_lines": False}})
+    assert sim.plan.coverage["covered_fraction"] == pytest.approx(1.0, abs=0.01)
+    c = realised_coverage(sim)
+    assert c["covered_fraction"] > 0.97  # the images really cover what the plan promised
+    assert c["in_two_or_more_images_fraction"] > 0.9  # 2 Hz at 0.5 m/s: ~80 % forward overlap
