@@ -1,9 +1,9 @@
 """Named simulator presets: nested overrides of SimConfig's defaults (`seafloor simulate --preset NAME`).
 
-tiny    ~44 pairs at 340x256: one small square loop (2.4 m sides) that overlaps itself for ~1 m, so loop closures
+tiny    ~42 pairs at 340x256: one small square loop (2.4 m sides) that overlaps itself for ~1 m, so loop closures
         can be tested; no descent (the dive starts and ends at altitude). For tests: seconds to generate.
 demo    a 12 x 12 m grid, 4 lines each way, ~480 pairs at 680x512.
-survey  a 40 x 40 m grid, 3 lines each way, ~1,300 pairs at 1360x1024 (benchmarks).
+survey  a 40 x 40 m grid, 3 lines each way, ~1,230 pairs at 1360x1024 (benchmarks).
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
 """
