@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,3 +151,100 @@ def prj_text(epsg: int) -> str:
 
 def sidecar_json(georef: Georef, frame: LocalFrame) -> str:
     return json.dumps(georef.sidecar(frame), indent=2)
+
+
+class StreamingPlyWriter:
+    """Write a welded binary PLY of many cell meshes one cell at a time (memory: one cell plus the border vertices).
+
+    Neighbouring cells share the vertices of the triangles that straddle their common border (see meshing.cells);
+    only vertices within `border_m` of a cell's core border can be shared, so only those are keyed for welding.
+
+        with atomic_path(out) as tmp, StreamingPlyWriter(tmp, colours=True) as w:
+            for cell, (V, F, C) in ...: w.add(V, F, C, cell.core_bounds)
+    """
+
+    def __init__(self, path, colours: bool = False, border_m: float = 0.05, weld_tol_m: float = 1e-6):
+        import tempfile
+
+        self.path = str(path)
+        self.colours = colours
+        self.border_m = border_m
+        self.tol = weld_tol_m
+        self.keys: dict[tuple[int, int, int], int] = {}
+        self.n_vertices = 0
+        self.n_faces = 0
+        self._v = tempfile.TemporaryFile(dir=os.path.dirname(self.path) or ".")
+        self._f = tempfile.TemporaryFile(dir=os.path.dirname(self.path) or ".")
+        vdt = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+        if colours:
+            vdt += [("r", "u1"), ("g", "u1"), ("b", "u1")]
+        self._vdt = np.dtype(vdt)
+
+    def __enter__(self) -> "StreamingPlyWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._v.close()
+            self._f.close()
+
+    def add(self, vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray | None,
+            core_bounds: tuple[float, float, float, float]) -> None:
+        if len(triangles) == 0:
+            return
+        # Weld within the cell first (marching cubes can repeat a vertex at block seams)
+        key_all = np.round(np.asarray(vertices, float) / self.tol).astype(np.int64)
+        _, first, inverse = np.unique(key_all, axis=0, return_index=True, return_inverse=True)
+        vertices = np.asarray(vertices, float)[first]
+        colours = None if colours is None else np.asarray(colours)[first]
+        triangles = inverse.ravel()[np.asarray(triangles, np.int64)]
+        x0, y0, x1, y1 = core_bounds
+        b = self.border_m
+        x, y = vertices[:, 0], vertices[:, 1]
+        border = (np.abs(x - x0) < b) | (np.abs(x - x1) < b) | (np.abs(y - y0) < b) | (np.abs(y - y1) < b)
+        index = np.empty(len(vertices), np.int64)
+        new = np.ones(len(vertices), bool)
+        keys = np.round(vertices[border] / self.tol).astype(np.int64)
+        bidx = np.flatnonzero(border)
+        for k, key in zip(bidx, map(tuple, keys)):
+            j = self.keys.get(key)
+            if j is not None:
+                index[k] = j
+                new[k] = False
+        n_new = int(new.sum())
+        index[new] = self.n_vertices + np.arange(n_new)
+        for k, key in zip(bidx, map(tuple, keys)):
+            if new[k]:
+                self.keys[key] = int(index[k])
+        rec = np.empty(n_new, self._vdt)
+        vn = vertices[new]
+        rec["x"], rec["y"], rec["z"] = vn[:, 0], vn[:, 1], vn[:, 2]
+        if self.colours:
+            c = np.zeros((len(vertices), 3), np.uint8) if colours is None else colours
+            rec["r"], rec["g"], rec["b"] = c[new, 0], c[new, 1], c[new, 2]
+        self._v.write(rec.tobytes())
+        self.n_vertices += n_new
+        tri = index[triangles]
+        ok = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+        f = np.empty(int(ok.sum()), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        f["n"] = 3
+        f["i"] = tri[ok]
+        self._f.write(f.tobytes())
+        self.n_faces += len(f)
+
+    def close(self) -> None:
+        import shutil
+
+        header = ["ply", "format binary_little_endian 1.0", f"element vertex {self.n_vertices}",
+                  "property double x", "property double y", "property double z"]
+        if self.colours:
+            header += ["property uchar red", "property uchar green", "property uchar blue"]
+        header += [f"element face {self.n_faces}", "property list uchar int vertex_indices", "end_header"]
+        with open(self.path, "wb") as out:
+            out.write(("\n".join(header) + "\n").encode())
+            for tmp in (self._v, self._f):
+                tmp.seek(0)
+                shutil.copyfileobj(tmp, out, 1 << 22)
+                tmp.close()

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshing.config import MeshConfig
-from meshing.raycast import cast_down, make_scene
+from meshing.raycast import cast_down
 from meshing.texture import View, colour_surface
 from pipeline.geo import LocalFrame
 
@@ -41,7 +41,8 @@ class MapGrid:
         return from_origin(self.x0, self.y0, self.resolution_m, self.resolution_m)
 
     def pixel_to_crs(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.x0 + (np.asarray(cols) + 0.5) * self.resolution_m, self.y0 - (np.asarray(rows) + 0.5) * self.resolution_m
+        r = self.resolution_m
+        return self.x0 + (np.asarray(cols) + 0.5) * r, self.y0 - (np.asarray(rows) + 0.5) * r
 
     def local_ne(self, frame: LocalFrame, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Local north/east (m) of pixel centres."""
@@ -151,6 +152,3 @@ def write_geotiff(path, bands: np.ndarray, grid: MapGrid, nodata: float | None, 
         with mem.open() as src:
             rio_copy(src, str(path), driver="COG", compress="DEFLATE", overview_resampling="average")
 
-
-def make_scene_from_mesh(vertices: np.ndarray, triangles: np.ndarray):
-    return make_scene(vertices, triangles)

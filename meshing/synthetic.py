@@ -44,6 +44,10 @@ class SyntheticSpec:
     """Stereo matching noise (full-resolution pixels) turned into depth noise."""
     texture_res_m: float = 0.002
     """Ground sample distance of the true texture."""
+    texture_contrast: float = 1.0
+    """Scale of the texture's variation about its mean colour (lower: calmer, seams show more)."""
+    gain_spread: float = 0.2
+    """Per-view brightness gains are uniform in 1 +- this (lighting differences between images)."""
     seed: int = 1
 
 
@@ -132,7 +136,7 @@ def terrain_height(spec: SyntheticSpec, north_m: np.ndarray, east_m: np.ndarray)
     return z
 
 
-def _noise_texture(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+def _noise_texture(h: int, w: int, rng: np.random.Generator, contrast: float = 1.0) -> np.ndarray:
     import cv2
 
     img = np.zeros((h, w, 3), np.float32)
@@ -146,7 +150,7 @@ def _noise_texture(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     for y0, x0, c in zip(ys, xs, cols):
         cv2.circle(img, (int(x0), int(y0)), int(rng.integers(2, 6)), tuple(float(v) for v in c), -1)
     base = np.array([120.0, 130.0, 100.0], np.float32)
-    return np.clip(img + base, 0, 255).astype(np.uint8)
+    return np.clip(img * contrast + base, 0, 255).astype(np.uint8)
 
 
 def make_synthetic_dive(spec: SyntheticSpec = SyntheticSpec()) -> SyntheticDive:
@@ -166,7 +170,7 @@ def make_synthetic_dive(spec: SyntheticSpec = SyntheticSpec()) -> SyntheticDive:
 
     tex_h = int(round((spec.north_m + 2 * pad) / spec.texture_res_m))
     tex_w = int(round((spec.east_m + 2 * pad) / spec.texture_res_m))
-    texture = _noise_texture(tex_h, tex_w, rng)
+    texture = _noise_texture(tex_h, tex_w, rng, spec.texture_contrast)
     tex_origin = (spec.north_m + pad, -pad)
 
     w, h = spec.image_size
@@ -193,7 +197,8 @@ def make_synthetic_dive(spec: SyntheticSpec = SyntheticSpec()) -> SyntheticDive:
             stamps.append(t)
             t += 1.0
     poses = np.asarray(poses)
-    gains = rng.uniform(0.8, 1.2, (len(poses), 1)) * rng.uniform(0.93, 1.07, (len(poses), 3))
+    g = spec.gain_spread
+    gains = rng.uniform(1 - g, 1 + g, (len(poses), 1)) * rng.uniform(0.93, 1.07, (len(poses), 3))
 
     dive = SyntheticDive(spec, calib, np.asarray(stamps), poses, verts, tris, texture, tex_origin, gains)
     for i in range(len(poses)):

@@ -147,8 +147,8 @@ def pair_meshes(ctx) -> dict:
     t0 = time.perf_counter()
     results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
-              "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"], "cell_size_m": cfg.cell_size_m,
-              "left_image": it.get("left")} for it, r in zip(items, results)]
+              "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"],
+              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left")} for it, r in zip(items, results)]
     atomic_write_text(dive.product("meshing/pairs_index.json"), json.dumps(index))
     wall = time.perf_counter() - t0
     n_tri = int(sum(r["n_triangles"] for r in results))
@@ -204,13 +204,13 @@ def fuse(ctx) -> dict:
     """TSDF fusion in cells: meshing/cells/<cell>.ply, stitched into meshing/fused.ply."""
     from dataclasses import asdict
 
-    from meshing.cells import stitch
-    from meshing.export import ply_bytes, read_ply
+    from meshing.cells import Cell
+    from meshing.export import StreamingPlyWriter, read_ply
+    from meshing.tsdf import fusion_camera
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     index, plan = _cell_plan(dive, cfg)
-    from meshing.tsdf import fusion_camera
 
     K_fuse, size_fuse = fusion_camera(dive.calibration, cfg.fuse_image_scale)
     items = []
@@ -221,21 +221,21 @@ def fuse(ctx) -> dict:
     t0 = time.perf_counter()
     results = ctx.map(_fuse_cell_item, items, K_fuse, size_fuse, cfg, desc="fuse cells", unit="cell")
     wall = time.perf_counter() - t0
-    parts = []
-    for it in items:
-        V, F, _ = read_ply(it["out"])
-        parts.append((V, F))
-    V, F, _ = stitch(parts)
+    # Stream the cells into one welded PLY: memory stays that of one cell whatever the dive size
     with atomic_path(dive.product("meshing/fused.ply")) as tmp:
-        tmp.write_bytes(ply_bytes(V, F))
+        with StreamingPlyWriter(tmp, colours=False, border_m=max(0.05, 4 * cfg.voxel_size_m)) as w:
+            for it in items:
+                V, F, _ = read_ply(it["out"])
+                w.add(V, F, None, Cell(**it["cell"]).core_bounds)
+    n_vertices, n_triangles = w.n_vertices, w.n_faces
     empty = [r["cell"] for r in results if r["n_triangles"] == 0]
     if empty:
         ctx.log.warning("fuse: %d cells came out empty: %s", len(empty), ", ".join(empty[:10]))
     ctx.log.info("fuse: %d pair meshes in %d cells -> %d vertices, %d triangles in %.1f s", len(index), len(items),
-                 len(V), len(F), wall)
-    return {"summary": f"{len(index)} pair meshes in {len(items)} cells -> {len(V)} vertices",
-            "n_pairs": len(index), "n_cells": len(items), "n_empty_cells": len(empty), "n_vertices": len(V),
-            "n_triangles": len(F), "s_per_pair": wall / max(1, len(index)),
+                 n_vertices, n_triangles, wall)
+    return {"summary": f"{len(index)} pair meshes in {len(items)} cells -> {n_vertices} vertices",
+            "n_pairs": len(index), "n_cells": len(items), "n_empty_cells": len(empty), "n_vertices": n_vertices,
+            "n_triangles": n_triangles, "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
 
 
@@ -265,7 +265,7 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
     bayer = None if b == "none" else b.lower()
     cm = dive.products / COLOUR_MODEL
     out = []
-    for k in members[: max(len(members), 0)]:
+    for k in members:
         r = index[k]
         path = r.get("left_image") or (str(_find_image(dive.image_dir, r["stem"]) or ""))
         if not path:
@@ -337,9 +337,8 @@ def _frame(dive):
 
 def texture(ctx) -> dict:
     """Vertex colours and atlases per cell; meshing/model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
-    from meshing.cells import stitch
-    from meshing.export import (TexturedPart, glb_bytes, make_georef, ned_to_crs, obj_files, ply_bytes, prj_text,
-                                read_ply, sidecar_json)
+    from meshing.export import (StreamingPlyWriter, TexturedPart, glb_bytes, make_georef, ned_to_crs, obj_files,
+                                prj_text, read_ply, sidecar_json)
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
@@ -354,35 +353,36 @@ def texture(ctx) -> dict:
         members = sorted(members[: cfg.view_max_candidates])
         items.append({"name": cell.name, "ply": str(dive.require(f"{base}.ply")),
                       "colour_out": str(dive.product(f"{base}.colour.ply")),
-                      "tex_out": str(dive.product(f"{base}.tex.npz")), "png_out": str(dive.product(f"{base}.atlas.png")),
+                      "tex_out": str(dive.product(f"{base}.tex.npz")),
+                      "png_out": str(dive.product(f"{base}.atlas.png")),
                       "views": _cell_views(dive, cfg, index, members)})
     t0 = time.perf_counter()
     results = ctx.map(_texture_cell_item, items, cfg, desc="texture cells", unit="cell")
     wall = time.perf_counter() - t0
     frame = _frame(dive)
     georef = make_georef(frame, cfg.crs_epsg)
-    parts, colour_parts, colour_attrs = [], [], []
+    parts = []
+    with atomic_path(dive.product("meshing/model.ply")) as tmp:
+        with StreamingPlyWriter(tmp, colours=True, border_m=max(0.05, 4 * cfg.voxel_size_m)) as w:
+            for it, (cell, _) in zip(items, plan):
+                V, F, C = read_ply(it["colour_out"])
+                w.add(V, F, C, cell.core_bounds)
+    n_vertices, n_triangles = w.n_vertices, w.n_faces
     for it in items:
-        V, F, C = read_ply(it["colour_out"])
-        colour_parts.append((V, F))
-        colour_attrs.append(C if C is not None else np.zeros((len(V), 3), np.uint8))
         with np.load(it["tex_out"]) as z:
             if len(z["triangles"]) == 0:
                 continue
             parts.append(TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
                                       Path(it["png_out"]).read_bytes(), it["name"]))
-    V, F, C = stitch(colour_parts, attributes=colour_attrs)
-    with atomic_path(dive.product("meshing/model.ply")) as tmp:
-        tmp.write_bytes(ply_bytes(V, F, C))
     for name, data in obj_files(parts, "model").items():
         _write_bytes(dive.product(f"meshing/{name}"), data)
     _write_bytes(dive.product("meshing/model.glb"), glb_bytes(parts))
     atomic_write_text(dive.product("meshing/model.crs.json"), sidecar_json(georef, frame))
     atomic_write_text(dive.product("meshing/model.prj"), prj_text(georef.epsg))
-    ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), len(V),
+    ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), n_vertices,
                  georef.epsg, wall)
     return {"summary": f"{len(items)} cells textured -> model.ply/obj/glb (EPSG:{georef.epsg})",
-            "n_cells": len(items), "n_vertices": len(V), "n_triangles": len(F), "epsg": georef.epsg,
+            "n_cells": len(items), "n_vertices": n_vertices, "n_triangles": n_triangles, "epsg": georef.epsg,
             "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
 
@@ -487,7 +487,7 @@ def ortho(ctx) -> dict:
     import rasterio
 
     from meshing.export import read_ply
-    from meshing.ortho import MapGrid, make_grid, write_geotiff
+    from meshing.ortho import MapGrid, make_grid, tiles
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
@@ -513,8 +513,6 @@ def ortho(ctx) -> dict:
     margin_px = 2 ** cfg.blend_levels * 2
     pair_bounds = [tuple(r["bounds_xy"]) for r in index]
     items = []
-    from meshing.ortho import tiles
-
     for k, (rows, cols, inner_r, inner_c) in enumerate(tiles(grid, tile, margin_px)):
         rr = np.array([rows.start, rows.start, rows.stop - 1, rows.stop - 1])
         cc = np.array([cols.start, cols.stop - 1, cols.start, cols.stop - 1])
@@ -574,7 +572,6 @@ def ortho(ctx) -> dict:
         rio_copy(str(tmp_bat), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average")
     tmp_rgb.unlink()
     tmp_bat.unlink()
-    _ = write_geotiff  # the single-array writer is for callers with the whole map in memory
     ctx.log.info("ortho: %dx%d px at %.3f m (EPSG:%d), %d tiles in %.1f s", grid.width, grid.height,
                  grid.resolution_m, grid.epsg, len(items), wall)
     return {"summary": f"{grid.width}x{grid.height} px at {grid.resolution_m:.3f} m, EPSG:{grid.epsg}",

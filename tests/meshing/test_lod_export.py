@@ -119,3 +119,16 @@ def test_ply_obj_glb_files_load_back(cell_mesh, tmp_path):
     assert np.allclose(obj.visual.uv, uv, atol=1e-5)
     glb = trimesh.load(io.BytesIO(glb_bytes([part])), file_type="glb")
     assert sum(len(g.faces) for g in glb.geometry.values()) == len(F)
+
+
+def test_streaming_ply_writer_welds_like_stitch(fused, tmp_path):
+    from meshing.export import StreamingPlyWriter, read_ply
+
+    path = tmp_path / "fused.ply"
+    with StreamingPlyWriter(path, colours=True) as w:
+        for (cell, _), (V, F) in zip(fused["plan"], fused["parts"]):
+            w.add(V, F, np.full((len(V), 3), 7, np.uint8), cell.core_bounds)
+    V, F, C = read_ply(path)
+    assert len(V) == len(fused["vertices"]) and len(F) == len(fused["triangles"])
+    assert np.all(C == 7)
+    assert np.allclose(np.sort(V[:, 0]), np.sort(fused["vertices"][:, 0]))

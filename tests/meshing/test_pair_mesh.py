@@ -74,8 +74,6 @@ def test_pair_meshes_match_the_true_terrain(syn, pair_meshes, truth_scene):
 def test_dense_sgbm_points_lie_on_the_terrain(syn, truth_scene):
     import open3d as o3d
 
-    from meshing.synthetic import SyntheticDive  # noqa: F401  (the fixture's type)
-
     cfg = MeshConfig(dense_image_scale=1.0, dense_num_disparities=64, dense_step_px=4)
     left, right = syn.render_left(7), syn.render_right(7)
     pts, uv = dense_points_sgbm(left, right, syn.calib, cfg)
