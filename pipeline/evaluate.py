@@ -6,7 +6,9 @@ Every function takes arrays or typed objects; `evaluate_dive` and the `evaluate`
 Definitions (also in the report):
 * Trajectories: navigation.metrics (ATE unaligned and SE(3)-aligned, RPE per 10 m, 2-sigma share, crossovers).
 * Imaged area: terrain points (on a `grid_m` grid) that project inside at least one true left image.
-* Mesh accuracy: unsigned distance from each model vertex over the imaged area to the true terrain mesh.
+* Mesh accuracy: unsigned distance from each model vertex over the imaged area to the true terrain mesh, as
+  georeferenced ("unaligned": includes the navigation's absolute error) and after moving the model by the rigid
+  alignment of the final trajectory to the truth ("aligned": the model's own shape, as OpenSfM/COLMAP evaluations).
 * Coverage: share of imaged-area grid points where a vertical ray meets the model within 10 cm of the truth.
 * Bathymetry: RMSE of the depth band against the true terrain at each valid pixel centre over the imaged area.
 * Orthomosaic geometric error: the true albedo ortho is resampled onto the orthomosaic's grid; SIFT matches between
@@ -125,7 +127,10 @@ def raster_pixel_centres_local(path: Path, frame) -> tuple[np.ndarray, np.ndarra
         return np.asarray(north), np.asarray(east), ds.profile
 
 
-def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, grid_m: float = 0.05) -> dict:
+def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, grid_m: float = 0.05,
+                     truth_T_est: np.ndarray | None = None) -> dict:
+    """Depth error of the bathymetry band; with `truth_T_est` each (north, east, depth) sample is first moved by
+    the rigid alignment of the trajectory, so the figure measures the map's shape, not the georeferencing."""
     import rasterio
     from scipy.spatial import cKDTree
 
@@ -134,31 +139,46 @@ def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, gri
         depth = ds.read(1).astype(float).ravel()
         nodata = ds.nodata
     valid = np.isfinite(depth) & ((depth != nodata) if nodata is not None else True)
-    d, _ = cKDTree(imaged_pts[:, :2]).query(np.column_stack([north, east]), distance_upper_bound=grid_m)
-    valid &= np.isfinite(d)
-    z_true = vertical_hits(truth_scene, north[valid], east[valid])
-    err = depth[valid] - z_true
+    pts = np.column_stack([north, east, depth])[valid]
+    if truth_T_est is not None:
+        pts = pts @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
+    d, _ = cKDTree(imaged_pts[:, :2]).query(pts[:, :2], distance_upper_bound=grid_m)
+    pts = pts[np.isfinite(d)]
+    z_true = vertical_hits(truth_scene, pts[:, 0], pts[:, 1])
+    err = pts[:, 2] - z_true
     err = err[np.isfinite(err)]
     return {"bathymetry_rmse_m": float(np.sqrt(np.mean(err**2))) if len(err) else float("nan"),
             "bathymetry_bias_m": float(np.mean(err)) if len(err) else float("nan"),
             "bathymetry_pixels_compared": int(len(err))}
 
 
-def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, max_px: int = 3000) -> dict:
-    """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho."""
+def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
+                          truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0) -> dict:
+    """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho sampled
+    at the same places; with `truth_T_est` the places are first moved by the trajectory's rigid alignment."""
     import cv2
     import rasterio
-    from rasterio.warp import Resampling, reproject
+    from pyproj import Transformer
 
     with rasterio.open(ortho_path) as o:
         ortho = o.read([1, 2, 3]).astype(np.float32)
         alpha = o.read(4) if o.count >= 4 else None
-        dst_transform, dst_crs, shape = o.transform, o.crs, (o.height, o.width)
-    truth = np.zeros((3, *shape), np.float32)
+    north, east, _ = raster_pixel_centres_local(ortho_path, frame)
+    shape = ortho.shape[1:]
+    if truth_T_est is not None:
+        # Map points lie on the seafloor: move them at its depth (a small tilt of the alignment times the depth
+        # of the frame's origin would otherwise look like a shift).
+        ne = np.column_stack([north, east, np.full_like(north, seafloor_depth_m)]) @ truth_T_est[:3, :3].T \
+            + truth_T_est[:3, 3]
+        north, east = ne[:, 0], ne[:, 1]
     with rasterio.open(truth_texture_path) as t:
-        for b in range(3):
-            reproject(t.read(b + 1).astype(np.float32), truth[b], src_transform=t.transform, src_crs=t.crs,
-                      dst_transform=dst_transform, dst_crs=dst_crs, resampling=Resampling.bilinear)
+        tex = t.read([1, 2, 3]).astype(np.float32)
+        to_tex = Transformer.from_crs(frame.proj4, t.crs, always_xy=True)
+        x, y = to_tex.transform(east, north)
+        col, row = ~t.transform * (np.asarray(x), np.asarray(y))
+    map_x = (np.asarray(col) - 0.5).reshape(shape).astype(np.float32)
+    map_y = (np.asarray(row) - 0.5).reshape(shape).astype(np.float32)
+    truth = np.stack([cv2.remap(tex[b], map_x, map_y, cv2.INTER_LINEAR, borderValue=0) for b in range(3)])
 
     def grey(img: np.ndarray) -> np.ndarray:
         g = img.mean(axis=0)
@@ -166,7 +186,8 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, max_px: in
         return np.clip((g - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
 
     a, b = grey(ortho), grey(truth)
-    mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)).astype(np.uint8) * 255
+    mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)) & (truth.sum(0) > 0)
+    mask = mask.astype(np.uint8) * 255
     sift = cv2.SIFT_create(nfeatures=8000)
     ka, da = sift.detectAndCompute(a, mask)
     kb, db = sift.detectAndCompute(b, mask)

@@ -87,20 +87,37 @@ def evaluate(ctx) -> dict:
     if terrain.exists() and (model.exists() or (dive.products / "ortho" / "bathymetry.tif").exists()):
         import trimesh
 
+        from navigation.metrics import match, umeyama_rigid
+
         tmesh = trimesh.load(terrain, process=False)
         scene = ev.terrain_scene(tmesh)
         lo, hi = tmesh.bounds
         imaged = ev.imaged_grid(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
+        # The alignment of the trajectory that placed the model (the final one that exists).
+        truth_T_est = None
+        for stem in reversed(TRAJECTORIES):
+            est = _trajectory(dive.products, stem)
+            if est is not None:
+                ie, it = match(est, truth)
+                truth_T_est = umeyama_rigid(est.positions_xyz[ie], truth.positions_xyz[it])
+                figures["model placed by"] = stem
+                break
+        frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
         if model.exists():
             m = trimesh.load(model, process=False)
-            figures.update(ev.mesh_accuracy(np.asarray(m.vertices), np.asarray(m.faces), scene, imaged))
+            v, f = np.asarray(m.vertices), np.asarray(m.faces)
+            unaligned = ev.mesh_accuracy(v, f, scene, imaged)
+            figures["mesh_error_unaligned_median_m"] = unaligned["mesh_error_median_m"]
+            if truth_T_est is not None:
+                v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
+            figures.update(ev.mesh_accuracy(v, f, scene, imaged))
         bathy = dive.products / "ortho" / "bathymetry.tif"
-        frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
         if bathy.exists():
-            figures.update(ev.bathymetry_error(bathy, frame, scene, imaged))
+            figures.update(ev.bathymetry_error(bathy, frame, scene, imaged, truth_T_est=truth_T_est))
         ortho = dive.products / "ortho" / "orthomosaic.tif"
         if ortho.exists() and (truth_dir / "texture_ortho.tif").exists():
-            figures.update(ev.ortho_geometric_error(ortho, truth_dir / "texture_ortho.tif"))
+            figures.update(ev.ortho_geometric_error(ortho, truth_dir / "texture_ortho.tif", frame, truth_T_est,
+                                                   float(np.median(imaged[:, 2]))))
 
     atomic_write_text(dive.product("evaluation/truth.json"),
                       json.dumps({"figures": figures, "navigation": nav_table}, indent=2, default=float) + "\n")

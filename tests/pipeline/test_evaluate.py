@@ -1,0 +1,43 @@
+"""The truth evaluation measures what it claims: zero for the truth itself, the offset for a shifted copy."""
+
+import numpy as np
+import pytest
+
+from pipeline import evaluate as ev
+
+
+@pytest.fixture(scope="module")
+def truth(tiny_dive):
+    import trimesh
+
+    from navigation.trajectory import read_tum
+    from pipeline.formats.load import load_calibration
+    from pipeline.dive_spec import load_dive_spec
+
+    mesh = trimesh.load(tiny_dive / "truth" / "terrain.ply", process=False)
+    scene = ev.terrain_scene(mesh)
+    cams = read_tum(tiny_dive / "truth" / "camera_poses.tum")
+    calib = load_calibration(tiny_dive, load_dive_spec(tiny_dive / "dive.yaml"))
+    lo, hi = mesh.bounds
+    imaged = ev.imaged_grid(cams, calib, scene, (lo[0], hi[0], lo[1], hi[1]))
+    return mesh, scene, imaged, cams
+
+
+def test_imaged_area_is_about_the_footprints(truth):
+    mesh, scene, imaged, cams = truth
+    area = len(imaged) * 0.05**2
+    # 42 footprints of ~1.6 x 1.2 m along a 2.4 m square loop: much less than their sum, more than one footprint.
+    assert 6 < area < 42 * 1.6 * 1.2 * 0.5
+
+
+def test_mesh_accuracy_of_the_truth_and_a_shifted_truth(truth):
+    mesh, scene, imaged, _ = truth
+    v, f = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
+    exact = ev.mesh_accuracy(v, f, scene, imaged)
+    assert exact["mesh_error_median_m"] < 1e-4 and exact["coverage_share"] > 0.99
+    shifted = ev.mesh_accuracy(v + [0, 0, 0.02], f, scene, imaged)
+    # Over gentle relief the closest-point distance of a 2 cm vertical shift is a little under 2 cm.
+    assert 0.015 < shifted["mesh_error_median_m"] <= 0.0201
+    assert shifted["coverage_share"] > 0.99  # within the 10 cm coverage tolerance
+    far = ev.mesh_accuracy(v + [0, 0, 0.3], f, scene, imaged)
+    assert far["coverage_share"] < 0.01
