@@ -36,6 +36,7 @@ SECTION_TITLES = {
     "lod": "Levels of detail",
     "ortho": "Orthomosaic and bathymetry",
     "evaluate": "Accuracy against the simulation's truth",
+    "report_previews": "Model and map previews",
 }
 
 CSS = """

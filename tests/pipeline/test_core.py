@@ -112,6 +112,7 @@ def test_atomic_write_keeps_old_content_on_error(tmp_path):
         assert tmp.suffix == ".npz"
         tmp.write_bytes(b"x")
     assert (tmp_path / "b.npz").read_bytes() == b"x"
+    assert (tmp_path / "b.npz").stat().st_mode & 0o044 == 0o044  # readable by others, like any written file
 
 
 def test_local_frame_round_trip():
