@@ -27,6 +27,9 @@ class NavConfig:
     """Loose relative-rotation noise of the odometry factors; absolute orientation comes from the attitude factors."""
     dvl_scale_sigma: float = 0.003
     """Uncertainty of the DVL velocity scale factor (0.003 = 0.3 %)."""
+    odometry_velocity_floor_mps: float = 0.01
+    """Extra velocity noise of the graph's odometry (m/s, integrated over each step): the rotational lever-arm term
+    and attitude-rate errors in turns, which white DVL noise does not cover."""
     dvl_dropout_sigma_mps: float = 0.1
     """Velocity uncertainty while a DVL dropout is bridged."""
     usbl_range_sigma_m: float = 5.0

@@ -107,7 +107,19 @@ class DvlTrack:
     gaps: list[tuple[float, float]]  # (start, end) of each dropout longer than dvl_max_gap_s
 
     def velocity(self, t: np.ndarray) -> np.ndarray:
-        return np.column_stack([np.interp(t, self.stamp_s, self.velocity_body_mps[:, k]) for k in range(3)])
+        """Linear across internal gaps; zero before the first and after the last valid sample (e.g. at the surface,
+        out of bottom lock: the vehicle is assumed to hold station, with the dropout uncertainty)."""
+        return np.column_stack([np.interp(t, self.stamp_s, self.velocity_body_mps[:, k], left=0.0, right=0.0)
+                                for k in range(3)])
+
+    def gap_elapsed_s(self, t: np.ndarray) -> np.ndarray:
+        """Seconds since the start of the dropout each stamp lies in (0 outside dropouts)."""
+        out = np.where(t < self.stamp_s[0], t - t.min(), 0.0)
+        out = np.where(t > self.stamp_s[-1], t - self.stamp_s[-1], out)
+        for a, b in self.gaps:
+            m = (t > a) & (t < b)
+            out[m] = t[m] - a
+        return out
 
     def in_gap(self, t: np.ndarray) -> np.ndarray:
         out = (t < self.stamp_s[0]) | (t > self.stamp_s[-1])
@@ -262,8 +274,11 @@ def dead_reckon(nav: NavMeasurements, body_T_sensors: dict[str, np.ndarray], cfg
     # Covariance: state [theta_world (3), p_world (3)].
     n = len(grid)
     gap = dvl.in_gap(0.5 * (grid[1:] + grid[:-1]))
-    sv2 = np.where(gap, cfg.dvl_dropout_sigma_mps ** 2 * dt, cfg.dvl_velocity_sigma_mps ** 2 / cfg.dvl_rate_hz)
-    white = np.concatenate([[0.0], np.cumsum(sv2 * dt)])  # per axis, m^2
+    # In a dropout the bridged velocity is wrong by a roughly constant amount: the error grows like sigma * tau.
+    tau = dvl.gap_elapsed_s(grid[:-1])
+    gap_var = cfg.dvl_dropout_sigma_mps ** 2 * ((tau + dt) ** 2 - tau ** 2)
+    white_var = cfg.dvl_velocity_sigma_mps ** 2 / cfg.dvl_rate_hz * dt
+    white = np.concatenate([[0.0], np.cumsum(np.where(gap, gap_var, white_var))])  # per axis, m^2
     sh = np.deg2rad(cfg.heading_sigma_deg)
     step_len2 = np.sum(steps[:, :2] ** 2, axis=1)
     head_white = np.concatenate([[0.0], np.cumsum(step_len2 * sh ** 2 * 0.1)])  # ~10 attitude samples per metre

@@ -136,7 +136,56 @@ class NavGraph:
             self.initial.insert(X(i), gtsam.Pose3(T0[i]))
         self.graph = gtsam.NonlinearFactorGraph()
         self._build_nav_factors(T0)
+        self.prealignment = self._prealign(T0)
         self.build_time_s = time.perf_counter() - t_build
+
+    def _prealign(self, T0: np.ndarray) -> dict:
+        """Start the solver from the DR rotated and shifted onto the position fixes the graph uses.
+
+        A robust (Huber) fit of a heading rotation about the first pose plus a horizontal shift; the rotation is
+        what a constant compass bias does to the DR, so it also initialises the bias pose. Without it, LM spends
+        tens of iterations bending a 4-hour DR onto its end fixes through the robust USBL kernel.
+        """
+        rows = [r for r in (self.usbl_rows or []) if r[5] >= 0] + list(self.gps_rows or [])
+        if len(rows) < 3:
+            return {"applied": False}
+        p0 = T0[0, :3, 3]
+        P = np.array([T0[r[1], :3, 3] + T0[r[1], :3, :3] @ r[2] for r in rows])[:, :2] - p0[:2]
+        Z = np.array([r[3][:2] for r in rows]) - p0[:2]
+        S = np.array([np.sqrt(0.5 * np.trace(r[4][:2, :2])) for r in rows])
+        fit_rot = self.cfg.estimate_heading_bias
+        th, a, w = 0.0, np.zeros(2), np.ones(len(rows))
+        prior = 1.0 / np.deg2rad(self.cfg.heading_bias_sigma_deg) ** 2
+        for _ in range(15):
+            c, sn = np.cos(th), np.sin(th)
+            Rp = P @ np.array([[c, sn], [-sn, c]])
+            res = Rp + a - Z
+            J = np.zeros((len(rows), 2, 3))
+            J[:, :, 0] = P @ np.array([[-sn, c], [-c, -sn]])
+            J[:, :, 1:] = np.eye(2)
+            wt = w / S ** 2
+            H = np.einsum("n,nik,nil->kl", wt, J, J)
+            b = -np.einsum("n,nik,ni->k", wt, J, res)
+            H[0, 0] += prior
+            b[0] -= prior * th
+            if not fit_rot:
+                H[0, :], H[:, 0], H[0, 0], b[0] = 0.0, 0.0, 1.0, 0.0
+            d = np.linalg.solve(H, b)
+            th, a = th + d[0], a + d[1:]
+            rn = np.linalg.norm(res, axis=1) / S
+            w = np.minimum(1.0, 3.0 / np.maximum(rn, 1e-9))
+            if np.abs(d).max() < 1e-6:
+                break
+        Rz = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+        for i in range(self.n):
+            T = T0[i].copy()
+            T[:3, :3] = Rz @ T[:3, :3]
+            T[:3, 3] = Rz @ (T[:3, 3] - p0) + p0 + np.array([a[0], a[1], 0.0])
+            self.initial.update(X(i), gtsam.Pose3(T))
+        if self.initial.exists(BIAS):
+            self.initial.update(BIAS, gtsam.Pose3(gtsam.Rot3(Rz), np.zeros(3)))
+        return {"applied": True, "rotation_deg": float(np.rad2deg(th)), "shift_ne_m": a.tolist(),
+                "n_fixes": len(rows)}
 
     # ---- construction ----
     def _build_nav_factors(self, T0: np.ndarray) -> None:
@@ -151,7 +200,9 @@ class NavGraph:
             a, b = grid[i], grid[i + 1]
             t_rel = Rm[i].T @ (p3[b] - p3[a])
             R_rel = Rm[i].T @ Rm[i + 1]
-            var_t = (white[b] - white[a]) + (cfg.dvl_scale_sigma * np.linalg.norm(t_rel)) ** 2 + 1e-8
+            dt = self.stamps[i + 1] - self.stamps[i]
+            var_t = ((white[b] - white[a]) + (cfg.dvl_scale_sigma * np.linalg.norm(t_rel)) ** 2
+                     + (cfg.odometry_velocity_floor_mps * dt) ** 2 + 1e-8)
             cov = np.diag([rot_var] * 3 + [var_t] * 3)
             # translation noise is isotropic in frame i; Between's tangent is in frame j: rotate it
             cov[3:, 3:] = R_rel.T @ cov[3:, 3:] @ R_rel
@@ -269,11 +320,20 @@ class NavGraph:
                                 robust_kind, self.cfg.robust_k)
 
     # ---- solving ----
-    def optimise(self, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values) -> gtsam.Values:
+    _nav_only: gtsam.Values | None = None
+
+    def nav_only_estimate(self) -> gtsam.Values:
+        """The solution of the navigation factors alone (cached: the start of every solve with loop closures)."""
+        if self._nav_only is None:
+            self._nav_only = self.optimise(self.graph, self.initial)
+        return self._nav_only
+
+    def optimise(self, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+                 max_iterations: int | None = None) -> gtsam.Values:
         if self.cfg.solver == "isam2":
             return self._optimise_isam2(graph, initial)
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.cfg.max_iterations)
+        params.setMaxIterations(max_iterations or self.cfg.max_iterations)
         params.setRelativeErrorTol(1e-6)
         params.setAbsoluteErrorTol(1e-6)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
@@ -330,12 +390,28 @@ class NavGraph:
         cfg = self.cfg
         timings = {"build": self.build_time_s}
         t = time.perf_counter()
+        if initial is None:
+            initial = self.nav_only_estimate()
+        timings["nav_only_solve"] = time.perf_counter() - t
+        t = time.perf_counter()
         g = gtsam.NonlinearFactorGraph(self.graph)
         lc_index = []
         for c in loop_closures:
             lc_index.append(g.size())
             g.add(self.closure_factor(c, cfg.robust_kernel))
-        values = self.optimise(g, initial if initial is not None else self.initial)
+        values = initial
+        if loop_closures:
+            # Least squares first (convex from the nav-only estimate, a few iterations), then the robust kernel from
+            # there: the inliers then start near their minimum and the outliers stand out. Straight from the nav-only
+            # estimate every closure sits deep in the kernel's tail and LM crawls.
+            g_ls = gtsam.NonlinearFactorGraph(self.graph)
+            for c in loop_closures:
+                g_ls.add(self.closure_factor(c, None))
+            values = self.optimise(g_ls, values, max_iterations=3)
+            timings["least_squares_solve"] = time.perf_counter() - t
+            t = time.perf_counter()
+        if loop_closures or initial is not self._nav_only:
+            values = self.optimise(g, values)
         timings["robust_solve"] = time.perf_counter() - t
 
         # flag outliers with the Gaussian (non-robust) residuals
@@ -418,7 +494,7 @@ class NavGraph:
             e = f.unwhitenedError(values)
             lcs.append(LoopClosureResult(int(c.i), int(c.j), float(x2), bool(o), float(np.linalg.norm(e[3:])),
                                          float(np.rad2deg(np.linalg.norm(e[:3])))))
-        report = {"n_poses": self.n, "n_image_poses": len(self.image_nodes), "n_factors": int(n_factors),
+        report = {"prealignment": self.prealignment, "n_poses": self.n, "n_image_poses": len(self.image_nodes), "n_factors": int(n_factors),
                   "usbl_mode": self.usbl_mode, "counts": dict(self.counts), "dead_reckoning": self.dr.report,
                   "usbl_used": int(0 if usbl is None else usbl.used.sum()),
                   "usbl_outliers": int(0 if usbl is None else usbl.outlier.sum()),
