@@ -32,8 +32,16 @@ def run(args: argparse.Namespace) -> int:
     from simulation.dive_writer import write_dive
     from simulation.presets import parse_set
 
-    write_dive(args.out, args.preset, args.seed, parse_set(args.overrides),
-               images=False if args.no_images else None, workers=args.workers,
-               progress=logging.getLogger().getEffectiveLevel() <= logging.INFO and not getattr(args, "quiet", False))
-    print(f"simulated dive written to {args.out}")
+    import json
+    from pathlib import Path
+
+    out = write_dive(args.out, args.preset, args.seed, parse_set(args.overrides),
+                     images=False if args.no_images else None, workers=args.workers,
+                     progress=logging.getLogger().getEffectiveLevel() <= logging.INFO
+                     and not getattr(args, "quiet", False))
+    cov = json.loads((Path(out) / "truth" / "coverage.json").read_text(encoding="utf-8"))
+    plan, real = cov["predicted_by_plan"], cov["realised_by_images"]
+    print(f"simulated dive written to {out}: {real['n_footprints']} stereo pairs, {plan['path_length_m']:.0f} m of "
+          f"survey track, {real['covered_fraction']:.0%} of the area imaged (plan predicted "
+          f"{plan['covered_fraction']:.0%}); truth in {Path(out) / 'truth'}")
     return 0
