@@ -142,7 +142,7 @@ class SeafloorTexture:
         north_m = np.asarray(north_m, dtype=np.float64).ravel()
         east_m = np.asarray(east_m, dtype=np.float64).ravel()
         n = north_m.size
-        ref = (float(np.median(north_m)), float(np.median(east_m))) if n else (0.0, 0.0)
+        ref = (float(north_m.mean()), float(east_m.mean())) if n else (0.0, 0.0)  # any nearby point would do
         pad = (-n) % 1024  # remap wants 2-D maps of at most 32767 columns
         dn = np.concatenate([north_m - ref[0], np.zeros(pad)]).astype(np.float32).reshape(-1, 1024)
         de = np.concatenate([east_m - ref[1], np.zeros(pad)]).astype(np.float32).reshape(-1, 1024)
