@@ -46,44 +46,53 @@ def main() -> None:
     t_build = time.perf_counter() - t
     print(f"graph build (DR + nav factors): {g.n} poses, {g.graph.size()} factors in {t_build:.2f} s")
 
-    # One batch LM solve of the full graph (robust closures), as the benchmark asks.
+    # The pipeline's batch solve: nav-only LM (cached), least squares with all closures (3 iterations), robust LM,
+    # outlier flags, final LM without the outliers, then every marginal covariance.
+    t, c = time.perf_counter(), time.process_time()
+    sol = g.solve(lcs)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    tm = sol.timings_s
+    solve_s = sum(tm.get(k, 0.0) for k in ("nav_only_solve", "least_squares_solve", "robust_solve", "flag",
+                                              "final_solve"))
+    print(f"NavGraph.solve with {len(lcs)} closures: {wall:.1f} s wall, {cpu:.1f} s CPU (all threads)")
+    print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in tm.items()))
+    print(f"  batch solve (nav-only + least squares + robust + flag + final): {solve_s:.2f} s; "
+          f"marginal covariances of all {g.n} poses: {tm['covariances']:.2f} s")
+    m = metrics.summary(sol.camera, sim.truth_cam)
+    print(f"  flagged {sol.report['loop_closure_outliers']} closures (wrong {int(wrong.sum())}, "
+          f"correct flags {int((sol.loop_closure_outliers & wrong).sum())}); ATE aligned {m['ate_aligned_m']:.3f} m,"
+          f" unaligned {m['ate_unaligned_m']:.3f} m, inside 2-sigma {m['inside_2sigma_share']:.3f}")
+
+    # Naive per-pose marginals (gtsam.Marginals) on a sample, against ours, on the final graph.
     graph = gtsam.NonlinearFactorGraph(g.graph)
-    for c in lcs:
-        graph.add(g.closure_factor(c, cfg.robust_kernel))
-    t = time.perf_counter()
-    values = g.optimise(graph, g.initial)
-    t_solve = time.perf_counter() - t
-    print(f"batch LM solve: {graph.size()} factors, {t_solve:.2f} s")
-
+    for cl, bad in zip(lcs, sol.loop_closure_outliers):
+        if not bad:
+            graph.add(g.closure_factor(cl, None))
+    values = g.initial
     keys = [gtsam.symbol("x", i) for i in range(g.n)]
+    est = gtsam.Values()
+    for i in range(g.n):
+        est.insert(keys[i], gtsam.Pose3(sol.body.world_T_x[i]))
+    if g.initial.exists(gtsam.symbol("w", 0)):
+        bias = sol.heading_bias_deg
+        est.insert(gtsam.symbol("w", 0), gtsam.Pose3(gtsam.Rot3.Rz(-np.deg2rad(bias)), np.zeros(3)))
+    del values
     t = time.perf_counter()
-    covs = marginal_covariances(graph, values, keys)
-    t_marg = time.perf_counter() - t
-    print(f"all {len(covs)} marginal covariances (bulk Bayes tree): {t_marg:.2f} s")
-
+    ours = marginal_covariances(graph, est, keys)
+    print(f"marginal_covariances alone on the final graph: {time.perf_counter() - t:.2f} s")
     n = min(args.naive_sample, g.n)
     t = time.perf_counter()
-    ref = gtsam.Marginals(graph, values)
+    ref = gtsam.Marginals(graph, est)
     t_m0 = time.perf_counter() - t
     pick = np.random.default_rng(0).choice(g.n, n, replace=False)
     t = time.perf_counter()
     worst = 0.0
     for i in pick:
-        c = ref.marginalCovariance(keys[i])
-        worst = max(worst, float(np.abs(c - covs[keys[i]]).max() / np.abs(c).max()))
+        cv = ref.marginalCovariance(keys[i])
+        worst = max(worst, float(np.abs(cv - ours[keys[i]]).max() / np.abs(cv).max()))
     t_naive = (time.perf_counter() - t) / n
     print(f"naive gtsam.Marginals: setup {t_m0:.2f} s, {1000 * t_naive:.1f} ms per pose on {n} poses "
           f"-> {t_naive * g.n:.0f} s for all; max relative difference to ours {worst:.1e}")
-
-    # The full pipeline call (robust solve, flagging, final solve, covariances) for reference.
-    t = time.perf_counter()
-    sol = g.solve(lcs)
-    t_full = time.perf_counter() - t
-    m = metrics.summary(sol.camera, sim.truth_cam)
-    print(f"NavGraph.solve (robust + flag + final + covariances): {t_full:.1f} s  {sol.timings_s}")
-    print(f"  flagged {sol.report['loop_closure_outliers']} closures (wrong {int(wrong.sum())}, "
-          f"correct flags {int((sol.loop_closure_outliers & wrong).sum())}); ATE aligned {m['ate_aligned_m']:.3f} m,"
-          f" inside 2-sigma {m['inside_2sigma_share']:.3f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(f"peak memory (ru_maxrss): {peak:.2f} GB; rss now {rss_gb():.2f} GB; machine: {psutil.cpu_count()} cores")
 

@@ -329,11 +329,14 @@ class NavGraph:
         return self._nav_only
 
     def optimise(self, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
-                 max_iterations: int | None = None) -> gtsam.Values:
+                 max_iterations: int | None = None, ordering: gtsam.Ordering | None = None) -> gtsam.Values:
         if self.cfg.solver == "isam2":
             return self._optimise_isam2(graph, initial)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations or self.cfg.max_iterations)
+        # METIS orders these survey graphs (a grid of tracks tied by closures) 5x faster than COLAMD, with as little
+        # fill; one ordering serves every run over the same keys.
+        params.setOrdering(ordering if ordering is not None else gtsam.Ordering.MetisNonlinearFactorGraph(graph))
         params.setRelativeErrorTol(1e-6)
         params.setAbsoluteErrorTol(1e-6)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
@@ -388,6 +391,7 @@ class NavGraph:
               initial: gtsam.Values | None = None) -> NavSolution:
         """Robust solve, outlier flagging, final solve without the outliers, marginal covariances."""
         cfg = self.cfg
+        ordering = None
         timings = {"build": self.build_time_s}
         t = time.perf_counter()
         if initial is None:
@@ -407,11 +411,13 @@ class NavGraph:
             g_ls = gtsam.NonlinearFactorGraph(self.graph)
             for c in loop_closures:
                 g_ls.add(self.closure_factor(c, None))
-            values = self.optimise(g_ls, values, max_iterations=3)
+            ordering = gtsam.Ordering.MetisNonlinearFactorGraph(g_ls)
+            values = self.optimise(g_ls, values, max_iterations=3, ordering=ordering)
             timings["least_squares_solve"] = time.perf_counter() - t
             t = time.perf_counter()
         if loop_closures or initial is not self._nav_only:
-            values = self.optimise(g, values)
+            values = self.optimise(g, values, max_iterations=cfg.robust_max_iterations,
+                                   ordering=ordering if loop_closures else None)
         timings["robust_solve"] = time.perf_counter() - t
 
         # flag outliers with the Gaussian (non-robust) residuals
@@ -448,7 +454,7 @@ class NavGraph:
             else:
                 final_g.add(g.at(fi))
         if drop or lc_index:
-            values = self.optimise(final_g, values)
+            values = self.optimise(final_g, values, ordering=ordering)
         timings["final_solve"] = time.perf_counter() - t
         t = time.perf_counter()
         covs = None
@@ -527,7 +533,7 @@ def _residuals(rows, values, outlier, dims=(0, 1, 2)) -> SensorResiduals:
 
 
 def marginal_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int],
-                         ordering: str = "colamd") -> dict[int, np.ndarray]:
+                         ordering: str = "metis") -> dict[int, np.ndarray]:
     """Marginal covariance of every key, from one Bayes tree (see the module docstring); matches gtsam.Marginals."""
     lin = graph.linearize(values)
     order = (gtsam.Ordering.MetisGaussianFactorGraph(lin) if ordering == "metis"
