@@ -73,7 +73,7 @@ class NavConfig:
     (lever arm rotated once by the measured attitude); about 50x slower inside Levenberg-Marquardt."""
     max_iterations: int = 50
     """Levenberg-Marquardt iteration limit."""
-    robust_max_iterations: int = 8
+    robust_max_iterations: int = 5
     """Iteration limit of the robust solve that only has to separate the outliers (the final solve converges)."""
     compute_covariances: bool = True
     """Recover the marginal covariance of every pose (bulk, from the Bayes tree)."""

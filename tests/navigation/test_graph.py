@@ -122,3 +122,26 @@ def test_python_and_cpp_factor_graphs_agree(demo_sim):
     d = np.linalg.norm(a.camera.positions_xyz - b.camera.positions_xyz, axis=1)
     assert d.max() < 0.1  # vs a 1-sigma of ~0.3 m with all USBL: the pre-rotated lever arm costs < 1/3 sigma
     assert np.median(d) < 0.03
+
+
+def test_heading_wrap_representation_does_not_matter(demo_sim):
+    """Headings in [0, 360) and in (-180, 180] give the same dead reckoning (unwrapped before interpolation)."""
+    import copy
+
+    nav = copy.deepcopy(demo_sim.nav)
+    nav.attitude.heading_rad = np.angle(np.exp(1j * nav.attitude.heading_rad))
+    a = dead_reckon(demo_sim.nav, demo_sim.body_T_sensors, NavConfig())
+    b = dead_reckon(nav, demo_sim.body_T_sensors, NavConfig())
+    assert a.report["counts"]["heading_wraps"] > 0  # the demo dive does cross north
+    np.testing.assert_allclose(a.camera.positions_xyz, b.camera.positions_xyz, atol=1e-9)
+
+
+def test_impossible_usbl_ranges_are_counted_and_dropped(demo_sim):
+    import copy
+
+    nav = copy.deepcopy(demo_sim.nav)
+    nav.usbl.slant_range_m[3] = 1e5
+    nav.usbl.position_ned_m[5] = np.nan
+    g = NavGraph(nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="all")
+    assert g.counts["usbl_impossible_range"] == 1 and g.counts["usbl_nan"] == 1
+    assert len(g.usbl_rows) == len(nav.usbl.stamp_s) - 2
