@@ -254,8 +254,8 @@ class NavGraph:
             noise = gtsam.noiseModel.Isotropic.Sigma(2, cfg.gps_sigma_m)
             noise3 = gtsam.noiseModel.Diagonal.Sigmas(np.array([cfg.gps_sigma_m, cfg.gps_sigma_m, F.HUGE_SIGMA]))
             rows = []
-            for t, ne in zip(gs.stamp_s[keep], gs.values[keep]):
-                node, arm = self._attach(t, self.body_T["gps"][:3, 3], T0, Rm, att)
+            nodes, arms = self._attach(gs.stamp_s[keep], self.body_T["gps"][:3, 3], Rm, att)
+            for t, ne, node, arm in zip(gs.stamp_s[keep], gs.values[keep], nodes, arms):
                 fi = g.size()
                 if cfg.python_factors:
                     g.add(F.position_factor(X(node), np.array([ne[0], ne[1], 0.0]), arm, noise, dims=(0, 1)))
@@ -265,16 +265,20 @@ class NavGraph:
                 rows.append((t, node, arm, np.array([ne[0], ne[1]]), np.eye(2) * cfg.gps_sigma_m ** 2, fi))
             self.gps_rows = rows
 
-    def _attach(self, t: float, arm: np.ndarray, T0: np.ndarray, Rm: np.ndarray, att) -> tuple[int, np.ndarray]:
-        """Nearest node and the lever arm from it to the sensor at time t (DVL-integrated offset, frame of the node)."""
-        k = int(np.clip(np.searchsorted(self.stamps, t), 1, self.n - 1))
-        node = k if abs(self.stamps[k] - t) < abs(self.stamps[k - 1] - t) else k - 1
+    def _attach(self, ts: np.ndarray, arm: np.ndarray, Rm: np.ndarray, att) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest node of each time and the lever arm from it to the sensor at that time (DVL-integrated offset,
+        in the node's body frame). Returns (nodes (N,), arms (N, 3))."""
+        ts = np.atleast_1d(np.asarray(ts, float))
+        if len(ts) == 0:
+            return np.zeros(0, int), np.zeros((0, 3))
+        k = np.clip(np.searchsorted(self.stamps, ts), 1, self.n - 1)
+        nodes = np.where(np.abs(self.stamps[k] - ts) < np.abs(self.stamps[k - 1] - ts), k, k - 1)
         p3 = self.dr.dvl_position_m
         grid_t = self.dr.body.stamp_s
-        pt = np.array([np.interp(t, grid_t, p3[:, c]) for c in range(3)])
-        Rt = att.world_R_body(np.array([t]))[0]
-        a = self.node_grid[node]
-        return node, Rm[node].T @ (pt - p3[a] + Rt @ arm)
+        pt = np.column_stack([np.interp(ts, grid_t, p3[:, c]) for c in range(3)])
+        Rt = att.world_R_body(ts)
+        d = pt - p3[self.node_grid[nodes]] + Rt @ arm
+        return nodes, np.einsum("nji,nj->ni", Rm[nodes], d)
 
     def _build_usbl(self, T0, Rm, att) -> None:
         cfg, g = self.cfg, self.graph
@@ -290,11 +294,12 @@ class NavGraph:
             use = inside
         rows = []
         sb = np.deg2rad(cfg.usbl_bearing_sigma_deg)
+        nodes, arms = self._attach(u.stamp_s, self.body_T["usbl"][:3, 3], Rm, att)
         for k in range(len(u.stamp_s)):
             t, v = u.stamp_s[k], u.values[k]
             if not inside[k]:
                 continue
-            node, arm = self._attach(t, self.body_T["usbl"][:3, 3], T0, Rm, att)
+            node, arm = int(nodes[k]), arms[k]
             cov = F.usbl_covariance(v[:3], v[3:5], cfg.usbl_range_sigma_m, sb, cfg.usbl_sigma_m)
             fi = -1
             if use[k]:
