@@ -242,7 +242,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--no-images", action="store_true", help="do not write docs/img/blend_*.png")
     ap.add_argument("--demo-only", action="store_true", help="only write docs/img/blend_*.png")
-    ap.add_argument("--memory-only", action="store_true", help="only the two memory runs")
+    ap.add_argument("--memory-only", action="store_true", help="only the memory runs")
+    ap.add_argument("--memory-sizes", default="5x3.2,10x3.2", help="dive sizes (north x east, m) of the memory runs")
     args = ap.parse_args()
     if args.demo_only:
         blend_demo(REPO / "docs" / "img")
@@ -255,7 +256,7 @@ def main() -> None:
     if args.quick:
         return
     ctx = mp.get_context("spawn")  # fork after OpenCV/Open3D threads can deadlock
-    for dims in ((5.0, 3.2), (10.0, 3.2)):
+    for dims in [tuple(float(v) for v in d.split("x")) for d in args.memory_sizes.split(",")]:
         q = ctx.Queue()
         p = ctx.Process(target=memory_run, args=(*dims, q))
         p.start()
