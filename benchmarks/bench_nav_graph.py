@@ -48,6 +48,17 @@ def main() -> None:
 
     # The pipeline's batch solve: nav-only LM (cached), least squares with all closures (3 iterations), robust LM,
     # outlier flags, final LM without the outliers, then every marginal covariance.
+    # CPU time of each solver call (the machine is shared: wall time includes waiting for a core)
+    cpu_log = []
+    orig = g.optimise
+
+    def timed(graph, initial, max_iterations=None, ordering=None):
+        c0, w0 = time.process_time(), time.perf_counter()
+        out = orig(graph, initial, max_iterations, ordering)
+        cpu_log.append((graph.size(), time.perf_counter() - w0, time.process_time() - c0))
+        return out
+
+    g.optimise = timed
     t, c = time.perf_counter(), time.process_time()
     sol = g.solve(lcs)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -56,6 +67,8 @@ def main() -> None:
                                               "final_solve"))
     print(f"NavGraph.solve with {len(lcs)} closures: {wall:.1f} s wall, {cpu:.1f} s CPU (all threads)")
     print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in tm.items()))
+    print("  LM runs (factors, wall s, CPU s): " + "; ".join(f"{n} {w:.2f} {cc:.2f}" for n, w, cc in cpu_log)
+          + f"; total CPU {sum(x[2] for x in cpu_log):.2f} s")
     print(f"  batch solve (nav-only + least squares + robust + flag + final): {solve_s:.2f} s; "
           f"marginal covariances of all {g.n} poses: {tm['covariances']:.2f} s")
     m = metrics.summary(sol.camera, sim.truth_cam)
@@ -77,9 +90,10 @@ def main() -> None:
         bias = sol.heading_bias_deg
         est.insert(gtsam.symbol("w", 0), gtsam.Pose3(gtsam.Rot3.Rz(-np.deg2rad(bias)), np.zeros(3)))
     del values
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     ours = marginal_covariances(graph, est, keys)
-    print(f"marginal_covariances alone on the final graph: {time.perf_counter() - t:.2f} s")
+    print(f"marginal_covariances alone on the final graph: {time.perf_counter() - t:.2f} s wall, "
+          f"{time.process_time() - c:.2f} s CPU")
     n = min(args.naive_sample, g.n)
     t = time.perf_counter()
     ref = gtsam.Marginals(graph, est)
