@@ -81,15 +81,8 @@ def main() -> None:
     for cl, bad in zip(lcs, sol.loop_closure_outliers):
         if not bad:
             graph.add(g.closure_factor(cl, None))
-    values = g.initial
     keys = [gtsam.symbol("x", i) for i in range(g.n)]
-    est = gtsam.Values()
-    for i in range(g.n):
-        est.insert(keys[i], gtsam.Pose3(sol.body.world_T_x[i]))
-    if g.initial.exists(gtsam.symbol("w", 0)):
-        bias = sol.heading_bias_deg
-        est.insert(gtsam.symbol("w", 0), gtsam.Pose3(gtsam.Rot3.Rz(-np.deg2rad(bias)), np.zeros(3)))
-    del values
+    est = sol.values
     t, c = time.perf_counter(), time.process_time()
     ours = marginal_covariances(graph, est, keys)
     print(f"marginal_covariances alone on the final graph: {time.perf_counter() - t:.2f} s wall, "

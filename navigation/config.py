@@ -22,7 +22,12 @@ class NavConfig:
     heading_bias_sigma_deg: float = 2.0
     """Prior uncertainty of a constant compass heading bias (used in DR covariances and, if estimated, as a prior)."""
     estimate_heading_bias: bool = True
-    """Estimate one constant heading bias in the SLAM graph (observable with USBL or loop closures)."""
+    """Estimate the compass heading bias in the SLAM graph (observable with USBL or loop closures)."""
+    heading_bias_interval_s: float = 60.0
+    """One bias node per this many seconds, tied by a random walk (a compass deviation that changes with heading
+    and time); 0 = one constant bias for the whole dive."""
+    heading_bias_step_sigma_deg: float = 2.0
+    """Random-walk step of the heading bias between consecutive bias nodes."""
     odometry_rotation_sigma_deg: float = 2.0
     """Loose relative-rotation noise of the odometry factors; absolute orientation comes from the attitude factors."""
     dvl_scale_sigma: float = 0.003

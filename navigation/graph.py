@@ -82,6 +82,7 @@ class NavSolution:
     heading_bias_sigma_deg: float
     timings_s: dict[str, float]
     report: dict = field(default_factory=dict)
+    values: gtsam.Values | None = None  # the final estimate (all keys), e.g. to warm-start or to inspect
 
     @property
     def usbl_outliers(self) -> np.ndarray:
@@ -182,8 +183,8 @@ class NavGraph:
             T[:3, :3] = Rz @ T[:3, :3]
             T[:3, 3] = Rz @ (T[:3, 3] - p0) + p0 + np.array([a[0], a[1], 0.0])
             self.initial.update(X(i), gtsam.Pose3(T))
-        if self.initial.exists(BIAS):
-            self.initial.update(BIAS, gtsam.Pose3(gtsam.Rot3(Rz), np.zeros(3)))
+        for k in self.bias_keys:
+            self.initial.update(k, gtsam.Pose3(gtsam.Rot3(Rz), np.zeros(3)))
         return {"applied": True, "rotation_deg": float(np.rad2deg(th)), "shift_ne_m": a.tolist(),
                 "n_fixes": len(rows)}
 
@@ -227,14 +228,23 @@ class NavGraph:
         r, p, h = att.rpy(self.stamps)
         self.heading_meas = h
         srp, sh = np.deg2rad(cfg.roll_pitch_sigma_deg), np.deg2rad(cfg.heading_sigma_deg)
-        bias_key = None
+        self.bias_index = np.zeros(self.n, int)
+        self.bias_keys: list[int] = []
         if cfg.estimate_heading_bias:
-            bias_key = BIAS
-            self.initial.insert(BIAS, gtsam.Pose3())
-            g.add(F.heading_bias_prior(BIAS, np.deg2rad(cfg.heading_bias_sigma_deg)))
+            if cfg.heading_bias_interval_s > 0:
+                self.bias_index = np.floor((self.stamps - self.stamps[0]) / cfg.heading_bias_interval_s).astype(int)
+            nb = int(self.bias_index.max()) + 1
+            self.bias_keys = [W_KEY(k) for k in range(nb)]
+            for k in self.bias_keys:
+                self.initial.insert(k, gtsam.Pose3())
+            g.add(F.heading_bias_prior(self.bias_keys[0], np.deg2rad(cfg.heading_bias_sigma_deg)))
+            step = gtsam.noiseModel.Diagonal.Sigmas(np.array(
+                [1e-4, 1e-4, np.deg2rad(cfg.heading_bias_step_sigma_deg), 1e-2, 1e-2, 1e-2]))
+            for a, b in zip(self.bias_keys[:-1], self.bias_keys[1:]):
+                g.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(), step))
         for i in range(self.n):
             g.add(F.attitude_factor(X(i), Rm[i], T0[i, :3, 3], F.attitude_covariance(r[i], p[i], srp, sh),
-                                    bias_key))
+                                    self.bias_keys[self.bias_index[i]] if self.bias_keys else None))
         # USBL
         self.usbl_rows = None
         if self.nav.usbl is not None and len(self.nav.usbl.stamp_s):
@@ -377,8 +387,9 @@ class NavGraph:
                     new_f.add(graph.at(int(order[pos])))
                 pos += 1
             new_v = gtsam.Values()
-            if start == 0 and initial.exists(BIAS):
-                new_v.insert(BIAS, initial.atPose3(BIAS))
+            if start == 0:
+                for k in self.bias_keys:
+                    new_v.insert(k, initial.atPose3(k))
             for i in range(start, stop):
                 T = initial.atPose3(X(i))
                 if est is not None and i > 0:
@@ -466,7 +477,7 @@ class NavGraph:
         if covariances if covariances is not None else cfg.compute_covariances:
             try:
                 covs = marginal_covariances(final_g, values, [X(i) for i in range(self.n)] +
-                                            ([BIAS] if values.exists(BIAS) else []))
+                                            list(self.bias_keys))
             except RuntimeError as e:  # gtsam's IndeterminateLinearSystem: report, keep the estimate
                 logger.warning("marginal covariances failed (%s); the solution has none",
                                str(e).strip().splitlines()[0])
@@ -492,10 +503,13 @@ class NavGraph:
         dres = self.depth_z - zp
         depth = SensorResiduals(self.stamps, dres[:, None], np.full((self.n, 1), self.cfg.depth_sigma_m),
                                 (dres / self.cfg.depth_sigma_m) ** 2, np.ones(self.n, bool), np.zeros(self.n, bool))
-        bias = F.heading_bias_rad(values.atPose3(BIAS)) if values.exists(BIAS) else 0.0
-        bias_sd = float(np.sqrt(covs[BIAS][2, 2])) if covs is not None and BIAS in covs else float("nan")
+        biases = np.array([F.heading_bias_rad(values.atPose3(k)) for k in self.bias_keys]) if self.bias_keys \
+            else np.zeros(1)
+        bias = float(np.mean(biases))
+        bias_sd = (float(np.sqrt(np.mean([covs[k][2, 2] for k in self.bias_keys])))
+                   if covs is not None and self.bias_keys else float("nan"))
         yaw = np.arctan2(T[:, 1, 0], T[:, 0, 0])
-        hres = np.angle(np.exp(1j * (self.heading_meas - yaw - bias)))
+        hres = np.angle(np.exp(1j * (self.heading_meas - yaw - biases[self.bias_index])))
         sh = np.deg2rad(self.cfg.heading_sigma_deg)
         heading = SensorResiduals(self.stamps, hres[:, None], np.full((self.n, 1), sh), (hres / sh) ** 2,
                                   np.ones(self.n, bool), np.zeros(self.n, bool))
@@ -512,9 +526,10 @@ class NavGraph:
                   "usbl_outlier_stamps_s": [] if usbl is None else usbl.stamp_s[usbl.outlier].tolist(),
                   "loop_closures": len(lcs), "loop_closure_outliers": int(sum(lc.outlier for lc in lcs)),
                   "loop_closure_outlier_pairs": [[lc.i, lc.j] for lc in lcs if lc.outlier],
-                  "heading_bias_deg": float(np.rad2deg(bias)), "timings_s": timings}
+                  "heading_bias_deg": float(np.rad2deg(bias)),
+                  "heading_bias_deg_per_node": np.rad2deg(biases).round(3).tolist(), "timings_s": timings}
         return NavSolution(camera, body, at_images, usbl, gps, depth, heading, lcs, float(np.rad2deg(bias)),
-                           float(np.rad2deg(bias_sd)), timings, report)
+                           float(np.rad2deg(bias_sd)), timings, report, values)
 
 
 def F_adjoint(T: np.ndarray) -> np.ndarray:

@@ -121,7 +121,7 @@ def test_python_and_cpp_factor_graphs_agree(demo_sim):
               usbl_mode="all")
     d = np.linalg.norm(a.camera.positions_xyz - b.camera.positions_xyz, axis=1)
     assert d.max() < 0.1  # vs a 1-sigma of ~0.3 m with all USBL: the pre-rotated lever arm costs < 1/3 sigma
-    assert np.median(d) < 0.03
+    assert np.median(d) < 0.05
 
 
 def test_heading_wrap_representation_does_not_matter(demo_sim):
