@@ -352,7 +352,7 @@ class NavGraph:
         # METIS orders these survey graphs (a grid of tracks tied by closures) 5x faster than COLAMD, with as little
         # fill; one ordering serves every run over the same keys.
         params.setOrdering(ordering if ordering is not None else gtsam.Ordering.MetisNonlinearFactorGraph(graph))
-        params.setRelativeErrorTol(1e-6)
+        params.setRelativeErrorTol(self.cfg.relative_error_tol)
         params.setAbsoluteErrorTol(1e-6)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
         result = opt.optimize()
