@@ -38,6 +38,36 @@ def _write_bytes(path: Path, data: bytes) -> None:
         f.write(data)
 
 
+def _item_key(item: dict, *extra, inputs: list[str] = ()) -> str:
+    """A fingerprint of one item: its description, settings and the (size, mtime) of its input files."""
+    import hashlib
+
+    h = hashlib.sha256(json.dumps(item, sort_keys=True, default=str).encode())
+    for e in extra:
+        h.update(repr(e).encode() if not isinstance(e, np.ndarray) else e.tobytes())
+    for p in inputs:
+        st = Path(p).stat()
+        h.update(f"{p}|{st.st_size}|{st.st_mtime_ns}".encode())
+    return h.hexdigest()
+
+
+def _done(outs: list[Path], key: str) -> bool:
+    """The item's outputs exist and were made from the same inputs and settings (`<first output>.key`)."""
+    k = Path(str(outs[0]) + ".key")
+    return all(o.exists() for o in outs) and k.exists() and k.read_text() == key
+
+
+def _mark(outs: list[Path], key: str) -> None:
+    atomic_write_text(Path(str(outs[0]) + ".key"), key)
+
+
+def _forget(ctx, paths: list) -> None:
+    """With --force, drop the item keys so that every item is recomputed."""
+    if ctx.force:
+        for p in paths:
+            Path(str(p) + ".key").unlink(missing_ok=True)
+
+
 def _right_name(left_stem: str) -> str:
     for a, b in (("LC16", "RC16"), ("_LC", "_RC"), ("left", "right"), ("LEFT", "RIGHT")):
         if a in left_stem:
@@ -71,7 +101,8 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
 
     out = Path(item["out"])
     T = np.asarray(item["world_T_cam"])
-    if out.exists():
+    key = _item_key(item, cfg, inputs=[item["npz"]])
+    if _done([out], key):
         V, F, _ = read_ply(out)
         pm = PairMesh(V, F, T, item["stamp_s"])
         return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
@@ -91,6 +122,7 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
     pm = build_pair_mesh(pts, uv, T, cfg, item["stamp_s"])
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(pm.vertices_world, pm.triangles))
+    _mark([out], key)
     return {"stem": item["stem"], "n_triangles": len(pm.triangles), "n_dense": n_dense, "bounds_xy": pm.bounds_xy,
             "skipped": False, "cells": _cells_of(pm, cfg)}
 
@@ -145,6 +177,7 @@ def pair_meshes(ctx) -> dict:
         ctx.log.warning("pair_meshes: %d of %d pairs have no pose in %s within %.2f s; skipped", unmatched,
                         len(npzs), TRAJECTORY, STAMP_TOL_S)
     t0 = time.perf_counter()
+    _forget(ctx, [it["out"] for it in items])
     results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
               "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"],
@@ -175,7 +208,8 @@ def _fuse_cell_item(item: dict, K: np.ndarray, image_size: tuple[int, int], cfg)
 
     out = Path(item["out"])
     cell = Cell(**item["cell"])
-    if out.exists():
+    key = _item_key(item, K, image_size, cfg, inputs=item["plys"])
+    if _done([out], key):
         V, F, _ = read_ply(out)
         return {"cell": cell.name, "n_vertices": len(V), "n_triangles": len(F), "skipped": True,
                 "peak_rss_mb": _peak_rss_mb()}
@@ -186,6 +220,7 @@ def _fuse_cell_item(item: dict, K: np.ndarray, image_size: tuple[int, int], cfg)
     V, F = fuse_cell(cell, meshes, K, image_size, cfg)
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(V, F))
+    _mark([out], key)
     return {"cell": cell.name, "n_vertices": len(V), "n_triangles": len(F), "skipped": False,
             "peak_rss_mb": _peak_rss_mb()}
 
@@ -219,6 +254,7 @@ def fuse(ctx) -> dict:
                       "plys": [str(dive.products / "meshing/pairs" / f"{index[k]['stem']}.ply") for k in members],
                       "poses": [index[k]["world_T_cam"] for k in members]})
     t0 = time.perf_counter()
+    _forget(ctx, [it["out"] for it in items])
     results = ctx.map(_fuse_cell_item, items, K_fuse, size_fuse, cfg, desc="fuse cells", unit="cell")
     wall = time.perf_counter() - t0
     # Stream the cells into one welded PLY: memory stays that of one cell whatever the dive size
@@ -299,7 +335,9 @@ def _texture_cell_item(item: dict, cfg) -> dict:
     from meshing.texture import texture_mesh, vertex_colours, vertex_normals
 
     col_out, tex_out, png_out = Path(item["colour_out"]), Path(item["tex_out"]), Path(item["png_out"])
-    if col_out.exists() and tex_out.exists() and png_out.exists():
+    outs = [col_out, tex_out, png_out]
+    key = _item_key(item, cfg, inputs=[item["ply"]] + [v["path"] for v in item["views"]])
+    if _done(outs, key):
         return {"cell": item["name"], "skipped": True, "peak_rss_mb": _peak_rss_mb()}
     V, F, _ = read_ply(item["ply"])
     if len(F) == 0:
@@ -309,6 +347,7 @@ def _texture_cell_item(item: dict, cfg) -> dict:
             np.savez(tmp, vertices=np.zeros((0, 3)), triangles=np.zeros((0, 3), np.int32), uv=np.zeros((0, 2)))
         with atomic_path(png_out) as tmp:
             cv2.imwrite(str(tmp), np.zeros((1, 1, 3), np.uint8))
+        _mark(outs, key)
         return {"cell": item["name"], "skipped": False, "n_views": 0, "peak_rss_mb": _peak_rss_mb()}
     poses = np.array([v["world_T_cam"] for v in item["views"]]) if item["views"] else np.zeros((0, 4, 4))
     altitude = float(np.median(V[:, 2]) - np.median(poses[:, 2, 3])) if len(poses) else None
@@ -324,6 +363,7 @@ def _texture_cell_item(item: dict, cfg) -> dict:
         np.savez(tmp, vertices=tm.vertices, triangles=tm.triangles, uv=tm.uv)
     with atomic_path(png_out) as tmp:
         cv2.imwrite(str(tmp), tm.atlas[..., ::-1])
+    _mark(outs, key)
     return {"cell": item["name"], "skipped": False, "n_views": len(views), "atlas_px": int(tm.atlas.shape[0]),
             "peak_rss_mb": _peak_rss_mb()}
 
@@ -357,6 +397,7 @@ def texture(ctx) -> dict:
                       "png_out": str(dive.product(f"{base}.atlas.png")),
                       "views": _cell_views(dive, cfg, index, members)})
     t0 = time.perf_counter()
+    _forget(ctx, [it["colour_out"] for it in items])
     results = ctx.map(_texture_cell_item, items, cfg, desc="texture cells", unit="cell")
     wall = time.perf_counter() - t0
     frame = _frame(dive)
@@ -399,12 +440,15 @@ def _lod_cell_item(item: dict, cfg) -> dict:
     outs = [Path(p) for p in item["outs"]]
     levels = build_levels(V, F, C, cfg)
     info = []
+    key = _item_key(item, cfg, inputs=[item["ply"]])
+    fresh = _done(outs, key)
     for lev, out in zip(levels, outs):
-        if not out.exists():
+        if not fresh:
             with atomic_path(out) as tmp:
                 tmp.write_bytes(glb_tile(lev["vertices"], lev["triangles"], lev["colours"]))
         info.append({"uri": out.name, "geometric_error_m": lev["geometric_error_m"],
                      "n_triangles": len(lev["triangles"])})
+    _mark(outs, key)
     return {"name": item["name"], "box": bounding_box(V), "levels": info}
 
 
@@ -423,6 +467,7 @@ def lod(ctx) -> dict:
         items.append({"name": cell.name, "ply": str(ply),
                       "outs": [str(dive.product(f"meshing/tiles/{cell.name}_L{k}.glb"))
                                for k in range(len(cfg.lod_face_fractions))]})
+    _forget(ctx, [it["outs"][0] for it in items])
     results = ctx.map(_lod_cell_item, items, cfg, desc="lod cells", unit="cell")
     cells = [r for r in results if r["levels"]]
     o = dive.spec.origin
@@ -450,7 +495,8 @@ def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
     from meshing.raycast import make_scene
 
     out = Path(item["out"])
-    if out.exists():
+    key = _item_key(item, grid, frame, cfg, inputs=item["cells"] + [v["path"] for v in item["views"]])
+    if _done([out], key):
         return {"out": str(out), "skipped": True, "peak_rss_mb": _peak_rss_mb()}
     parts = [read_ply(p)[:2] for p in item["cells"]]
     V, F, _ = stitch(parts)
@@ -479,6 +525,7 @@ def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
             kw = {"depth": bathy[0], "uncertainty": bathy[1], "count": bathy[2]}
         with open(tmp, "wb") as f:
             np.savez(f, rgb=np.clip(rgb, 0, 255).round().astype(np.uint8), valid=valid, **kw)
+    _mark([out], key)
     return {"out": str(out), "skipped": False, "peak_rss_mb": _peak_rss_mb()}
 
 
@@ -532,6 +579,7 @@ def ortho(ctx) -> dict:
                                 "pair_plys": [str(dive.products / "meshing/pairs" / f"{index[j]['stem']}.ply")
                                               for j in members]}})
     t0 = time.perf_counter()
+    _forget(ctx, [it["out"] for it in items])
     results = ctx.map(_ortho_tile_item, items, grid, frame, cfg, desc="ortho tiles", unit="tile")
     wall = time.perf_counter() - t0
     # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs

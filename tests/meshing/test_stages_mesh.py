@@ -140,3 +140,21 @@ def test_rerun_skips_fresh_stages(processed):
     dive, cfg, stages, _ = processed
     summaries = run_stages(dive, cfg, stages)
     assert all(s.get("skipped") for s in summaries)
+
+
+@pytest.mark.slow
+def test_a_new_trajectory_remakes_the_pair_meshes_and_cells(processed):
+    """Items on disk are reused only when made from the same inputs: a shifted trajectory moves the model."""
+    from meshing.export import read_ply
+    from navigation.trajectory import Trajectory, read_tum, write_tum
+    from pipeline.stages import run_stages
+
+    dive, cfg, stages, _ = processed
+    before, _, _ = read_ply(dive.products / "meshing/fused.ply")
+    traj = read_tum(dive.products / "nav/slam.tum")
+    T = traj.world_T_x.copy()
+    T[:, 0, 3] += 0.05
+    write_tum(dive.products / "nav/slam.tum", Trajectory(traj.stamp_s, T))
+    run_stages(dive, cfg, [s for s in stages if s.name in ("pair_meshes", "fuse")])
+    after, _, _ = read_ply(dive.products / "meshing/fused.ply")
+    assert abs(np.median(after[:, 0]) - np.median(before[:, 0]) - 0.05) < 0.01
