@@ -354,6 +354,8 @@ class NavGraph:
         params.setOrdering(ordering if ordering is not None else gtsam.Ordering.MetisNonlinearFactorGraph(graph))
         params.setRelativeErrorTol(self.cfg.relative_error_tol)
         params.setAbsoluteErrorTol(1e-6)
+        # Below 1e-6 the Gauss-Newton-like steps overshoot here and LM wastes a second solve per iteration.
+        params.setlambdaLowerBound(1e-6)
         opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
         result = opt.optimize()
         logger.debug("LM: %d iterations, error %.4g -> %.4g", opt.iterations(), graph.error(initial),
@@ -560,7 +562,7 @@ def marginal_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values
              else gtsam.Ordering.ColamdGaussianFactorGraph(lin))
     bt = lin.eliminateMultifrontal(order)
     cliques: dict[int, tuple] = {}  # first frontal key -> (frontal keys, separator keys, R, S, parent ffk)
-    for k in keys:
+    for k in values.keys():  # every clique, including those that hold none of `keys` (e.g. a bias-only root)
         c = bt[k]
         cond = c.conditional()
         ffk = cond.firstFrontalKey()
