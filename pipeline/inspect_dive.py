@@ -557,7 +557,13 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
             folder = root / spec.images.folder
             names = [*nav.images.left, *nav.images.right]
             missing = [n for n in names if not (folder / n).is_file()]
-            if missing:
+            if missing and not folder.is_dir():
+                # A navigation-only dive (e.g. `seafloor simulate --no-images`, or images not yet copied off):
+                # navigation can be processed, so this is not fatal for check.
+                res.problem(False, str(folder), f"image folder not found: {len(missing)} of {len(names)} paired images "
+                                                f"are not on disk (navigation only: the stereo and meshing stages "
+                                                f"cannot run)")
+            elif missing:
                 res.problem(len(missing) == len(names), str(folder), f"{len(missing)} of {len(names)} paired images "
                                                                      f"are not on disk, e.g. {missing[0]}")
             vis = _vis_names(root, spec) if spec.nav.format == "acfr_raw" else set()

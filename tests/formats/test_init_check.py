@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -265,3 +267,19 @@ def test_init_prefers_a_combined_log_over_the_logs_it_combines(acfr_dive):
     assert main(["init", str(acfr_dive)]) == 0
     assert load_dive_spec(acfr_dive / "dive.yaml").nav.files == ("dRAWLOGS_cv/combined.RAW.auv",)
     assert "not the other 1 .RAW.auv file(s) it combines" in (acfr_dive / "dive.yaml").read_text()
+
+
+def test_check_accepts_a_navigation_only_dive(tiny_dive, tmp_path, capsys):
+    """A dive without its image folder (`seafloor simulate --no-images`, images not copied yet) checks with a warning."""
+    import shutil
+
+    from pipeline.dive_spec import load_dive_spec
+
+    dive = tmp_path / "navonly"
+    folder = load_dive_spec(tiny_dive / "dive.yaml").images.folder
+    shutil.copytree(tiny_dive, dive, ignore=lambda d, names: [folder] if Path(d) == tiny_dive else [])
+    assert not (dive / folder).exists()
+    capsys.readouterr()
+    rc = main(["check", "--pairs", "0", str(dive)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "image folder not found" in out and "navigation only" in out
