@@ -102,12 +102,17 @@ def build_report(products: Path, dive_name: str = "dive", stage_order: list[str]
         parts.append(f"<h2>{html.escape(SECTION_TITLES.get(stage, stage))}</h2>")
         if res.get("summary"):
             parts.append(f"<p>{html.escape(str(res['summary']))}</p>")
-        if res.get("metrics"):
-            parts.append(_table(res["metrics"]))
         for frag in res.get("html", []):
             p = products / frag
             if p.exists():
                 parts.append(p.read_text(encoding="utf-8"))
+        if res.get("metrics"):
+            parts.append(_table(res["metrics"]))
+        else:
+            scalars = {k: v for k, v in res.items() if k not in ("summary", "figures", "html", "warnings")
+                       and isinstance(v, (int, float, str)) and not isinstance(v, bool)}
+            if scalars:
+                parts.append(_table(scalars))
         for fig in res.get("figures", []):
             p = products / fig
             if p.exists() and p.suffix.lower() in (".png", ".jpg", ".jpeg"):

@@ -15,6 +15,44 @@ logger = logging.getLogger(__name__)
 
 TRAJECTORIES = ["dead_reckoning", "slam_initial", "slam_pose_graph", "slam"]
 
+# The acceptance figures of the issues (navigation #4, stereo #5, meshing #6) for a simulated dive:
+# (figure key, comparison, bound, what the issue asks).
+TARGETS = [
+    ("slam_pose_graph ate_aligned_m", "<", 0.02, "pose-graph SLAM aligned ATE under 2 cm"),
+    ("slam_pose_graph aligned ATE / dead reckoning's", "<=", 0.2, "pose-graph SLAM at most 1/5 of DR's ATE"),
+    ("slam ate_aligned_m", "<", 0.006, "refined trajectory aligned ATE under 6 mm"),
+    ("closures_correct_share", ">=", 0.99, "accepted loop closures at least 99% correct (5 cm, 1 deg)"),
+    ("crossover_poses_covered_share", ">=", 0.8, "closures cover at least 80% of the true crossovers"),
+    ("loop-closure registration error median, slam_pose_graph (m)", "<", 0.02,
+     "loop-closure feature registration error median under 2 cm"),
+    ("mesh_error_median_m", "<", 0.01, "model vs true terrain: median under 1 cm"),
+    ("mesh_error_p95_m", "<", 0.03, "model vs true terrain: 95th percentile under 3 cm"),
+    ("coverage_share", ">=", 0.95, "at least 95% of the imaged area covered"),
+    ("bathymetry_rmse_m", "<", 0.02, "bathymetry RMSE under 2 cm"),
+    ("ortho_error_median_px", "<", 2.0, "orthomosaic geometric error under 2 px"),
+]
+
+
+def _targets_table(figures: dict) -> tuple[str, dict]:
+    import math
+
+    rows, verdicts = [], {}
+    for key, op, bound, what in TARGETS:
+        v = figures.get(key)
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            verdict = "not measured"
+        else:
+            ok = {"<": v < bound, "<=": v <= bound, ">=": v >= bound}[op]
+            verdict = "pass" if ok else "FAIL"
+        verdicts[key] = verdict
+        shown = "" if v is None else f"{v:.4g}"
+        colour = {"pass": "#1e8449", "FAIL": "#c0392b"}.get(verdict, "#7f8c8d")
+        rows.append(f"<tr><td>{what}</td><td class='num'>{shown}</td><td>{op} {bound:g}</td>"
+                    f"<td style='color:{colour};font-weight:bold'>{verdict}</td></tr>")
+    html = ("<h3>Acceptance figures</h3><table><tr><th>figure</th><th>value</th><th>target</th><th></th></tr>"
+            + "".join(rows) + "</table>")
+    return html, verdicts
+
 
 def _trajectory(products, stem: str):
     """The trajectory product with covariances (CSV) when the exporter wrote one, else the TUM file."""
@@ -120,18 +158,26 @@ def evaluate(ctx) -> dict:
                                                    float(np.median(imaged[:, 2]))))
 
     atomic_write_text(dive.product("evaluation/truth.json"),
-                      json.dumps({"figures": figures, "navigation": nav_table}, indent=2, default=float) + "\n")
+                      json.dumps({"figures": figures, "navigation": nav_table, "acceptance": _targets_table(figures)[1]},
+                                 indent=2, default=float) + "\n")
     rows = "".join(f"<tr><td>{k}</td>" + "".join(f"<td class='num'>{v.get(c, float('nan')):.4g}</td>"
-                                                  for c in ("ate_unaligned_m", "ate_aligned_m", "rpe_rmse_m",
+                                                  for c in ("ate_unaligned_m", "ate_aligned_m", "rpe_rms_m",
                                                             "inside_2sigma_share")) + "</tr>"
                    for k, v in nav_table.items())
+    targets_html, verdicts = _targets_table(figures)
     atomic_write_text(dive.product("evaluation/navigation.html"),
+                      targets_html + "<h3>Trajectories against the truth</h3>"
                       "<table><tr><th>solution</th><th>ATE unaligned (m)</th><th>ATE aligned (m)</th>"
                       "<th>RPE per 10 m (m)</th><th>inside 2 sigma</th></tr>" + rows + "</table>\n")
     summary = ", ".join(f"{k} {v:.3g}" for k, v in figures.items()
                         if k in ("slam ate_aligned_m", "mesh_error_median_m", "bathymetry_rmse_m"))
-    return {"summary": f"against truth: {summary or 'no products to compare yet'}", "metrics": figures,
-            "html": ["evaluation/navigation.html"]}
+    n_fail = sum(v == "FAIL" for v in verdicts.values())
+    n_pass = sum(v == "pass" for v in verdicts.values())
+    return {"summary": f"against truth: {summary or 'no products to compare yet'}; "
+                       f"{n_pass} acceptance figures pass, {n_fail} fail",
+            "html": ["evaluation/navigation.html"], "metrics": figures, "acceptance": verdicts,
+            "warnings": [f"acceptance figure not met: {k} = {figures.get(k)}" for k, v in verdicts.items()
+                         if v == "FAIL"]}
 
 
 STAGES = [("evaluate", evaluate, [], ["evaluation/truth.json"], None, True)]
