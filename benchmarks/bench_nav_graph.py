@@ -25,6 +25,7 @@ def main() -> None:
     ap.add_argument("--preset", default="nav4h")
     ap.add_argument("--closures", type=int, default=5000)
     ap.add_argument("--naive-sample", type=int, default=100)
+    ap.add_argument("--tol", type=float, default=None, help="NavConfig.relative_error_tol (default: the config's)")
     args = ap.parse_args()
 
     import simulation
@@ -40,7 +41,8 @@ def main() -> None:
     lcs, wrong = synthetic_loop_closures(sim.truth_cam, args.closures, np.random.default_rng(1), min_index_gap=100)
     print(f"synthetic loop closures: {len(lcs)} ({int(wrong.sum())} wrong)")
 
-    cfg = NavConfig()
+    cfg = NavConfig() if args.tol is None else NavConfig(relative_error_tol=args.tol)
+    print(f"LM relative error tolerance {cfg.relative_error_tol}")
     t = time.perf_counter()
     g = NavGraph(sim.nav, sim.body_T_sensors, cfg, usbl_mode="descent_ascent")
     t_build = time.perf_counter() - t
