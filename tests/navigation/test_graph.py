@@ -57,6 +57,8 @@ def test_all_usbl_no_closures_within_usbl_noise_and_rejects_outliers(demo_sim):
     usbl_sigma_h = cfg.usbl_range_sigma_m  # the horizontal USBL noise is a few metres here
     assert np.sqrt(np.mean(horiz ** 2)) < usbl_sigma_h / 2
     assert horiz.max() < usbl_sigma_h
+    # and its covariances are honest (the compass deviation is modelled as a random-walk bias)
+    assert metrics.nees(sol.camera, demo_sim.truth_cam)["inside_2sigma_share"] >= 0.90
     true_out = demo_sim.errors.usbl_outlier
     assert true_out.sum() >= 1
     # the flagged fixes are exactly the simulated gross outliers (stamps compared)
