@@ -14,8 +14,11 @@ def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
-    # cv2.gemm rather than numpy's OpenBLAS, whose spinning worker threads slow the OpenCV code around it
-    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * cv2.gemm(a, b, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+    # cv2.gemm rather than numpy's OpenBLAS, whose spinning worker threads slow the OpenCV code around it; the norms
+    # are added in place (no N x M temporaries)
+    d = cv2.gemm(a, b, -2.0, None, 0.0, flags=cv2.GEMM_2_T)
+    d += (a * a).sum(1)[:, None]
+    d += (b * b).sum(1)[None, :]
     return np.maximum(d, 0.0, out=d)
 
 
