@@ -58,49 +58,13 @@ def _grey_u8(path: Path, bayer: str | None):
     return to_uint8(to_grey(img)) if img.dtype != np.uint8 else img
 
 
-def write_opencv_stereo_yaml(path: Path, calib) -> None:
-    """oplab-style OpenCV YAML: left / right (camera_matrix, distortion_coefficients, rectification_matrix,
-    projection_matrix) and extrinsics (rotation_matrix, translation_vector, fundamental_matrix, essential_matrix)."""
-    import cv2
-    import numpy as np
-
-    from pipeline.atomic import atomic_path
-    from stereo.rectify import rectify
-
-    r = rectify(calib)
-    tx = np.array([[0, -calib.right_t_left_m[2], calib.right_t_left_m[1]],
-                   [calib.right_t_left_m[2], 0, -calib.right_t_left_m[0]],
-                   [-calib.right_t_left_m[1], calib.right_t_left_m[0], 0]])
-    E = tx @ calib.right_R_left
-    F = np.linalg.inv(calib.K_right).T @ E @ np.linalg.inv(calib.K_left)
-    with atomic_path(path) as tmp:
-        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-        for side, K, D, R, P in (("left", calib.K_left, calib.dist_left, r.R1, r.P1),
-                                 ("right", calib.K_right, calib.dist_right, r.R2, r.P2)):
-            fs.startWriteStruct(side, cv2.FILE_NODE_MAP)
-            fs.write("image_width", int(calib.image_size[0]))
-            fs.write("image_height", int(calib.image_size[1]))
-            fs.write("camera_name", side)
-            fs.write("camera_matrix", np.asarray(K, float))
-            fs.write("distortion_coefficients", np.asarray(D, float).reshape(1, -1))
-            fs.write("rectification_matrix", np.asarray(R, float))
-            fs.write("projection_matrix", np.asarray(P, float))
-            fs.endWriteStruct()
-        fs.startWriteStruct("extrinsics", cv2.FILE_NODE_MAP)
-        fs.write("rotation_matrix", calib.right_R_left)
-        fs.write("translation_vector", calib.right_t_left_m.reshape(3, 1))
-        fs.write("fundamental_matrix", F)
-        fs.write("essential_matrix", E)
-        fs.endWriteStruct()
-        fs.release()
-
-
 def run(args: argparse.Namespace) -> int:
     import json
 
     from pipeline.atomic import atomic_write_text
     from pipeline.errors import CalibrationError
     from pipeline.formats.acfr_calib import write_acfr_calib
+    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
     from stereo.calibration import calibrate_stereo
     from stereo.config import CalibrationConfig
 
@@ -118,11 +82,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_acfr_calib(out / "stereo.calib", res.calib, variant=57)
-    try:  # the formats module's writer when it has one, else ours (same layout)
-        from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml as writer  # type: ignore[attr-defined]
-    except ImportError:
-        writer = write_opencv_stereo_yaml
-    writer(out / "stereo.yaml", res.calib)
+    write_opencv_stereo_yaml(out / "stereo.yaml", res.calib)
     atomic_write_text(out / "calibration_report.json", json.dumps(res.summary(), indent=2) + "\n")
     for name, (el, er) in res.view_rms_px.items():
         logger.info("  %-24s left %.3f px  right %.3f px", name, el, er)
