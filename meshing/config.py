@@ -13,6 +13,14 @@ class MeshConfig:
     """Triangles of a pair mesh with any edge longer than this are dropped (bridges over gaps and occlusions)."""
     pair_max_view_angle_deg: float = 80.0
     """Triangles whose normal is further than this from the view ray are dropped (steep, badly observed faces)."""
+    pair_outlier_sigma: float = 3.0
+    """A point whose depth differs from the mean of its Delaunay neighbours by more than this many robust sigmas
+    (and by more than pair_outlier_min_m) is dropped as a mismatch; 0 disables."""
+    pair_outlier_min_m: float = 0.01
+    """Depth residuals below this are never outliers."""
+    pair_smooth_iterations: int = 1
+    """Laplacian smoothing of the depths (along each point's ray) over the Delaunay neighbours, n passes; averages
+    stereo noise down before fusion at the cost of blurring relief over a few point spacings."""
     pair_min_points: int = 10
     """A pair with fewer stereo points than this gets no mesh."""
     dense: bool = False

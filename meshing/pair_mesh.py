@@ -76,9 +76,50 @@ def triangulate_pair(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfi
     return faces[ok].astype(np.int32)
 
 
+def _adjacency(faces: np.ndarray, n: int):
+    from scipy.sparse import coo_matrix
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    A = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
+    return A, np.asarray(A.sum(axis=1)).ravel()
+
+
+def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Drop depth outliers against their Delaunay neighbours, then (optionally) smooth depths along the rays.
+
+    Returns the kept points (smoothed) and their uv.
+    """
+    pts = np.asarray(points_cam_m, dtype=float)
+    uv = np.asarray(uv_px, dtype=float)
+    if cfg.pair_outlier_sigma > 0 and len(pts) >= max(3, cfg.pair_min_points):
+        faces = triangulate_pair(pts, uv, cfg)
+        if len(faces):
+            A, deg = _adjacency(faces, len(pts))
+            z = pts[:, 2]
+            has = deg > 0
+            r = np.zeros(len(z))
+            r[has] = z[has] - (A @ z)[has] / deg[has]
+            sigma = 1.4826 * np.median(np.abs(r[has] - np.median(r[has])))
+            bad = has & (np.abs(r) > cfg.pair_outlier_sigma * sigma) & (np.abs(r) > cfg.pair_outlier_min_m)
+            pts, uv = pts[~bad], uv[~bad]
+    if cfg.pair_smooth_iterations > 0 and len(pts) >= max(3, cfg.pair_min_points):
+        faces = triangulate_pair(pts, uv, cfg)
+        if len(faces):
+            A, deg = _adjacency(faces, len(pts))
+            z0 = pts[:, 2].copy()
+            z = z0.copy()
+            for _ in range(cfg.pair_smooth_iterations):
+                z = (z + A @ z) / (1.0 + deg)
+            pts = pts * (z / z0)[:, None]
+    return pts, uv
+
+
 def build_pair_mesh(points_cam_m: np.ndarray, uv_px: np.ndarray, world_T_cam: np.ndarray, cfg: MeshConfig,
                     stamp_s: float = 0.0) -> PairMesh:
-    """Triangulate a pair's points and place them in the world frame (unused vertices removed)."""
+    """Clean a pair's points (outliers, optional smoothing), triangulate them and place them in the world frame
+    (unused vertices removed)."""
+    points_cam_m, uv_px = clean_pair_points(points_cam_m, uv_px, cfg)
     faces = triangulate_pair(points_cam_m, uv_px, cfg)
     used = np.unique(faces)
     remap = np.full(len(points_cam_m), -1, np.int64)
