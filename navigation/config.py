@@ -44,7 +44,7 @@ class NavConfig:
     usbl_sigma_m: float = 5.0
     """Isotropic USBL noise used when a fix has no ship position or range."""
     usbl_max_range_m: float = 4000.0
-    """USBL fixes with a larger slant range (or horizontal offset from the ship) are impossible and dropped (counted)."""
+    """USBL fixes with a larger slant range (or horizontal offset from the ship) are impossible: dropped, counted."""
     gps_sigma_m: float = 3.0
     """GPS horizontal noise at the surface."""
     gps_max_depth_m: float = 0.5

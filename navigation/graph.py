@@ -521,7 +521,8 @@ class NavGraph:
             e = f.unwhitenedError(values)
             lcs.append(LoopClosureResult(int(c.i), int(c.j), float(x2), bool(o), float(np.linalg.norm(e[3:])),
                                          float(np.rad2deg(np.linalg.norm(e[:3])))))
-        report = {"prealignment": self.prealignment, "n_poses": self.n, "n_image_poses": len(self.image_nodes), "n_factors": int(n_factors),
+        report = {"prealignment": self.prealignment, "n_poses": self.n, "n_image_poses": len(self.image_nodes),
+                  "n_factors": int(n_factors),
                   "usbl_mode": self.usbl_mode, "counts": dict(self.counts), "dead_reckoning": self.dr.report,
                   "usbl_used": int(0 if usbl is None else usbl.used.sum()),
                   "usbl_outliers": int(0 if usbl is None else usbl.outlier.sum()),

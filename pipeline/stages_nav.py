@@ -45,11 +45,9 @@ def dead_reckoning(ctx) -> dict:
         raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs; the trajectory products are per pair")
     t = time.perf_counter()
     dr = dead_reckon(nav, dive.body_T_sensors, cfg)
-    body = dr.body.subset(np.arange(0, len(dr.body), max(1, len(dr.body) // 100000)))
     paths = write_solution(dive.product("nav"), "dead_reckoning", dr.camera, dr.at_images, _frame(dive),
                            nav.images.left, nav.images.right, _altitudes(nav, dr.camera.stamp_s), _usbl_ne(nav),
                            stats={"solution": "dead_reckoning"})
-    del body
     rep = {"n_poses": len(dr.camera), "wall_s": time.perf_counter() - t, **dr.report,
            "outputs": [str(p.relative_to(dive.products)) for p in paths]}
     ctx.log.info("dead_reckoning: %d poses, %.0f m travelled, %d DVL dropouts (longest gap %.1f s), final 1-sigma "
