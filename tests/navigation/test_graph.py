@@ -147,3 +147,13 @@ def test_impossible_usbl_ranges_are_counted_and_dropped(demo_sim):
     g = NavGraph(nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="all")
     assert g.counts["usbl_impossible_range"] == 1 and g.counts["usbl_nan"] == 1
     assert len(g.usbl_rows) == len(nav.usbl.stamp_s) - 2
+
+
+def test_isam2_with_closures_flags_the_same_outliers(demo_sim, demo_closures, runs):
+    lcs, wrong = demo_closures
+    g = NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(solver="isam2", compute_covariances=False))
+    sol = g.solve(lcs)
+    np.testing.assert_array_equal(sol.loop_closure_outliers, wrong)
+    a = metrics.ate_m(sol.camera, demo_sim.truth_cam, align=True)
+    b = metrics.ate_m(runs["with_wrong"].camera, demo_sim.truth_cam, align=True)
+    assert abs(a - b) < 0.005
