@@ -37,6 +37,7 @@ SECTION_TITLES = {
     "ortho": "Orthomosaic and bathymetry",
     "evaluate": "Accuracy against the simulation's truth",
     "report_previews": "Model and map previews",
+    "report_navigation": "Navigation: dead reckoning and SLAM compared",
 }
 
 CSS = """
@@ -122,6 +123,8 @@ def build_report(products: Path, dive_name: str = "dive", stage_order: list[str]
     total = 0.0
     for stage in order:
         r = reports[stage]
+        if "wall_time_s" not in r:
+            continue  # a section the report stage made itself
         total += float(r.get("wall_time_s", 0))
         parts.append(f"<tr><td>{html.escape(stage)}</td><td class='num'>{r.get('wall_time_s', '')}</td>"
                      f"<td class='num'>{r.get('cpu_time_s', '')}</td><td class='num'>{r.get('peak_rss_mb', '')}</td>"

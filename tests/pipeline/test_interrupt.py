@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-VOLATILE = ("reports/", "logs/", ".cache/", "report.html")
+VOLATILE = ("reports/", "logs/", ".cache/", "report.html", "report/")
 
 
 def _digest(products: Path) -> dict[str, str]:
