@@ -92,17 +92,26 @@ def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConf
     """
     pts = np.asarray(points_cam_m, dtype=float)
     uv = np.asarray(uv_px, dtype=float)
-    if cfg.pair_outlier_sigma > 0 and len(pts) >= max(3, cfg.pair_min_points):
+    for _ in range(3 if cfg.pair_outlier_sigma > 0 else 0):
+        if len(pts) < max(3, cfg.pair_min_points):
+            break
         faces = triangulate_pair(pts, uv, cfg)
-        if len(faces):
-            A, deg = _adjacency(faces, len(pts))
-            z = pts[:, 2]
-            has = deg > 0
-            r = np.zeros(len(z))
-            r[has] = z[has] - (A @ z)[has] / deg[has]
-            sigma = 1.4826 * np.median(np.abs(r[has] - np.median(r[has])))
-            bad = has & (np.abs(r) > cfg.pair_outlier_sigma * sigma) & (np.abs(r) > cfg.pair_outlier_min_m)
-            pts, uv = pts[~bad], uv[~bad]
+        if len(faces) == 0:
+            break
+        A, deg = _adjacency(faces, len(pts))
+        z = pts[:, 2]
+        has = deg > 0
+        r = np.zeros(len(z))
+        r[has] = z[has] - (A @ z)[has] / deg[has]
+        sigma = 1.4826 * np.median(np.abs(r[has] - np.median(r[has])))
+        # A spike also pulls its neighbours' residuals: drop only the local maxima of |r|, and look again
+        nb_max = A.multiply(np.abs(r)[None, :]).max(axis=1).toarray().ravel()
+        bad = has & (np.abs(r) > cfg.pair_outlier_sigma * sigma) & (np.abs(r) > cfg.pair_outlier_min_m) \
+            & (np.abs(r) >= nb_max)
+        bad |= ~has  # in no kept triangle (e.g. a spike whose triangles were all too steep): unused anyway
+        if not np.any(bad):
+            break
+        pts, uv = pts[~bad], uv[~bad]
     if cfg.pair_smooth_iterations > 0 and len(pts) >= max(3, cfg.pair_min_points):
         faces = triangulate_pair(pts, uv, cfg)
         if len(faces):

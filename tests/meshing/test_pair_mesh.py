@@ -87,3 +87,23 @@ def test_dense_sgbm_points_lie_on_the_terrain(syn, truth_scene):
     K = syn.calib.K_left
     p = pts[:200]
     assert np.allclose(p[:, 0] / p[:, 2] * K[0, 0] + K[0, 2], uv[:200, 0], atol=0.01)
+
+
+def test_clean_pair_points_drops_spikes_and_smooths_noise():
+    from meshing.pair_mesh import clean_pair_points
+
+    rng = np.random.default_rng(4)
+    pts, uv = _grid_points(lambda uv: np.full(len(uv), 2.0), step=10)
+    noisy = pts * (1 + rng.normal(0, 0.004, len(pts)))[:, None]  # 8 mm depth noise
+    spikes = rng.choice(len(pts), 20, replace=False)
+    noisy[spikes] *= 1.1  # 20 cm mismatches
+    kept, kuv = clean_pair_points(noisy, uv, MeshConfig(pair_smooth_iterations=0))
+    assert len(kept) >= len(pts) - 40
+    assert np.abs(kept[:, 2] - 2.0).max() < 0.05, "a spike survived"
+    smooth, _ = clean_pair_points(noisy, uv, MeshConfig(pair_smooth_iterations=1))
+    assert np.std(smooth[:, 2] - 2.0) < 0.6 * np.std(kept[:, 2] - 2.0)
+    # Points move along their own rays only: the pixel direction is unchanged
+    same = np.isin(kuv[:, 0] * 1000 + kuv[:, 1], uv[:, 0] * 1000 + uv[:, 1])
+    assert same.all()
+    off, _ = clean_pair_points(noisy, uv, MeshConfig(pair_outlier_sigma=0, pair_smooth_iterations=0))
+    assert len(off) == len(pts)
