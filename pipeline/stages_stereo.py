@@ -457,6 +457,7 @@ STAGES = [
     ("loop_closures", loop_closures, [PAIRS_DIR, "nav/slam_initial.tum"],
      ["stereo/loop_closures.csv", "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
       "stereo/registration_errors.csv"], "stereo"),
-    ("bundle_adjust", bundle_adjust, [PAIRS_DIR, "nav/slam_pose_graph.tum", "stereo/pose_graph.npz"],
+    ("bundle_adjust", bundle_adjust, [PAIRS_DIR, "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
+                                      "stereo/loop_closures.csv"],
      ["nav/slam.tum"], "stereo"),
 ]
