@@ -54,7 +54,8 @@ def triangulate_pair(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfi
     if len(points_cam_m) < max(3, cfg.pair_min_points):
         return np.zeros((0, 3), np.int32)
     # Duplicate pixels make Delaunay drop points silently; jitter-free dedupe keeps the first
-    _, keep = np.unique(np.round(uv_px, 3), axis=0, return_index=True)
+    q = np.round(uv_px * 1000.0).astype(np.int64)  # 1e-3 px; one int64 key per pixel (1-D unique is fast)
+    _, keep = np.unique((q[:, 0] << 32) + (q[:, 1] - q[:, 1].min()), return_index=True)
     if len(keep) < 3:
         return np.zeros((0, 3), np.int32)
     keep = np.sort(keep)
@@ -79,21 +80,26 @@ def triangulate_pair(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfi
 def _adjacency(faces: np.ndarray, n: int):
     from scipy.sparse import coo_matrix
 
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
+    key = np.unique(e[:, 0] * n + e[:, 1])
+    e = np.stack([key // n, key % n], axis=1)
     A = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
     return A, np.asarray(A.sum(axis=1)).ravel()
 
 
-def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfig) -> tuple[np.ndarray, np.ndarray]:
+def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfig,
+                      return_faces: bool = False):
     """Drop depth outliers against their Delaunay neighbours, then (optionally) smooth depths along the rays.
 
-    Returns the kept points (smoothed) and their uv.
+    Returns the kept points (smoothed) and their uv (and, with return_faces, their cleaned Delaunay triangles, or
+    None when they must be recomputed).
     """
     pts = np.asarray(points_cam_m, dtype=float)
     uv = np.asarray(uv_px, dtype=float)
+    faces = None
     for _ in range(3 if cfg.pair_outlier_sigma > 0 else 0):
         if len(pts) < max(3, cfg.pair_min_points):
+            faces = None
             break
         faces = triangulate_pair(pts, uv, cfg)
         if len(faces) == 0:
@@ -112,8 +118,10 @@ def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConf
         if not np.any(bad):
             break
         pts, uv = pts[~bad], uv[~bad]
+        faces = None
     if cfg.pair_smooth_iterations > 0 and len(pts) >= max(3, cfg.pair_min_points):
-        faces = triangulate_pair(pts, uv, cfg)
+        if faces is None:
+            faces = triangulate_pair(pts, uv, cfg)
         if len(faces):
             A, deg = _adjacency(faces, len(pts))
             z0 = pts[:, 2].copy()
@@ -121,6 +129,8 @@ def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConf
             for _ in range(cfg.pair_smooth_iterations):
                 z = (z + A @ z) / (1.0 + deg)
             pts = pts * (z / z0)[:, None]
+    if return_faces:
+        return pts, uv, faces
     return pts, uv
 
 
@@ -128,8 +138,9 @@ def build_pair_mesh(points_cam_m: np.ndarray, uv_px: np.ndarray, world_T_cam: np
                     stamp_s: float = 0.0) -> PairMesh:
     """Clean a pair's points (outliers, optional smoothing), triangulate them and place them in the world frame
     (unused vertices removed)."""
-    points_cam_m, uv_px = clean_pair_points(points_cam_m, uv_px, cfg)
-    faces = triangulate_pair(points_cam_m, uv_px, cfg)
+    points_cam_m, uv_px, faces = clean_pair_points(points_cam_m, uv_px, cfg, return_faces=True)
+    if faces is None:
+        faces = triangulate_pair(points_cam_m, uv_px, cfg)
     used = np.unique(faces)
     remap = np.full(len(points_cam_m), -1, np.int64)
     remap[used] = np.arange(len(used))
