@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navigation.config import NavConfig
-from navigation.frames import invert_pose, rpy_to_matrix_batch
+from navigation.frames import adjoint, invert_pose, rpy_to_matrix_batch
 from navigation.measurements import NavMeasurements
 from navigation.trajectory import Trajectory
 
@@ -160,17 +160,6 @@ class DeadReckoningResult:
         """Grid indices of stamps that were requested (exact match)."""
         idx = np.searchsorted(self.body.stamp_s, stamp_s)
         return np.clip(idx, 0, len(self.body) - 1)
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """6x6 adjoint of a pose in GTSAM order (rotation, translation): xi_a = Ad(a_T_b) xi_b."""
-    R, t = T[:3, :3], T[:3, 3]
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    A[3:, :3] = tx @ R
-    return A
 
 
 def transform_covariances(cov: np.ndarray, x_T_y: np.ndarray) -> np.ndarray:

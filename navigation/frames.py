@@ -86,3 +86,14 @@ def lever_arm_pose(xyz_m: list[float] | np.ndarray, rpy_deg: list[float] | np.nd
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap to (-pi, pi]."""
     return np.pi - np.mod(np.pi - np.asarray(a), 2 * np.pi)
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of a pose in GTSAM Pose3 tangent order (rotation, translation): xi_a = Ad(a_T_b) xi_b."""
+    R, t = T[:3, :3], T[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    A[3:, :3] = tx @ R
+    return A

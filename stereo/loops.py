@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from navigation.frames import adjoint
 from navigation.measurements import RelativePoseConstraint
 from navigation.trajectory import Trajectory
 from stereo.config import LoopConfig, RelativePoseConfig
@@ -42,17 +43,6 @@ class Hypothesis:
     j: int
     prior_T: np.ndarray
     prior_cov: np.ndarray
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """6x6 adjoint of a pose in GTSAM Pose3 tangent order (rotation, translation)."""
-    R, t = T[:3, :3], T[:3, 3]
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    A[3:, :3] = tx @ R
-    return A
 
 
 def relative_prior(traj: Trajectory, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:

@@ -182,6 +182,13 @@ class RawReadOptions:
     """A pipeline.geo.LocalFrame, needed only for GPS_FIX lines that carry lat/lon and no north/east."""
 
     @classmethod
+    def coerce(cls, options) -> "RawReadOptions":
+        """None (defaults), RawReadOptions, or a DiveSpec."""
+        if options is None:
+            return cls()
+        return options if isinstance(options, cls) else cls.from_spec(options)
+
+    @classmethod
     def from_spec(cls, spec, *, apply_mountings: bool = False, **overrides) -> "RawReadOptions":
         """Options from a DiveSpec: attitude source, clock offsets and origin.
 
@@ -483,12 +490,7 @@ def read_raw_auv(paths: str | os.PathLike | Iterable[str | os.PathLike], options
     Raises:
         SensorDataError for a missing file, a file that is mostly malformed, or no usable lines at all.
     """
-    if options is None:
-        opt = RawReadOptions()
-    elif isinstance(options, RawReadOptions):
-        opt = options
-    else:
-        opt = RawReadOptions.from_spec(options)
+    opt = RawReadOptions.coerce(options)
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     paths = [Path(p) for p in paths]

@@ -120,12 +120,7 @@ def read_native_nav(folder: str | os.PathLike, options=None) -> tuple[NavMeasure
     """Read a native navigation folder. `options`: a RawReadOptions or DiveSpec (offsets, origin; see RawReadOptions.from_spec)."""
     from pipeline.formats.acfr_raw import RawReadOptions, _attitude
 
-    if options is None:
-        opt = RawReadOptions()
-    elif isinstance(options, RawReadOptions):
-        opt = options
-    else:
-        opt = RawReadOptions.from_spec(options)
+    opt = RawReadOptions.coerce(options)
     folder = Path(folder)
     if not folder.is_dir():
         raise SensorDataError(f"{folder}: no such folder (native navigation format: dvl.csv, depth.csv, "
