@@ -25,6 +25,11 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
         return
     from dask.distributed import Client, LocalCluster
 
+    # distributed configures its own loggers at INFO; the console wants only its warnings (the log file too).
+    for name in list(logging.root.manager.loggerDict):
+        if name.startswith("distributed"):
+            logging.getLogger(name).setLevel(logging.WARNING)
+
     if scheduler:
         logger.info("dask: connecting to %s", scheduler)
         with Client(scheduler, timeout="30s") as client:
