@@ -127,3 +127,12 @@ def test_local_frame_round_trip():
     lat, lon = f.to_lat_lon(n, e)
     assert np.allclose(lat, [-33.84, -33.839], atol=1e-10) and np.allclose(lon, [151.26, 151.261], atol=1e-10)
     assert f.utm_epsg() == 32756
+
+
+def test_every_preset_loads():
+    from pipeline.config import preset_names
+
+    names = preset_names()
+    assert {"default", "fast"} <= set(names)
+    for name in names:
+        load_config(name)
