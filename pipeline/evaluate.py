@@ -5,7 +5,8 @@ Every function takes arrays or typed objects; `evaluate_dive` and the `evaluate`
 
 Definitions (also in the report):
 * Trajectories: navigation.metrics (ATE unaligned and SE(3)-aligned, RPE per 10 m, 2-sigma share, crossovers).
-* Imaged area: terrain points (on a `grid_m` grid) that project inside at least one true left image.
+* Imaged area: terrain points (on a `grid_m` grid) that project inside both images of at least one true stereo
+  pair (the area stereo can reconstruct; the area seen by a left image alone is reported beside it).
 * Mesh accuracy: unsigned distance from each model vertex over the imaged area to the true terrain mesh, as
   georeferenced ("unaligned": includes the navigation's absolute error) and after moving the model by the rigid
   alignment of the final trajectory to the truth ("aligned": the model's own shape, as OpenSfM/COLMAP evaluations).
@@ -58,9 +59,22 @@ def vertical_hits(scene, north_m: np.ndarray, east_m: np.ndarray) -> np.ndarray:
     return z
 
 
-def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float], grid_m: float = 0.05
-                ) -> np.ndarray:
-    """(M, 3) terrain points on a grid that at least one true left camera sees (inside the image, in front)."""
+def _seen_by(pts: np.ndarray, world_T_cam: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Which points project inside an undistorted pinhole image of `size`, in front of the camera."""
+    cam_T_world = np.linalg.inv(world_T_cam)
+    p = pts @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+    front = p[:, 2] > 0.05
+    z = np.where(front, p[:, 2], 1.0)
+    u = K[0, 0] * p[:, 0] / z + K[0, 2]
+    v = K[1, 1] * p[:, 1] / z + K[1, 2]
+    w, h = size
+    return front & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+
+
+def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float], grid_m: float = 0.05,
+                stereo: bool = True) -> np.ndarray:
+    """(M, 3) terrain points on a grid that at least one true stereo pair sees: inside the left image and, with
+    `stereo`, inside the right image of the same pair too (only there can stereo triangulate)."""
     n0, n1, e0, e1 = bounds_ne
     N, E = np.meshgrid(np.arange(n0, n1, grid_m), np.arange(e0, e1, grid_m), indexing="ij")
     n, e = N.ravel(), E.ravel()
@@ -68,20 +82,16 @@ def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, f
     ok = np.isfinite(z)
     pts = np.column_stack([n[ok], e[ok], z[ok]])
     seen = np.zeros(len(pts), bool)
-    w, h = calib.image_size
-    K = calib.K_left
+    left_T_right = np.linalg.inv(calib.right_T_left)
     for T in truth_cam.world_T_x:
-        cam_T_world = np.linalg.inv(T)
         c = T[:3, 3]
         near = np.abs(pts[:, 0] - c[0]) + np.abs(pts[:, 1] - c[1]) < 3 * max(1.0, abs(pts[:, 2].mean() - c[2]))
         if not near.any():
             continue
-        p = pts[near] @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
-        front = p[:, 2] > 0.05
-        u = K[0, 0] * p[:, 0] / np.where(front, p[:, 2], 1) + K[0, 2]
-        v = K[1, 1] * p[:, 1] / np.where(front, p[:, 2], 1) + K[1, 2]
-        inside = front & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
         idx = np.flatnonzero(near)
+        inside = _seen_by(pts[idx], T, calib.K_left, calib.image_size)
+        if stereo:
+            inside &= _seen_by(pts[idx], T @ left_T_right, calib.K_right, calib.image_size)
         seen[idx[inside]] = True
     return pts[seen]
 

@@ -149,6 +149,8 @@ def evaluate(ctx) -> dict:
             if truth_T_est is not None:
                 v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
             figures.update(ev.mesh_accuracy(v, f, scene, imaged))
+            left_only = ev.imaged_grid(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]), stereo=False)
+            figures["coverage_share_of_left_image_area"] = ev.mesh_accuracy(v, f, scene, left_only)["coverage_share"]
         bathy = dive.products / "ortho" / "bathymetry.tif"
         if bathy.exists():
             figures.update(ev.bathymetry_error(bathy, frame, scene, imaged, truth_T_est=truth_T_est))
