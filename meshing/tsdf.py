@@ -105,7 +105,25 @@ def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, in
         return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
     V = tm.vertex.positions.cpu().numpy().astype(np.float64)
     F = tm.triangle.indices.cpu().numpy().astype(np.int32) if "indices" in tm.triangle else np.zeros((0, 3), np.int32)
-    return V, F
+    return canonical_order(V, F)
+
+
+def canonical_order(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same mesh with vertices sorted by position and faces sorted, so a fused cell's file does not depend on
+    the order in which Open3D's parallel hash map visited its blocks (resumed and distributed runs give
+    byte-identical products). Each face keeps its orientation (rotated to start at its smallest index)."""
+    if len(V) == 0:
+        return V, F
+    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+    rank = np.empty(len(V), np.int64)
+    rank[order] = np.arange(len(V))
+    V = V[order]
+    F = rank[F]
+    roll = np.argmin(F, axis=1)
+    idx = (roll[:, None] + np.arange(3)[None, :]) % 3
+    F = np.take_along_axis(F, idx, axis=1)
+    F = F[np.lexsort((F[:, 2], F[:, 1], F[:, 0]))]
+    return V, F.astype(np.int32)
 
 
 def fuse_cell(cell: Cell, meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, int],

@@ -17,7 +17,8 @@ def _digest(products: Path) -> dict[str, str]:
     out = {}
     for p in sorted(products.rglob("*")):
         rel = p.relative_to(products).as_posix()
-        if p.is_file() and not rel.startswith(VOLATILE) and rel not in VOLATILE:
+        # .key files are bookkeeping (they hold the inputs' mtimes), not products.
+        if p.is_file() and not rel.startswith(VOLATILE) and rel not in VOLATILE and not rel.endswith(".key"):
             out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out
 

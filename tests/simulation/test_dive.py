@@ -137,16 +137,17 @@ def test_check_accepts_preset_dives(tmp_path, preset):
 
 @pytest.mark.slow
 def test_check_of_the_navigation_only_nav4h_dive(tmp_path):
-    """nav4h is written without images (--no-images): `check` passes every navigation stream and the calibration,
-    and its one fatal finding is, by check's design, that none of the image pairs are on disk."""
+    """nav4h is written without images (--no-images): `check` accepts it as a navigation-only dive: every
+    navigation stream and the calibration pass, and the missing image folder is a warning, not fatal."""
     from pipeline.inspect_dive import check_dive
 
     sim = simulation.simulate_nav("nav4h", 0)
     out = write_simulated(tmp_path / "nav4h", sim, images=False, progress=False)
     res = check_dive(out)
-    fatal = [p.what for p in res.problems if p.fatal]
     n = len(sim.images)
-    assert fatal == [f"{2 * n} of {2 * n} paired images are not on disk, e.g. {sim.images.left[0]}"]
+    assert res.ok, [str(p) for p in res.problems if p.fatal]
+    assert any(f"{2 * n} of {2 * n} paired images are not on disk" in p.what and "navigation only" in p.what
+               for p in res.problems if not p.fatal)
     names = {s.name for s in res.streams}
     assert {"DVL", "depth", "attitude", "USBL", "GPS"} <= names and res.n_pairs == n
     dvl = res.streams[0]
