@@ -78,9 +78,10 @@ class NavConfig:
     (lever arm rotated once by the measured attitude); about 50x slower inside Levenberg-Marquardt."""
     max_iterations: int = 50
     """Levenberg-Marquardt iteration limit."""
-    relative_error_tol: float = 1e-4
-    """Levenberg-Marquardt stops when the cost falls by less than this fraction in an iteration (the last 1e-4 of
-    the cost moves poses by far less than their uncertainty; tighter tolerances mostly chase lambda)."""
+    relative_error_tol: float = 1e-3
+    """Levenberg-Marquardt stops when the cost falls by less than this fraction in an iteration (the last 1e-3 of
+    the cost moves poses by far less than their uncertainty: on the 4-hour benchmark 1e-4 gives the same ATE and
+    flags, 1 s later; tighter tolerances mostly chase lambda)."""
     robust_max_iterations: int = 5
     """Iteration limit of the robust solve that only has to separate the outliers (the final solve converges)."""
     compute_covariances: bool = True
