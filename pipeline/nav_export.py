@@ -58,6 +58,24 @@ def write_trajectory_csv(path: str | os.PathLike, traj: Trajectory, frame: Local
             f.write(",".join(row) + "\n")
 
 
+def read_trajectory(path: str | os.PathLike) -> Trajectory:
+    """A trajectory product: a .csv (with covariances), or a .tum, preferring the .csv of the same stem beside it."""
+    from navigation.trajectory import read_tum
+
+    p = Path(path)
+    if p.suffix == ".csv":
+        return read_trajectory_csv(p)
+    if p.suffix in (".tum", ".txt"):
+        csv = p.with_suffix(".csv")
+        if csv.exists():
+            try:
+                return read_trajectory_csv(csv)
+            except SensorDataError:
+                pass
+        return read_tum(p)
+    raise SensorDataError(f"{p}: expected a .tum or .csv trajectory")
+
+
 def read_trajectory_csv(path: str | os.PathLike) -> Trajectory:
     """Read a trajectory CSV written by write_trajectory_csv (covariances when present); file:line errors."""
     try:

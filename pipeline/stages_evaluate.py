@@ -56,20 +56,10 @@ def _targets_table(figures: dict) -> tuple[str, dict]:
 
 def _trajectory(products, stem: str):
     """The trajectory product with covariances (CSV) when the exporter wrote one, else the TUM file."""
-    from navigation.trajectory import read_tum
+    from pipeline.nav_export import read_trajectory
 
     tum = products / "nav" / f"{stem}.tum"
-    if not tum.exists():
-        return None
-    try:
-        from pipeline.nav_export import read_trajectory_csv
-
-        csv = products / "nav" / f"{stem}.csv"
-        if csv.exists():
-            return read_trajectory_csv(csv)
-    except ImportError:
-        pass
-    return read_tum(tum)
+    return read_trajectory(tum) if tum.exists() else None
 
 
 def evaluate(ctx) -> dict:

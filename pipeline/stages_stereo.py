@@ -254,10 +254,10 @@ def _ate(traj, truth) -> dict:
     A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
     if len(A) != len(B):
         return {}
-    ca, cb = A.mean(0), B.mean(0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-    al = (A - ca) @ R.T + cb
+    from navigation.metrics import umeyama_rigid
+
+    T = umeyama_rigid(A, B)
+    al = A @ T[:3, :3].T + T[:3, 3]
     return {"ate_m": float(np.sqrt(np.mean(np.sum((A - B) ** 2, 1)))),
             "ate_aligned_m": float(np.sqrt(np.mean(np.sum((al - B) ** 2, 1))))}
 

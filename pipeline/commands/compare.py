@@ -23,27 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _load(path):
-    from pathlib import Path
+    from pipeline.nav_export import read_trajectory
 
-    from navigation.trajectory import read_tum
-    from pipeline.errors import SensorDataError
-
-    p = Path(path)
-    if p.suffix == ".csv":
-        from pipeline.nav_export import read_trajectory_csv
-
-        return read_trajectory_csv(p)
-    if p.suffix == ".tum" or p.suffix == ".txt":
-        csv = p.with_suffix(".csv")
-        if csv.exists():
-            from pipeline.nav_export import read_trajectory_csv
-
-            try:
-                return read_trajectory_csv(csv)
-            except SensorDataError:
-                pass
-        return read_tum(p)
-    raise SensorDataError(f"{p}: expected a .tum or .csv trajectory")
+    return read_trajectory(path)
 
 
 def _expand(paths: list[str]) -> list:
