@@ -27,6 +27,9 @@ class FeatureConfig:
     """Features are extracted on images downscaled to at most this width (1360 -> 680: scale 0.5)."""
     n_features: int = 4000
     """Most SIFT keypoints per image (0: unlimited)."""
+    bucket_px: float = 40.0
+    """The n_features keypoints are spread over square buckets of this size (at feature scale): each bucket's
+    strongest first, then each one's second strongest, ...; 0 keeps OpenCV's n strongest of the whole image."""
     contrast_threshold: float = 0.02
     """SIFT contrast threshold (OpenCV default 0.04; lower finds more features on low-contrast seafloor)."""
     clahe_clip: float = 2.0

@@ -49,6 +49,24 @@ def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig) -> np
     return img
 
 
+def spread_keypoints(kps, n: int, bucket_px: float) -> list:
+    """At most n keypoints spread over square buckets of bucket_px: every bucket's strongest first, then every
+    bucket's second strongest, and so on (ties by response), so that texture-poor buckets keep what they have."""
+    if len(kps) <= n:
+        return list(kps)
+    uv = np.array([k.pt for k in kps], dtype=np.float64)
+    response = np.array([k.response for k in kps], dtype=np.float64)
+    cell = np.floor(uv / bucket_px).astype(np.int64)
+    cell_id = cell[:, 0] * 100003 + cell[:, 1]
+    order = np.lexsort((-response, cell_id))  # by bucket, strongest first within it
+    sorted_id = cell_id[order]
+    first = np.r_[0, np.flatnonzero(np.diff(sorted_id)) + 1]
+    rank = np.empty(len(kps), np.int64)
+    rank[order] = np.arange(len(kps)) - np.repeat(first, np.diff(np.r_[first, len(kps)]))
+    keep = np.lexsort((-response, rank))[:n]
+    return [kps[i] for i in np.sort(keep)]
+
+
 def extract(image: np.ndarray, cfg: FeatureConfig = FeatureConfig(), scale: float | None = None) -> Features:
     """SIFT features of one image.
 
@@ -61,8 +79,15 @@ def extract(image: np.ndarray, cfg: FeatureConfig = FeatureConfig(), scale: floa
     if scale is None:
         scale = feature_scale(image.shape[1], cfg)
     img = to_detector_image(image, scale, cfg)
-    sift = cv2.SIFT_create(nfeatures=cfg.n_features, contrastThreshold=cfg.contrast_threshold)
-    kps, desc = sift.detectAndCompute(img, None)
+    if cfg.bucket_px > 0 and cfg.n_features > 0:
+        # OpenCV keeps the n strongest responses of the whole image, which leaves darker or blander parts (the edge
+        # of the light cone) nearly empty and the mesh full of holes there; detect all, keep n spread evenly.
+        sift = cv2.SIFT_create(nfeatures=0, contrastThreshold=cfg.contrast_threshold)
+        kps = spread_keypoints(sift.detect(img, None), cfg.n_features, cfg.bucket_px)
+        kps, desc = sift.compute(img, kps) if kps else ((), None)
+    else:
+        sift = cv2.SIFT_create(nfeatures=cfg.n_features, contrastThreshold=cfg.contrast_threshold)
+        kps, desc = sift.detectAndCompute(img, None)
     if desc is None or len(kps) == 0:
         return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), scale, np.zeros(0))
     uv = np.array([k.pt for k in kps], dtype=np.float64)

@@ -109,3 +109,29 @@ def test_banded_matching_equals_masked_matching():
     c, d = match_banded(uvl, dl, uvr, dr, cfg)
     assert len(a) > 0.8 * n
     assert set(zip(a.tolist(), b.tolist())) == set(zip(c.tolist(), d.tolist()))
+
+
+def test_keypoints_spread_over_the_image_not_only_where_texture_is_strong():
+    """A dim half (the edge of the light cone) keeps its share of the keypoints, so the pair mesh has no holes there;
+    OpenCV's own n-strongest selection leaves it nearly empty (the reason for FeatureConfig.bucket_px)."""
+    import cv2
+
+    from stereo.config import FeatureConfig
+    from stereo.features import extract
+
+    rng = np.random.default_rng(3)
+    noise = cv2.GaussianBlur(rng.random((512, 680)).astype(np.float32), (0, 0), 2.0)
+    noise = (noise - noise.min()) / (noise.max() - noise.min())
+    img = np.where(np.arange(680)[None, :] < 340, 0.5 + 0.2 * (noise - 0.5), 0.5 + 0.45 * (noise - 0.5))
+    img = np.clip(img, 0, 1).astype(np.float32)
+    cfg = FeatureConfig(n_features=1000, clahe_clip=0.0)
+
+    def dim_share(f):
+        return float(np.mean(f.uv_px[:, 0] < 340))
+
+    spread = extract(img, cfg, 1.0)
+    strongest = extract(img, FeatureConfig(n_features=1000, clahe_clip=0.0, bucket_px=0.0), 1.0)
+    assert len(spread) == 1000 and len(strongest) == 1000
+    assert dim_share(strongest) < 0.15
+    assert 0.35 < dim_share(spread) < 0.65
+    assert spread.descriptors.shape == (1000, 128)
