@@ -1,11 +1,12 @@
 """End-to-end throughput of `seafloor process` (issue 7): stereo pairs per second, stage by stage, peak memory.
 
 Run by hand (it asserts nothing):
-    .venv/bin/python benchmarks/bench_process.py --preset survey --dir /tmp/bench-survey [--pairs 200]
+    .venv/bin/python benchmarks/bench_process.py --preset survey --dir /tmp/bench-survey
     .venv/bin/python benchmarks/bench_process.py --dir /tmp/bench-survey --scheduler-loopback   # 2-worker cluster
 
 It simulates the dive once (kept in --dir), then processes it into a fresh products folder and prints, per stage,
-wall time, pairs per second and peak RSS of the driver and of the workers (from the stage reports).
+wall time, pairs per second, the driver's peak RSS (from the stage reports) and the peak RSS of the driver and all
+its child processes together (Dask workers and, with --scheduler-loopback, the scheduler), sampled every 0.5 s.
 """
 
 from __future__ import annotations
@@ -16,8 +17,40 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
+from datetime import datetime, timezone
 from pathlib import Path
+
+
+class _MemorySampler(threading.Thread):
+    """Total RSS of this process and all its descendants, sampled every `period_s` (seconds since the epoch, MB)."""
+
+    def __init__(self, period_s: float = 0.5) -> None:
+        super().__init__(daemon=True)
+        self.period_s, self.samples, self._stop_event = period_s, [], threading.Event()
+
+    def run(self) -> None:
+        import psutil
+
+        me = psutil.Process()
+        while not self._stop_event.is_set():
+            total = 0
+            for p in [me, *me.children(recursive=True)]:
+                try:
+                    total += p.memory_info().rss
+                except psutil.Error:
+                    pass
+            self.samples.append((time.time(), total / 1e6))
+            self._stop_event.wait(self.period_s)
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join()
+
+    def peak_mb(self, t0: float = -float("inf"), t1: float = float("inf")) -> float:
+        inside = [mb for t, mb in self.samples if t0 <= t <= t1]
+        return max(inside, default=0.0)
 
 
 def _loopback_cluster(tmp: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
@@ -64,17 +97,22 @@ def main() -> None:
     scheduler = None
     if args.scheduler_loopback:
         scheduler, procs = _loopback_cluster(dive, args.workers)
+    sampler = _MemorySampler()
+    sampler.start()
     try:
         t0 = time.perf_counter()
         process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers)
         wall = time.perf_counter() - t0
     finally:
+        sampler.stop()
         for p in procs:
             p.terminate()
     n_pairs = None
     rows = []
     for name in json.loads(json.dumps([p.stem for p in sorted((out / "reports").glob("*.json"))])):
         r = json.loads((out / "reports" / f"{name}.json").read_text())
+        if "wall_time_s" not in r:  # sub-reports (report_previews, ...), not stages
+            continue
         rows.append((r.get("finished_utc", ""), name, r["wall_time_s"], r.get("peak_rss_mb"), r.get("result", {})))
         n_pairs = n_pairs or (r.get("result", {}).get("metrics", {}) or {}).get("n_pairs")
     rows.sort()
@@ -84,10 +122,12 @@ def main() -> None:
     n_pairs = len(load_nav(dive, load_dive_spec(dive / "dive.yaml")).images)
     print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if scheduler else 'local cluster'} with {args.workers} workers")
-    print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver peak MB':>15s}")
-    for _, name, w, rss, _res in rows:
-        print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:15.0f}")
-    print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f}")
+    print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver peak MB':>15s} {'all processes peak MB':>22s}")
+    for finished, name, w, rss, _res in rows:
+        t1 = datetime.strptime(finished, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc).timestamp() + 1.0
+        print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:15.0f} "
+              f"{sampler.peak_mb(t1 - w - 2.0, t1):22.0f}")
+    print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':15s} {sampler.peak_mb():22.0f}")
 
 
 if __name__ == "__main__":

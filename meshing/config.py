@@ -72,8 +72,9 @@ class MeshConfig:
     """Atlas charts: "planar" (top-down, one chart per cell), "xatlas", or "auto" (planar unless steep)."""
     texture_steep_area_max: float = 0.05
     """auto: xatlas is used when more than this fraction of a cell's area is steeper than 70 deg."""
-    texture_image_scale: float = 0.5
-    """Images are resampled at this fraction of full size for texturing and the orthomosaic."""
+    texture_image_scale: float = 1.0
+    """Images are resampled at this fraction of full size for texturing and the orthomosaic (1: full resolution;
+    0.5 is faster and, on 1360x1024 images, still finer than the 4 mm texels)."""
     view_nadir_weight: float = 1.0
     """Exponent of the cosine between face normal and view ray in the view score."""
     view_centre_weight: float = 1.0
