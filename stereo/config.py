@@ -60,6 +60,12 @@ class MatchingConfig:
 class RelativePoseConfig:
     ratio: float = 0.8
     """Lowe ratio test for matches between the left images of two pairs."""
+    prefilter_step: int = 4
+    """Pair i's descriptors are first matched 1 in this many; with fewer than prefilter_min_matches matches the
+    hypothesis is rejected without the full matching (1 disables)."""
+    prefilter_min_matches: int = 10
+    """Matches the 1/prefilter_step sample needs. Unrelated images give about 0.7 % of the sampled descriptors by
+    chance (4-5 of 650); every accepted closure of the demo and survey dives had at least 22."""
     ransac_iterations: int = 500
     """RANSAC iterations (3-point Kabsch hypotheses)."""
     ransac_threshold_sigma: float = 3.0

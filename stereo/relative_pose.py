@@ -169,6 +169,15 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
 
     if len(sp_i) < 3 or len(sp_j) < 3:
         return reject(f"too few stereo points ({len(sp_i)}, {len(sp_j)})")
+    step = cfg.prefilter_step
+    if step > 1 and len(sp_i) >= 50 * step:
+        # Most proposed pairs do not overlap (survey preset: 85 % end here, demo 29 %): a 1-in-step sample of pair
+        # i's descriptors against all of pair j's finds about 1/step of the matches (the ratio test is unchanged,
+        # the mutual check looser) and rejects those pairs at 1/step of the matching cost.
+        ia0, _, _ = match_descriptors(sp_i.descriptors[::step], sp_j.descriptors, cfg.ratio, True)
+        if len(ia0) < cfg.prefilter_min_matches:
+            return reject(f"too few matches ({len(ia0)} in a 1/{step} sample < {cfg.prefilter_min_matches})",
+                          n_matches=len(ia0))
     ia, ib, _ = match_descriptors(sp_i.descriptors, sp_j.descriptors, cfg.ratio, True)
     n = len(ia)
     if n < max(cfg.min_inliers, 3):

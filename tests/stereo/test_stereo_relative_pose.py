@@ -139,3 +139,19 @@ def test_sparus_chained_image_motion_matches_navigation(stereo_data):
     # convention (image right instead of left) is 27 deg off, a reversed one 180 deg.
     print("SPARUS chained image motion vs navigation, angle error deg:", round(err_total, 1))
     assert abs(err_total) < 15, err_total
+
+
+def test_sampled_prefilter_rejects_unrelated_pairs_and_keeps_the_estimate_of_related_ones():
+    rng = np.random.default_rng(2)
+    T = _T([0.02, 0, 0.2], [0.3, 0.1, 0])
+    sp_i, sp_j = _pair_points(rng, T, n=1200, n_outliers=100)
+    unrelated = StereoPoints(sp_j.points_cam_m, sp_j.points_cov_m2, sp_j.uv_left_px,
+                             rng.normal(size=sp_j.descriptors.shape).astype(np.float32), 0.0, 0.5)
+    res = relative_pose(sp_i, unrelated, RelativePoseConfig(), 0, 2)
+    assert not res.accepted and "in a 1/4 sample" in res.reason
+    full = relative_pose(sp_i, unrelated, RelativePoseConfig(prefilter_step=1), 0, 2)
+    assert not full.accepted and "too few" in full.reason  # what the full matching concludes too
+    a = relative_pose(sp_i, sp_j, RelativePoseConfig(), 0, 1)
+    b = relative_pose(sp_i, sp_j, RelativePoseConfig(prefilter_step=1), 0, 1)
+    assert a.accepted and b.accepted and a.n_inliers == b.n_inliers
+    assert np.array_equal(a.cam_i_T_cam_j, b.cam_i_T_cam_j)
