@@ -106,41 +106,16 @@ class TexturedPart:
 
 
 def obj_files(parts: list[TexturedPart], stem: str = "model") -> dict[str, bytes]:
-    """{filename: bytes} of a multi-material OBJ: `<stem>.obj`, `<stem>.mtl` and one `<stem>_<part>.png` per part."""
+    """{filename: bytes} of a multi-material OBJ: `<stem>.obj`, `<stem>.mtl` and one `<stem>_<part>.png` per part
+    (in memory; the texture stage streams the same through StreamingObjWriter)."""
+    buf = io.StringIO()
     out: dict[str, bytes] = {}
-    mtl = []
-    obj = io.StringIO()
-    obj.write(f"# seafloor textured model; see {stem}.crs.json for the CRS and offset\nmtllib {stem}.mtl\n")
-    base = 1
-    for p in parts:
-        png = f"{stem}_{p.name}.png"
-        out[png] = p.atlas_png
-        mtl.append(f"newmtl {p.name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {png}\n")
-        obj.write(f"o {p.name}\nusemtl {p.name}\n")
-        np.savetxt(obj, p.vertices_file, fmt="v %.4f %.4f %.4f")
-        np.savetxt(obj, p.uv, fmt="vt %.6f %.6f")
-        f = p.triangles.astype(np.int64) + base
-        np.savetxt(obj, np.repeat(f, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
-        base += len(p.vertices_file)
-    out[f"{stem}.mtl"] = "\n".join(mtl).encode()
-    out[f"{stem}.obj"] = obj.getvalue().encode()
+    with StreamingObjWriter(buf, stem) as w:
+        for p in parts:
+            out[w.add(p)] = p.atlas_png
+    out[f"{stem}.mtl"] = w.mtl_text.encode()
+    out[f"{stem}.obj"] = buf.getvalue().encode()
     return out
-
-
-def glb_bytes(parts: list[TexturedPart]) -> bytes:
-    """A GLB scene, one textured primitive per part, in glTF axes (x east, y up, z south) minus the offset."""
-    import trimesh
-    from PIL import Image
-
-    scene = trimesh.Scene()
-    for p in parts:
-        v = p.vertices_file
-        gl = np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1)
-        img = Image.open(io.BytesIO(p.atlas_png))
-        material = trimesh.visual.material.PBRMaterial(baseColorTexture=img, metallicFactor=0.0, roughnessFactor=1.0)
-        visual = trimesh.visual.TextureVisuals(uv=p.uv, material=material)
-        scene.add_geometry(trimesh.Trimesh(gl, p.triangles, visual=visual, process=False), geom_name=p.name)
-    return scene.export(file_type="glb")
 
 
 def prj_text(epsg: int) -> str:
@@ -248,3 +223,142 @@ class StreamingPlyWriter:
                 tmp.seek(0)
                 shutil.copyfileobj(tmp, out, 1 << 22)
                 tmp.close()
+
+
+class StreamingObjWriter:
+    """A multi-material OBJ written part by part (one `usemtl` and atlas PNG per cell), so the whole textured model
+    is never in memory; the same file as obj_files() gives for the same parts. The caller makes the writes atomic:
+
+        with atomic_path(obj) as tmp, StreamingObjWriter(tmp, "model") as w:
+            for part in parts: w.add(part)      # w.mtl_text and w.pngs are written beside it afterwards
+    """
+
+    def __init__(self, path_or_file, stem: str = "model") -> None:
+        self.stem = stem
+        self._own = not hasattr(path_or_file, "write")
+        self._out = open(path_or_file, "w", encoding="ascii") if self._own else path_or_file
+        self._out.write(f"# seafloor textured model; see {stem}.crs.json for the CRS and offset\nmtllib {stem}.mtl\n")
+        self._base = 1
+        self._mtl: list[str] = []
+        self.png_names: list[str] = []
+        self.n_faces = 0
+
+    def __enter__(self) -> "StreamingObjWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._own:
+            self._out.close()
+
+    def add(self, p: TexturedPart) -> str:
+        """Write one part; returns the file name its atlas PNG must have beside the OBJ."""
+        png = f"{self.stem}_{p.name}.png"
+        self._mtl.append(f"newmtl {p.name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {png}\n")
+        self._out.write(f"o {p.name}\nusemtl {p.name}\n")
+        np.savetxt(self._out, p.vertices_file, fmt="v %.4f %.4f %.4f")
+        np.savetxt(self._out, p.uv, fmt="vt %.6f %.6f")
+        f = p.triangles.astype(np.int64) + self._base
+        np.savetxt(self._out, np.repeat(f, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+        self._base += len(p.vertices_file)
+        self.n_faces += len(p.triangles)
+        self.png_names.append(png)
+        return png
+
+    @property
+    def mtl_text(self) -> str:
+        return "\n".join(self._mtl)
+
+
+class StreamingGlbWriter:
+    """A GLB (glTF 2.0 binary) written part by part: one mesh, material and PNG texture per part, in glTF axes
+    (x east, y up, z south) minus the offset. The binary chunk is spooled to a temporary file beside the output and
+    only the JSON (accessors, offsets) is kept in memory; trimesh's exporter needs the whole scene.
+    A test checks it against trimesh's in-memory export of the same parts."""
+
+    _FLOAT, _UINT = 5126, 5125
+    _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+    def __init__(self, path) -> None:
+        import tempfile
+
+        self.path = str(path)
+        self._bin = tempfile.TemporaryFile(dir=os.path.dirname(self.path) or ".")
+        self._size = 0
+        self.json: dict = {"asset": {"version": "2.0", "generator": "seafloor"}, "scene": 0, "scenes": [{"nodes": []}],
+                           "nodes": [], "meshes": [], "materials": [], "textures": [], "images": [],
+                           "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}],
+                           "accessors": [], "bufferViews": [], "buffers": []}
+
+    def __enter__(self) -> "StreamingGlbWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._bin.close()
+
+    def _view(self, data: bytes, target: int | None = None) -> int:
+        pad = (-self._size) % 4
+        self._bin.write(b"\0" * pad)
+        self._size += pad
+        view = {"buffer": 0, "byteOffset": self._size, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        self._bin.write(data)
+        self._size += len(data)
+        self.json["bufferViews"].append(view)
+        return len(self.json["bufferViews"]) - 1
+
+    def _accessor(self, array: np.ndarray, component: int, kind: str, target: int, bounds: bool = False) -> int:
+        acc = {"bufferView": self._view(np.ascontiguousarray(array).tobytes(), target), "componentType": component,
+               "count": int(len(array) if kind != "SCALAR" else array.size), "type": kind}
+        if bounds:
+            acc["min"] = [float(x) for x in array.min(axis=0)]
+            acc["max"] = [float(x) for x in array.max(axis=0)]
+        self.json["accessors"].append(acc)
+        return len(self.json["accessors"]) - 1
+
+    def add(self, p: TexturedPart) -> None:
+        if len(p.triangles) == 0:
+            return
+        v = np.asarray(p.vertices_file, float)
+        gl = np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1).astype(np.float32)
+        uv = np.asarray(p.uv, float)
+        tex = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1).astype(np.float32)  # glTF's v runs down the image
+        j = self.json
+        pos = self._accessor(gl, self._FLOAT, "VEC3", self._ARRAY_BUFFER, bounds=True)
+        tc = self._accessor(tex, self._FLOAT, "VEC2", self._ARRAY_BUFFER)
+        idx = self._accessor(np.asarray(p.triangles, np.uint32).ravel(), self._UINT, "SCALAR",
+                             self._ELEMENT_ARRAY_BUFFER)
+        j["images"].append({"bufferView": self._view(p.atlas_png), "mimeType": "image/png"})
+        j["textures"].append({"sampler": 0, "source": len(j["images"]) - 1})
+        j["materials"].append({"name": p.name, "doubleSided": True, "pbrMetallicRoughness": {
+            "baseColorTexture": {"index": len(j["textures"]) - 1}, "metallicFactor": 0.0, "roughnessFactor": 1.0}})
+        j["meshes"].append({"name": p.name, "primitives": [{"attributes": {"POSITION": pos, "TEXCOORD_0": tc},
+                                                            "indices": idx, "material": len(j["materials"]) - 1}]})
+        j["nodes"].append({"name": p.name, "mesh": len(j["meshes"]) - 1})
+        j["scenes"][0]["nodes"].append(len(j["nodes"]) - 1)
+
+    def close(self) -> None:
+        import shutil
+        import struct
+
+        pad = (-self._size) % 4
+        self._bin.write(b"\0" * pad)
+        self._size += pad
+        j = {k: v for k, v in self.json.items() if v != []}
+        j["scenes"] = self.json["scenes"]
+        if self._size:
+            j["buffers"] = [{"byteLength": self._size}]
+        text = json.dumps(j, separators=(",", ":")).encode()
+        text += b" " * ((-len(text)) % 4)
+        total = 12 + 8 + len(text) + (8 + self._size if self._size else 0)
+        with open(self.path, "wb") as out:
+            out.write(struct.pack("<4sII", b"glTF", 2, total))
+            out.write(struct.pack("<I4s", len(text), b"JSON") + text)
+            if self._size:
+                out.write(struct.pack("<I4s", self._size, b"BIN\0"))
+                self._bin.seek(0)
+                shutil.copyfileobj(self._bin, out, 1 << 22)
+        self._bin.close()

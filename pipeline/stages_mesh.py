@@ -377,8 +377,8 @@ def _frame(dive):
 
 def texture(ctx) -> dict:
     """Vertex colours and atlases per cell; meshing/model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
-    from meshing.export import (StreamingPlyWriter, TexturedPart, glb_bytes, make_georef, ned_to_crs, obj_files,
-                                prj_text, read_ply, sidecar_json)
+    from meshing.export import (StreamingGlbWriter, StreamingObjWriter, StreamingPlyWriter, TexturedPart,
+                                make_georef, ned_to_crs, prj_text, read_ply, sidecar_json)
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
@@ -402,22 +402,25 @@ def texture(ctx) -> dict:
     wall = time.perf_counter() - t0
     frame = _frame(dive)
     georef = make_georef(frame, cfg.crs_epsg)
-    parts = []
     with atomic_path(dive.product("meshing/model.ply")) as tmp:
         with StreamingPlyWriter(tmp, colours=True, border_m=max(0.05, 4 * cfg.voxel_size_m)) as w:
             for it, (cell, _) in zip(items, plan):
                 V, F, C = read_ply(it["colour_out"])
                 w.add(V, F, C, cell.core_bounds)
     n_vertices, n_triangles = w.n_vertices, w.n_faces
-    for it in items:
-        with np.load(it["tex_out"]) as z:
-            if len(z["triangles"]) == 0:
-                continue
-            parts.append(TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
-                                      Path(it["png_out"]).read_bytes(), it["name"]))
-    for name, data in obj_files(parts, "model").items():
-        _write_bytes(dive.product(f"meshing/{name}"), data)
-    _write_bytes(dive.product("meshing/model.glb"), glb_bytes(parts))
+    # OBJ and GLB cell by cell: only one cell's textured mesh is in memory at a time
+    with atomic_path(dive.product("meshing/model.obj")) as obj_tmp, \
+            atomic_path(dive.product("meshing/model.glb")) as glb_tmp, \
+            StreamingObjWriter(obj_tmp, "model") as obj, StreamingGlbWriter(glb_tmp) as glb:
+        for it in items:
+            with np.load(it["tex_out"]) as z:
+                if len(z["triangles"]) == 0:
+                    continue
+                part = TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
+                                    Path(it["png_out"]).read_bytes(), it["name"])
+            _write_bytes(dive.product(f"meshing/{obj.add(part)}"), part.atlas_png)
+            glb.add(part)
+        atomic_write_text(dive.product("meshing/model.mtl"), obj.mtl_text)
     atomic_write_text(dive.product("meshing/model.crs.json"), sidecar_json(georef, frame))
     atomic_write_text(dive.product("meshing/model.prj"), prj_text(georef.epsg))
     ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), n_vertices,

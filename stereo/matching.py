@@ -102,8 +102,10 @@ def match_banded(uv_rect_left: np.ndarray, desc_left: np.ndarray, uv_rect_right:
         if hi <= lo:
             continue
         ri = order_r[lo:hi]
-        # cv2.gemm, not numpy: OpenBLAS worker threads spinning between these small products slow SIFT down 2x
-        D = nl2[li][:, None] + nr2[ri][None, :] - 2.0 * cv2.gemm(dl[li], dr[ri], 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+        # numpy, not cv2.gemm, for these small blocks (~60 x 90): cv2.gemm takes ~8 ms each after SIFT has run,
+        # numpy 0.07 ms (one BLAS thread, as Dask workers have: 0.86 -> 0.69 s per 1360x1024 pair). For the large
+        # products of _sq_dists it is the other way round (18 vs 39 ms for 2400 x 2400).
+        D = nl2[li][:, None] + nr2[ri][None, :] - 2.0 * (dl[li] @ dr[ri].T)
         disp = uv_rect_left[li, 0][:, None] - uv_rect_right[ri, 0][None, :]
         ok = (np.abs(vl[li][:, None] - vr[ri][None, :]) <= band) & (disp >= cfg.min_disparity_px) \
             & (disp <= cfg.max_disparity_px)

@@ -99,7 +99,7 @@ def test_ned_to_crs_round_trips_and_defaults_to_utm():
 def test_ply_obj_glb_files_load_back(cell_mesh, tmp_path):
     import trimesh
 
-    from meshing.export import TexturedPart, glb_bytes, make_georef, ned_to_crs, obj_files, ply_bytes, read_ply
+    from meshing.export import TexturedPart, make_georef, ned_to_crs, obj_files, ply_bytes, read_ply
 
     _, V, F = cell_mesh
     C = (np.arange(len(V) * 3) % 255).astype(np.uint8).reshape(-1, 3)
@@ -117,8 +117,24 @@ def test_ply_obj_glb_files_load_back(cell_mesh, tmp_path):
     obj = trimesh.load(tmp_path / "model.obj", process=False)
     assert len(obj.faces) == len(F)
     assert np.allclose(obj.visual.uv, uv, atol=1e-5)
-    glb = trimesh.load(io.BytesIO(glb_bytes([part])), file_type="glb")
+    glb = trimesh.load(io.BytesIO(_trimesh_glb([part])), file_type="glb")
     assert sum(len(g.faces) for g in glb.geometry.values()) == len(F)
+
+
+def _trimesh_glb(parts) -> bytes:
+    """The reference GLB: trimesh's in-memory export of the parts (glTF axes x east, y up, z south)."""
+    import trimesh
+    from PIL import Image
+
+    scene = trimesh.Scene()
+    for p in parts:
+        v = p.vertices_file
+        material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.open(io.BytesIO(p.atlas_png)),
+                                                       metallicFactor=0.0, roughnessFactor=1.0)
+        scene.add_geometry(trimesh.Trimesh(np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1), p.triangles,
+                                           visual=trimesh.visual.TextureVisuals(uv=p.uv, material=material),
+                                           process=False), geom_name=p.name)
+    return scene.export(file_type="glb")
 
 
 def test_streaming_ply_writer_welds_like_stitch(fused, tmp_path):
@@ -132,3 +148,44 @@ def test_streaming_ply_writer_welds_like_stitch(fused, tmp_path):
     assert len(V) == len(fused["vertices"]) and len(F) == len(fused["triangles"])
     assert np.all(C == 7)
     assert np.allclose(np.sort(V[:, 0]), np.sort(fused["vertices"][:, 0]))
+
+
+def test_streamed_obj_and_glb_equal_the_in_memory_ones(cell_mesh, tmp_path):
+    """model.obj / model.glb are written cell by cell; they must load back as the in-memory exports do."""
+    import cv2
+    import trimesh
+
+    from meshing.export import StreamingGlbWriter, StreamingObjWriter, TexturedPart, make_georef, ned_to_crs, obj_files
+
+    _, V, F = cell_mesh
+    g = make_georef(FRAME)
+    rng = np.random.default_rng(1)
+    parts = []
+    for k, (lo, hi) in enumerate([(0, len(F) // 2), (len(F) // 2, len(F))]):
+        used, tri = np.unique(F[lo:hi], return_inverse=True)
+        png = cv2.imencode(".png", rng.integers(0, 255, (16, 8 + 8 * k, 3), dtype=np.uint8))[1].tobytes()
+        parts.append(TexturedPart(ned_to_crs(V[used], FRAME, g), tri.reshape(-1, 3), rng.uniform(0, 1, (len(used), 2)),
+                                  png, f"c{k}"))
+    (tmp_path / "mem").mkdir()
+    (tmp_path / "stream").mkdir()
+    for name, data in obj_files(parts).items():
+        (tmp_path / "mem" / name).write_bytes(data)
+    with StreamingObjWriter(tmp_path / "stream" / "model.obj") as w:
+        for p in parts:
+            (tmp_path / "stream" / w.add(p)).write_bytes(p.atlas_png)
+    (tmp_path / "stream" / "model.mtl").write_text(w.mtl_text)
+    for name in ("model.obj", "model.mtl"):
+        assert (tmp_path / "mem" / name).read_bytes() == (tmp_path / "stream" / name).read_bytes()
+
+    with StreamingGlbWriter(tmp_path / "stream" / "model.glb") as w:
+        for p in parts:
+            w.add(p)
+    mem = trimesh.load(io.BytesIO(_trimesh_glb(parts)), file_type="glb")
+    streamed = trimesh.load(tmp_path / "stream" / "model.glb")
+    assert sorted(streamed.geometry) == sorted(mem.geometry) == ["c0", "c1"]
+    for name, p in zip(["c0", "c1"], parts):
+        a, b = mem.geometry[name], streamed.geometry[name]
+        assert np.array_equal(a.faces, b.faces)
+        assert np.allclose(a.vertices, b.vertices, atol=1e-4)
+        assert np.allclose(b.visual.uv, p.uv, atol=1e-6)  # the v flip of glTF undone on load
+        assert b.visual.material.baseColorTexture.size == a.visual.material.baseColorTexture.size
