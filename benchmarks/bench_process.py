@@ -26,23 +26,34 @@ from pathlib import Path
 class _MemorySampler(threading.Thread):
     """Total RSS of this process and all its descendants, sampled every `period_s` (seconds since the epoch, MB)."""
 
-    def __init__(self, period_s: float = 0.5) -> None:
+    def __init__(self, path: Path, period_s: float = 0.5) -> None:
         super().__init__(daemon=True)
-        self.period_s, self.samples, self._stop_event = period_s, [], threading.Event()
+        self.path, self.period_s, self.samples, self._stop_event = path, period_s, [], threading.Event()
+
+    @classmethod
+    def load(cls, path: Path) -> "_MemorySampler":
+        s = cls(path)
+        s.samples = [tuple(map(float, line.split(","))) for line in path.read_text().splitlines()[1:] if line]
+        return s
 
     def run(self) -> None:
         import psutil
 
         me = psutil.Process()
-        while not self._stop_event.is_set():
-            total = 0
-            for p in [me, *me.children(recursive=True)]:
-                try:
-                    total += p.memory_info().rss
-                except psutil.Error:
-                    pass
-            self.samples.append((time.time(), total / 1e6))
-            self._stop_event.wait(self.period_s)
+        # written as it goes, so that the figures survive a run that dies (e.g. killed for memory)
+        with open(self.path, "w") as f:
+            f.write("unix_time_s,total_rss_mb\n")
+            while not self._stop_event.is_set():
+                total = 0
+                for p in [me, *me.children(recursive=True)]:
+                    try:
+                        total += p.memory_info().rss
+                    except psutil.Error:
+                        pass
+                self.samples.append((time.time(), total / 1e6))
+                f.write(f"{self.samples[-1][0]:.2f},{self.samples[-1][1]:.1f}\n")
+                f.flush()
+                self._stop_event.wait(self.period_s)
 
     def stop(self) -> None:
         self._stop_event.set()
@@ -75,6 +86,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--scheduler-loopback", action="store_true", help="run on a separate 2-worker Dask cluster")
     ap.add_argument("--set", dest="sim_set", action="append", default=[], help="simulation overrides")
+    ap.add_argument("--table-only", action="store_true",
+                    help="print the table of an earlier run (its reports and memory samples) without processing")
     args = ap.parse_args()
 
     from pipeline.cli import configure_logging, main as cli_main
@@ -91,22 +104,28 @@ def main() -> None:
         if rc:
             sys.exit(rc)
         print(f"simulated {args.preset} in {time.perf_counter() - t:.0f} s")
-    out = dive / f"products-bench-{'cluster' if args.scheduler_loopback else 'local'}"
-    shutil.rmtree(out, ignore_errors=True)
-    procs: list[subprocess.Popen] = []
-    scheduler = None
-    if args.scheduler_loopback:
-        scheduler, procs = _loopback_cluster(dive, args.workers)
-    sampler = _MemorySampler()
-    sampler.start()
-    try:
-        t0 = time.perf_counter()
-        process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers)
-        wall = time.perf_counter() - t0
-    finally:
-        sampler.stop()
-        for p in procs:
-            p.terminate()
+    label = "cluster" if args.scheduler_loopback else "local"
+    out = dive / f"products-bench-{label}"
+    memory_csv = dive / f"bench-memory-{label}.csv"
+    wall = None
+    if args.table_only:
+        sampler = _MemorySampler.load(memory_csv)
+    else:
+        shutil.rmtree(out, ignore_errors=True)
+        procs: list[subprocess.Popen] = []
+        scheduler = None
+        if args.scheduler_loopback:
+            scheduler, procs = _loopback_cluster(dive, args.workers)
+        sampler = _MemorySampler(memory_csv)
+        sampler.start()
+        try:
+            t0 = time.perf_counter()
+            process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers)
+            wall = time.perf_counter() - t0
+        finally:
+            sampler.stop()
+            for p in procs:
+                p.terminate()
     n_pairs = None
     rows = []
     for name in json.loads(json.dumps([p.stem for p in sorted((out / "reports").glob("*.json"))])):
@@ -121,13 +140,14 @@ def main() -> None:
 
     n_pairs = len(load_nav(dive, load_dive_spec(dive / "dive.yaml")).images)
     print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "
-          f"{'loopback cluster' if scheduler else 'local cluster'} with {args.workers} workers")
-    print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver peak MB':>15s} {'all processes peak MB':>22s}")
+          f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")
+    print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver max so far MB':>21s} {'all processes peak MB':>22s}")
     for finished, name, w, rss, _res in rows:
         t1 = datetime.strptime(finished, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc).timestamp() + 1.0
-        print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:15.0f} "
+        print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:21.0f} "
               f"{sampler.peak_mb(t1 - w - 2.0, t1):22.0f}")
-    print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':15s} {sampler.peak_mb():22.0f}")
+    wall = wall or sum(w for _, _, w, _, _ in rows)  # --table-only: the stages' sum
+    print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f}")
 
 
 if __name__ == "__main__":

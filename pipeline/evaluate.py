@@ -96,27 +96,33 @@ def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, f
     return pts[seen]
 
 
-def mesh_accuracy(model_vertices: np.ndarray, model_faces: np.ndarray, truth_scene, imaged_pts: np.ndarray,
-                  grid_m: float = 0.05) -> dict:
-    """Distance of the model to the truth over the imaged area, and the share of the imaged area it covers."""
+def mesh_error(model_vertices: np.ndarray, truth_scene, imaged_pts: np.ndarray, grid_m: float = 0.05) -> dict:
+    """Distance of the model's vertices over the imaged area to the truth (median, p95)."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(imaged_pts[:, :2])
-    d_near, _ = tree.query(model_vertices[:, :2], distance_upper_bound=grid_m)
-    inside = np.isfinite(d_near)
-    v = model_vertices[inside].astype(np.float32)
+    d_near, _ = cKDTree(imaged_pts[:, :2]).query(model_vertices[:, :2], distance_upper_bound=grid_m)
+    v = model_vertices[np.isfinite(d_near)].astype(np.float32)
     dist = truth_scene.compute_distance(o3d.core.Tensor(v)).numpy().astype(float) if len(v) else np.zeros(0)
-    model_scene = terrain_scene(_Mesh(model_vertices, model_faces))
+    return {"mesh_vertices_in_imaged_area": int(len(v)),
+            "mesh_error_median_m": float(np.median(dist)) if len(dist) else float("nan"),
+            "mesh_error_p95_m": float(np.percentile(dist, 95)) if len(dist) else float("nan"),
+            "imaged_area_m2": float(len(imaged_pts) * grid_m**2)}
+
+
+def mesh_coverage(model_scene, imaged_pts: np.ndarray, tol_m: float = 0.10) -> float:
+    """Share of the imaged points under which the model lies within `tol_m` vertically."""
     z_model = vertical_hits(model_scene, imaged_pts[:, 0], imaged_pts[:, 1])
-    covered = np.isfinite(z_model) & (np.abs(z_model - imaged_pts[:, 2]) < 0.10)
-    return {
-        "mesh_vertices_in_imaged_area": int(inside.sum()),
-        "mesh_error_median_m": float(np.median(dist)) if len(dist) else float("nan"),
-        "mesh_error_p95_m": float(np.percentile(dist, 95)) if len(dist) else float("nan"),
-        "imaged_area_m2": float(len(imaged_pts) * grid_m**2),
-        "coverage_share": float(covered.mean()) if len(covered) else 0.0,
-    }
+    covered = np.isfinite(z_model) & (np.abs(z_model - imaged_pts[:, 2]) < tol_m)
+    return float(covered.mean()) if len(covered) else 0.0
+
+
+def mesh_accuracy(model_vertices: np.ndarray, model_faces: np.ndarray, truth_scene, imaged_pts: np.ndarray,
+                  grid_m: float = 0.05) -> dict:
+    """Distance of the model to the truth over the imaged area, and the share of the imaged area it covers."""
+    out = mesh_error(model_vertices, truth_scene, imaged_pts, grid_m)
+    out["coverage_share"] = mesh_coverage(terrain_scene(_Mesh(model_vertices, model_faces)), imaged_pts)
+    return out
 
 
 class _Mesh:
@@ -163,54 +169,82 @@ def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, gri
 
 
 def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
-                          truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0) -> dict:
+                          truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0,
+                          window_px: int = 2048, max_windows: int = 16) -> dict:
     """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho sampled
-    at the same places; with `truth_T_est` the places are first moved by the trajectory's rigid alignment."""
+    at the same places; with `truth_T_est` the places are first moved by the trajectory's rigid alignment.
+
+    Computed in windows of `window_px` (at most `max_windows` of those mostly mapped, evenly spread), reading only
+    the matching part of the true texture for each: a whole-survey orthomosaic (9k x 9k px) does not fit in memory
+    as per-pixel coordinates."""
     import cv2
     import rasterio
     from pyproj import Transformer
-
-    with rasterio.open(ortho_path) as o:
-        ortho = o.read([1, 2, 3]).astype(np.float32)
-        alpha = o.read(4) if o.count >= 4 else None
-    north, east, _ = raster_pixel_centres_local(ortho_path, frame)
-    shape = ortho.shape[1:]
-    if truth_T_est is not None:
-        # Map points lie on the seafloor: move them at its depth (a small tilt of the alignment times the depth
-        # of the frame's origin would otherwise look like a shift).
-        ne = np.column_stack([north, east, np.full_like(north, seafloor_depth_m)]) @ truth_T_est[:3, :3].T \
-            + truth_T_est[:3, 3]
-        north, east = ne[:, 0], ne[:, 1]
-    with rasterio.open(truth_texture_path) as t:
-        tex = t.read([1, 2, 3]).astype(np.float32)
-        to_tex = Transformer.from_crs(frame.proj4, t.crs, always_xy=True)
-        x, y = to_tex.transform(east, north)
-        col, row = ~t.transform * (np.asarray(x), np.asarray(y))
-    map_x = (np.asarray(col) - 0.5).reshape(shape).astype(np.float32)
-    map_y = (np.asarray(row) - 0.5).reshape(shape).astype(np.float32)
-    truth = np.stack([cv2.remap(tex[b], map_x, map_y, cv2.INTER_LINEAR, borderValue=0) for b in range(3)])
+    from rasterio.windows import Window
 
     def grey(img: np.ndarray) -> np.ndarray:
         g = img.mean(axis=0)
         lo, hi = np.percentile(g[g > 0], [1, 99]) if (g > 0).any() else (0, 1)
         return np.clip((g - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
 
-    a, b = grey(ortho), grey(truth)
-    mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)) & (truth.sum(0) > 0)
-    mask = mask.astype(np.uint8) * 255
-    sift = cv2.SIFT_create(nfeatures=8000)
-    ka, da = sift.detectAndCompute(a, mask)
-    kb, db = sift.detectAndCompute(b, mask)
-    if da is None or db is None or len(ka) < 10 or len(kb) < 10:
-        return {"ortho_matches": 0, "ortho_error_median_px": float("nan")}
-    matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
-    good = [m for m, n in (p for p in matches if len(p) == 2) if m.distance < 0.8 * n.distance]
-    pa = np.array([ka[m.queryIdx].pt for m in good])
-    pb = np.array([kb[m.trainIdx].pt for m in good])
-    d = np.linalg.norm(pa - pb, axis=1) if len(good) else np.zeros(0)
+    dists = []
+    with rasterio.open(ortho_path) as o, rasterio.open(truth_texture_path) as t:
+        to_local = Transformer.from_crs(o.crs, frame.proj4, always_xy=True)
+        to_tex = Transformer.from_crs(frame.proj4, t.crs, always_xy=True)
+        # which windows are mostly mapped: the alpha band at 1/16 resolution
+        step = 16
+        small = o.read(4 if o.count >= 4 else 1, out_shape=(max(1, o.height // step), max(1, o.width // step)))
+        wins = []
+        for r0 in range(0, o.height, window_px):
+            for c0 in range(0, o.width, window_px):
+                h, w = min(window_px, o.height - r0), min(window_px, o.width - c0)
+                part = small[r0 // step:(r0 + h) // step + 1, c0 // step:(c0 + w) // step + 1]
+                if h >= 64 and w >= 64 and part.size and (part > 0).mean() > 0.3:
+                    wins.append(Window(c0, r0, w, h))
+        if len(wins) > max_windows:
+            wins = [wins[k] for k in np.linspace(0, len(wins) - 1, max_windows).round().astype(int)]
+        for win in wins:
+            ortho = o.read([1, 2, 3], window=win).astype(np.float32)
+            alpha = o.read(4, window=win) if o.count >= 4 else None
+            rows, cols = np.mgrid[0:int(win.height), 0:int(win.width)]
+            xs, ys = rasterio.transform.xy(o.window_transform(win), rows.ravel(), cols.ravel(), offset="center")
+            east, north = to_local.transform(np.asarray(xs), np.asarray(ys))
+            if truth_T_est is not None:
+                # Map points lie on the seafloor: move them at its depth (a small tilt of the alignment times the
+                # depth of the frame's origin would otherwise look like a shift).
+                ne = np.column_stack([north, east, np.full_like(north, seafloor_depth_m)]) @ truth_T_est[:3, :3].T \
+                    + truth_T_est[:3, 3]
+                north, east = ne[:, 0], ne[:, 1]
+            x, y = to_tex.transform(east, north)
+            col, row = ~t.transform * (np.asarray(x), np.asarray(y))
+            c_lo, r_lo = int(max(0, np.floor(col.min()) - 2)), int(max(0, np.floor(row.min()) - 2))
+            c_hi, r_hi = int(min(t.width, np.ceil(col.max()) + 3)), int(min(t.height, np.ceil(row.max()) + 3))
+            if c_hi <= c_lo or r_hi <= r_lo:
+                continue
+            tex = t.read([1, 2, 3], window=Window(c_lo, r_lo, c_hi - c_lo, r_hi - r_lo)).astype(np.float32)
+            map_x = (col - 0.5 - c_lo).reshape(ortho.shape[1:]).astype(np.float32)
+            map_y = (row - 0.5 - r_lo).reshape(ortho.shape[1:]).astype(np.float32)
+            truth = np.stack([cv2.remap(tex[b], map_x, map_y, cv2.INTER_LINEAR, borderValue=0) for b in range(3)])
+            a, b = grey(ortho), grey(truth)
+            mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)) & (truth.sum(0) > 0)
+            mask = mask.astype(np.uint8) * 255
+            sift = cv2.SIFT_create(nfeatures=4000)
+            ka, da = sift.detectAndCompute(a, mask)
+            kb, db = sift.detectAndCompute(b, mask)
+            if da is None or db is None or len(ka) < 10 or len(kb) < 10:
+                continue
+            matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+            good = [m for m, n in (p for p in matches if len(p) == 2) if m.distance < 0.8 * n.distance]
+            if good:
+                pa = np.array([ka[m.queryIdx].pt for m in good])
+                pb = np.array([kb[m.trainIdx].pt for m in good])
+                dists.append(np.linalg.norm(pa - pb, axis=1))
+    d = np.concatenate(dists) if dists else np.zeros(0)
     d = d[d < 20]
-    return {"ortho_matches": int(len(d)), "ortho_error_median_px": float(np.median(d)) if len(d) else float("nan"),
+    return {"ortho_matches": int(len(d)), "ortho_windows": len(dists),
+            "ortho_error_median_px": float(np.median(d)) if len(d) else float("nan"),
             "ortho_error_p90_px": float(np.percentile(d, 90)) if len(d) else float("nan")}
+
 
 
 def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dict:

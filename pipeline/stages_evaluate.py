@@ -134,13 +134,18 @@ def evaluate(ctx) -> dict:
         if model.exists():
             m = trimesh.load(model, process=False)
             v, f = np.asarray(m.vertices), np.asarray(m.faces)
-            unaligned = ev.mesh_accuracy(v, f, scene, imaged)
-            figures["mesh_error_unaligned_median_m"] = unaligned["mesh_error_median_m"]
+            del m
+            figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
             if truth_T_est is not None:
                 v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
-            figures.update(ev.mesh_accuracy(v, f, scene, imaged))
+            figures.update(ev.mesh_error(v, scene, imaged))
+            # one raycasting scene of the model (15 M triangles on the survey preset) for both coverage figures
+            model_scene = ev.terrain_scene(ev._Mesh(v, f))
+            del v, f
+            figures["coverage_share"] = ev.mesh_coverage(model_scene, imaged)
             left_only = ev.imaged_grid(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]), stereo=False)
-            figures["coverage_share_of_left_image_area"] = ev.mesh_accuracy(v, f, scene, left_only)["coverage_share"]
+            figures["coverage_share_of_left_image_area"] = ev.mesh_coverage(model_scene, left_only)
+            del model_scene
         bathy = dive.products / "ortho" / "bathymetry.tif"
         if bathy.exists():
             figures.update(ev.bathymetry_error(bathy, frame, scene, imaged, truth_T_est=truth_T_est))
