@@ -223,6 +223,26 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _release_memory() -> float:
+    """Collect garbage and hand freed heap back to the OS; returns the RSS after, MB.
+
+    glibc keeps freed heap mapped: without this the driver held the bundle adjustment's (4.2 GB on the survey
+    preset) through every later stage, beside the workers doing the meshing."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except (OSError, ValueError):
+        return float("nan")
+
+
 def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False, client: Any = None) -> list[dict]:
     """Run `stages` in order, skipping fresh ones; returns one summary dict per stage."""
     cache = HashCache(dive.products / ".cache" / "hashes.json")
@@ -244,6 +264,8 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
         cpu0 = time.process_time()
         result = stage.fn(ctx) or {}
         wall = time.perf_counter() - t0
+        del ctx
+        rss_after = _release_memory()
         report = {
             "stage": stage.name,
             "status": "done",
@@ -252,6 +274,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
             "wall_time_s": round(wall, 3),
             "cpu_time_s": round(time.process_time() - cpu0, 3),
             "peak_rss_mb": round(_peak_rss_mb(), 1),
+            "rss_after_mb": round(rss_after, 1),
             "config": section_dict(cfg, stage.section),
             "result": result,
             "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
