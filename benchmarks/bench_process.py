@@ -126,14 +126,12 @@ def main() -> None:
             sampler.stop()
             for p in procs:
                 p.terminate()
-    n_pairs = None
     rows = []
-    for name in json.loads(json.dumps([p.stem for p in sorted((out / "reports").glob("*.json"))])):
-        r = json.loads((out / "reports" / f"{name}.json").read_text())
+    for path in sorted((out / "reports").glob("*.json")):
+        r = json.loads(path.read_text())
         if "wall_time_s" not in r:  # sub-reports (report_previews, ...), not stages
             continue
-        rows.append((r.get("finished_utc", ""), name, r["wall_time_s"], r.get("peak_rss_mb"), r.get("result", {})))
-        n_pairs = n_pairs or (r.get("result", {}).get("metrics", {}) or {}).get("n_pairs")
+        rows.append((r.get("finished_utc", ""), path.stem, r["wall_time_s"], r.get("peak_rss_mb")))
     rows.sort()
     from pipeline.formats.load import load_nav
     from pipeline.dive_spec import load_dive_spec
@@ -142,11 +140,11 @@ def main() -> None:
     print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")
     print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver max so far MB':>21s} {'all processes peak MB':>22s}")
-    for finished, name, w, rss, _res in rows:
+    for finished, name, w, rss in rows:
         t1 = datetime.strptime(finished, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc).timestamp() + 1.0
         print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:21.0f} "
               f"{sampler.peak_mb(t1 - w - 2.0, t1):22.0f}")
-    wall = wall or sum(w for _, _, w, _, _ in rows)  # --table-only: the stages' sum
+    wall = wall or sum(w for _, _, w, _ in rows)  # --table-only: the stages' sum
     print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f}")
 
 

@@ -230,7 +230,8 @@ class StreamingObjWriter:
     is never in memory; the same file as obj_files() gives for the same parts. The caller makes the writes atomic:
 
         with atomic_path(obj) as tmp, StreamingObjWriter(tmp, "model") as w:
-            for part in parts: w.add(part)      # w.mtl_text and w.pngs are written beside it afterwards
+            for part in parts: png_name = w.add(part)   # write part.atlas_png as png_name beside the OBJ
+        # then w.mtl_text as model.mtl
     """
 
     def __init__(self, path_or_file, stem: str = "model") -> None:
@@ -240,8 +241,6 @@ class StreamingObjWriter:
         self._out.write(f"# seafloor textured model; see {stem}.crs.json for the CRS and offset\nmtllib {stem}.mtl\n")
         self._base = 1
         self._mtl: list[str] = []
-        self.png_names: list[str] = []
-        self.n_faces = 0
 
     def __enter__(self) -> "StreamingObjWriter":
         return self
@@ -260,8 +259,6 @@ class StreamingObjWriter:
         f = p.triangles.astype(np.int64) + self._base
         np.savetxt(self._out, np.repeat(f, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
         self._base += len(p.vertices_file)
-        self.n_faces += len(p.triangles)
-        self.png_names.append(png)
         return png
 
     @property
@@ -298,10 +295,13 @@ class StreamingGlbWriter:
         else:
             self._bin.close()
 
-    def _view(self, data: bytes, target: int | None = None) -> int:
-        pad = (-self._size) % 4
+    def _align(self) -> None:
+        pad = (-self._size) % 4  # glTF wants every buffer view (and the chunk) on 4 bytes
         self._bin.write(b"\0" * pad)
         self._size += pad
+
+    def _view(self, data: bytes, target: int | None = None) -> int:
+        self._align()
         view = {"buffer": 0, "byteOffset": self._size, "byteLength": len(data)}
         if target is not None:
             view["target"] = target
@@ -312,7 +312,7 @@ class StreamingGlbWriter:
 
     def _accessor(self, array: np.ndarray, component: int, kind: str, target: int, bounds: bool = False) -> int:
         acc = {"bufferView": self._view(np.ascontiguousarray(array).tobytes(), target), "componentType": component,
-               "count": int(len(array) if kind != "SCALAR" else array.size), "type": kind}
+               "count": len(array), "type": kind}
         if bounds:
             acc["min"] = [float(x) for x in array.min(axis=0)]
             acc["max"] = [float(x) for x in array.max(axis=0)]
@@ -344,11 +344,8 @@ class StreamingGlbWriter:
         import shutil
         import struct
 
-        pad = (-self._size) % 4
-        self._bin.write(b"\0" * pad)
-        self._size += pad
+        self._align()
         j = {k: v for k, v in self.json.items() if v != []}
-        j["scenes"] = self.json["scenes"]
         if self._size:
             j["buffers"] = [{"byteLength": self._size}]
         text = json.dumps(j, separators=(",", ":")).encode()

@@ -12,7 +12,6 @@ import hashlib
 import importlib
 import json
 import logging
-import os
 import resource
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -226,21 +225,19 @@ def _peak_rss_mb() -> float:
 def _release_memory() -> float:
     """Collect garbage and hand freed heap back to the OS; returns the RSS after, MB.
 
-    glibc keeps freed heap mapped: without this the driver held the bundle adjustment's (4.2 GB on the survey
-    preset) through every later stage, beside the workers doing the meshing."""
+    glibc keeps freed heap mapped: without this the driver held the bundle adjustment's heap (4.2 GB on the
+    survey preset) through every later stage, beside the workers doing the meshing."""
     import ctypes
     import gc
+
+    import psutil
 
     gc.collect()
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):  # not glibc
         pass
-    try:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
-    except (OSError, ValueError):
-        return float("nan")
+    return psutil.Process().memory_info().rss / 1e6
 
 
 def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False, client: Any = None) -> list[dict]:

@@ -14,8 +14,9 @@ def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
-    # cv2.gemm rather than numpy's OpenBLAS, whose spinning worker threads slow the OpenCV code around it; the norms
-    # are added in place (no N x M temporaries)
+    # cv2.gemm: for these large products (2400 x 2400) it is twice as fast as numpy with one BLAS thread, which
+    # Dask workers have (18 vs 39 ms; the small blocks of match_banded are the other way round). The norms are added
+    # in place (no N x M temporaries).
     d = cv2.gemm(a, b, -2.0, None, 0.0, flags=cv2.GEMM_2_T)
     d += (a * a).sum(1)[:, None]
     d += (b * b).sum(1)[None, :]
