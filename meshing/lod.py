@@ -64,14 +64,25 @@ def level_error(fine_vertices: np.ndarray, vertices: np.ndarray, triangles: np.n
     return float(np.percentile(d, 99))
 
 
+def level_target(n_faces: int, level: int, cfg: MeshConfig) -> int:
+    """Face count of LOD level `level` of a mesh of n_faces."""
+    return max(cfg.lod_min_faces, int(round(n_faces * cfg.lod_face_fractions[level])))
+
+
 def build_levels(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray | None,
-                 cfg: MeshConfig) -> list[dict]:
-    """Levels finest first: dicts with vertices, triangles, colours, geometric_error_m."""
+                 cfg: MeshConfig, known: dict[int, tuple] | None = None) -> list[dict]:
+    """Levels finest first: dicts with vertices, triangles, colours, geometric_error_m.
+
+    known: {level: (V, F, C)} levels already simplified (the texture stage makes level 1 for its atlas mesh), used
+    instead of simplifying again; they must be `simplify(previous level, level_target(...), C)`.
+    """
     levels = []
     V, F, C = vertices, triangles, colours
     for k, frac in enumerate(cfg.lod_face_fractions):
-        target = max(cfg.lod_min_faces, int(round(len(triangles) * frac)))
-        V, F, C = simplify(V, F, target, C)
+        if known and k in known:
+            V, F, C = known[k]
+        else:
+            V, F, C = simplify(V, F, level_target(len(triangles), k, cfg), C)
         err = 0.0 if k == 0 else level_error(vertices, V, F)
         levels.append({"vertices": V, "triangles": F, "colours": C, "geometric_error_m": err})
     # A coarser level is never claimed to be better than a finer one

@@ -23,8 +23,9 @@ logger = logging.getLogger(__name__)
 
 @dataclass
 class View:
-    """One image for texturing. Give `image`, or `loader` (a picklable callable returning it) to load it only
-    while it is used, so that memory holds one image at a time whatever the number of views."""
+    """One image for texturing. Give `image`, or `loader` (a picklable callable returning it) to load it on first
+    use: a cell's views are then read once each however many passes use them, and held as uint8 (a quarter of
+    float32's memory; the products are 8-bit colour anyway)."""
 
     K: np.ndarray  # (3, 3) at the image's resolution
     dist: np.ndarray  # (5,) k1 k2 p1 p2 k3 (OpenCV)
@@ -39,7 +40,13 @@ class View:
             return self.image
         if self.loader is None:
             raise ValueError("View has neither image nor loader")
-        return self.loader()
+        self.image = np.clip(np.asarray(self.loader(), np.float32), 0, 255).round().astype(np.uint8)
+        return self.image
+
+    def release(self) -> None:
+        """Forget a loaded image (keeps one given directly)."""
+        if self.loader is not None:
+            self.image = None
 
 
 def image_sharpness(image: np.ndarray) -> float:

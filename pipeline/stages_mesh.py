@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import resource
 import time
-from functools import partial
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
@@ -98,15 +99,17 @@ def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
 def _pair_mesh_item(item: dict, cfg, calib) -> dict:
     from meshing.export import ply_bytes, read_ply
     from meshing.pair_mesh import PairMesh, build_pair_mesh, dense_points_sgbm
+    from meshing.texture import image_sharpness
 
-    out = Path(item["out"])
+    out, view_out = Path(item["out"]), Path(item["view_out"])
     T = np.asarray(item["world_T_cam"])
-    key = _item_key(item, cfg, inputs=[item["npz"]])
-    if _done([out], key):
+    view = item["view"]
+    key = _item_key(item, cfg, inputs=[item["npz"]] + ([view["path"]] if view else []))
+    if _done([out, view_out], key):
         V, F, _ = read_ply(out)
         pm = PairMesh(V, F, T, item["stamp_s"])
         return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
-                "cells": _cells_of(pm, cfg)}
+                "cells": _cells_of(pm, cfg), **json.loads(view_out.read_text())}
     with np.load(item["npz"]) as z:
         pts = np.asarray(z["points_cam_m"], float)
         uv = np.asarray(z["uv_left_px"], float)
@@ -122,9 +125,13 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
     pm = build_pair_mesh(pts, uv, T, cfg, item["stamp_s"])
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(pm.vertices_world, pm.triangles))
-    _mark([out], key)
+    # The texture view's focus measure, once per pair here rather than in every cell and tile that it may serve
+    stats = {"sharpness": image_sharpness(_load_view_image(view["path"], view["bayer"], tuple(view["size"]),
+                                                           view["colour_model"], None)) if view else 1.0}
+    atomic_write_text(view_out, json.dumps(stats))
+    _mark([out, view_out], key)
     return {"stem": item["stem"], "n_triangles": len(pm.triangles), "n_dense": n_dense, "bounds_xy": pm.bounds_xy,
-            "skipped": False, "cells": _cells_of(pm, cfg)}
+            "skipped": False, "cells": _cells_of(pm, cfg), **stats}
 
 
 MIN_CELL_VERTICES = 20
@@ -157,21 +164,25 @@ def pair_meshes(ctx) -> dict:
             stamps.append(float(z["stamp_s"]))
     rows = _match_poses(np.asarray(stamps), traj)
     calib = dive.calibration if cfg.dense else None
-    bayer = None
-    if cfg.dense:
-        b = dive.spec.images.bayer
-        bayer = None if b == "none" else b.lower()
+    b = dive.spec.images.bayer
+    bayer = None if b == "none" else b.lower()
+    cm = dive.products / COLOUR_MODEL
+    tex_size = list(dive.calibration.scaled(cfg.texture_image_scale).image_size)
     items, unmatched = [], 0
     for p, t, r in zip(npzs, stamps, rows):
         if r < 0:
             unmatched += 1
             continue
+        left = _find_image(dive.image_dir, p.stem)
         item = {"npz": str(p), "stem": p.stem, "stamp_s": t, "world_T_cam": traj.world_T_x[r].tolist(),
-                "out": str(dive.product(f"meshing/pairs/{p.stem}.ply"))}
+                "out": str(dive.product(f"meshing/pairs/{p.stem}.ply")),
+                "view_out": str(dive.product(f"meshing/pairs/{p.stem}.view.json")),
+                "left": str(left) if left else None,
+                "view": {"path": str(left), "bayer": bayer, "size": tex_size,
+                         "colour_model": str(cm) if cm.exists() else None} if left else None}
         if cfg.dense:
-            left = _find_image(dive.image_dir, p.stem)
             right = _find_image(dive.image_dir, _right_name(p.stem))
-            item.update(left=str(left) if left else None, right=str(right) if right else None, bayer=bayer)
+            item.update(right=str(right) if right else None, bayer=bayer)
         items.append(item)
     if unmatched:
         ctx.log.warning("pair_meshes: %d of %d pairs have no pose in %s within %.2f s; skipped", unmatched,
@@ -181,7 +192,8 @@ def pair_meshes(ctx) -> dict:
     results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
               "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"],
-              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left")} for it, r in zip(items, results)]
+              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"), "sharpness": r["sharpness"]}
+             for it, r in zip(items, results)]
     atomic_write_text(dive.product("meshing/pairs_index.json"), json.dumps(index))
     wall = time.perf_counter() - t0
     n_tri = int(sum(r["n_triangles"] for r in results))
@@ -277,22 +289,28 @@ def fuse(ctx) -> dict:
 
 # --- texture --------------------------------------------------------------------------------------------------
 
+@lru_cache(maxsize=4)
+def _colour_model(path: str, mtime_ns: int):
+    from stereo.preprocess import ColourModel
+
+    return ColourModel.load(path)
+
+
 def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour_model: str | None,
                      altitude_m: float | None) -> np.ndarray:
-    """A view's colour-corrected RGB image (float 0..255) at `size` (w, h)."""
+    """A view's colour-corrected RGB image, uint8, at `size` (w, h)."""
     import cv2
 
     from stereo.preprocess import load_raw_image
 
     img = load_raw_image(path, bayer)
     if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     if colour_model:
-        from stereo.preprocess import ColourModel
-
-        img = ColourModel.load(colour_model).apply(img, altitude_m)
-    img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
-    return img.astype(np.float32) * 255.0
+        img = _colour_model(colour_model, os.stat(colour_model).st_mtime_ns).apply(img, altitude_m)
+    if (img.shape[1], img.shape[0]) != tuple(size):
+        img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
+    return cv2.convertScaleAbs(img, alpha=255.0)
 
 
 def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
@@ -308,7 +326,7 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
             continue
         out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),
                     "dist": cal.dist_left.tolist(), "world_T_cam": r["world_T_cam"],
-                    "colour_model": str(cm) if cm.exists() else None})
+                    "colour_model": str(cm) if cm.exists() else None, "sharpness": r.get("sharpness")})
     return out
 
 
@@ -318,10 +336,11 @@ def _make_views(view_specs: list[dict], altitude_m: float | None):
     views = []
     for v in view_specs:
         loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], altitude_m)
-        views.append(View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
-                          loader=loader))
-    for view in views:
-        view.sharpness = image_sharpness(view.pixels())
+        view = View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
+                    loader=loader)
+        # pair_meshes measured it; an index from before that gets it measured here
+        view.sharpness = v["sharpness"] if v.get("sharpness") is not None else image_sharpness(view.pixels())
+        views.append(view)
     normalise_sharpness(views)
     return views
 
@@ -330,12 +349,13 @@ def _texture_cell_item(item: dict, cfg) -> dict:
     import cv2
 
     from meshing.export import ply_bytes, read_ply
-    from meshing.lod import simplify
+    from meshing.lod import level_target, simplify
     from meshing.raycast import make_scene
     from meshing.texture import texture_mesh, vertex_colours, vertex_normals
 
     col_out, tex_out, png_out = Path(item["colour_out"]), Path(item["tex_out"]), Path(item["png_out"])
-    outs = [col_out, tex_out, png_out]
+    lod1_out = Path(item["lod1_out"])
+    outs = [col_out, tex_out, png_out, lod1_out]
     key = _item_key(item, cfg, inputs=[item["ply"]] + [v["path"] for v in item["views"]])
     if _done(outs, key):
         return {"cell": item["name"], "skipped": True, "peak_rss_mb": _peak_rss_mb()}
@@ -347,6 +367,8 @@ def _texture_cell_item(item: dict, cfg) -> dict:
             np.savez(tmp, vertices=np.zeros((0, 3)), triangles=np.zeros((0, 3), np.int32), uv=np.zeros((0, 2)))
         with atomic_path(png_out) as tmp:
             cv2.imwrite(str(tmp), np.zeros((1, 1, 3), np.uint8))
+        with atomic_path(lod1_out) as tmp:
+            tmp.write_bytes(ply_bytes(V, F, np.zeros((len(V), 3), np.uint8)))
         _mark(outs, key)
         return {"cell": item["name"], "skipped": False, "n_views": 0, "peak_rss_mb": _peak_rss_mb()}
     poses = np.array([v["world_T_cam"] for v in item["views"]]) if item["views"] else np.zeros((0, 4, 4))
@@ -356,8 +378,11 @@ def _texture_cell_item(item: dict, cfg) -> dict:
     colours = vertex_colours(V, vertex_normals(V, F), views, cfg, scene)
     with atomic_path(col_out) as tmp:
         tmp.write_bytes(ply_bytes(V, F, colours))
-    frac = cfg.lod_face_fractions[1] if len(cfg.lod_face_fractions) > 1 else 1.0
-    Vs, Fs, _ = simplify(V, F, max(cfg.lod_min_faces, int(len(F) * frac)))
+    # The atlas mesh is LOD level 1, coloured, which the lod stage takes over instead of simplifying again
+    Vs, Fs, Cs = simplify(V, F, level_target(len(F), 1, cfg), colours) if len(cfg.lod_face_fractions) > 1 \
+        else (V, F, colours)
+    with atomic_path(lod1_out) as tmp:
+        tmp.write_bytes(ply_bytes(Vs, Fs, Cs))
     tm = texture_mesh(Vs, Fs, views, cfg, scene)
     with atomic_path(tex_out) as tmp:
         np.savez(tmp, vertices=tm.vertices, triangles=tm.triangles, uv=tm.uv)
@@ -395,6 +420,7 @@ def texture(ctx) -> dict:
                       "colour_out": str(dive.product(f"{base}.colour.ply")),
                       "tex_out": str(dive.product(f"{base}.tex.npz")),
                       "png_out": str(dive.product(f"{base}.atlas.png")),
+                      "lod1_out": str(dive.product(f"{base}.lod1.ply")),
                       "views": _cell_views(dive, cfg, index, members)})
     t0 = time.perf_counter()
     _forget(ctx, [it["colour_out"] for it in items])
@@ -441,9 +467,11 @@ def _lod_cell_item(item: dict, cfg) -> dict:
     if len(F) == 0:
         return {"name": item["name"], "levels": []}
     outs = [Path(p) for p in item["outs"]]
-    levels = build_levels(V, F, C, cfg)
+    lod1 = item.get("lod1")
+    known = {1: read_ply(lod1)} if lod1 and len(cfg.lod_face_fractions) > 1 else None
+    levels = build_levels(V, F, C, cfg, known)
     info = []
-    key = _item_key(item, cfg, inputs=[item["ply"]])
+    key = _item_key(item, cfg, inputs=[item["ply"]] + ([lod1] if lod1 else []))
     fresh = _done(outs, key)
     for lev, out in zip(levels, outs):
         if not fresh:
@@ -467,7 +495,8 @@ def lod(ctx) -> dict:
         ply = dive.products / f"meshing/cells/{cell.name}.colour.ply"
         if not ply.exists():
             raise StageError(f"{ply}: missing (run the texture stage first)")
-        items.append({"name": cell.name, "ply": str(ply),
+        lod1 = dive.products / f"meshing/cells/{cell.name}.lod1.ply"
+        items.append({"name": cell.name, "ply": str(ply), "lod1": str(lod1) if lod1.exists() else None,
                       "outs": [str(dive.product(f"meshing/tiles/{cell.name}_L{k}.glb"))
                                for k in range(len(cfg.lod_face_fractions))]})
     _forget(ctx, [it["outs"][0] for it in items])
@@ -633,7 +662,7 @@ def ortho(ctx) -> dict:
 
 
 STAGES = [
-    ("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR], ["meshing/pairs", "meshing/pairs_index.json"], "mesh"),
+    ("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL], ["meshing/pairs", "meshing/pairs_index.json"], "mesh"),
     ("fuse", fuse, ["meshing/pairs_index.json", "meshing/pairs"], ["meshing/fused.ply"], "mesh"),
     ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
      ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),

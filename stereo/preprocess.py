@@ -183,24 +183,41 @@ class ColourModel:
         h = self.ref_altitude_m if altitude_m is None or not np.isfinite(altitude_m) else float(altitude_m)
         return np.exp(self.log_gain - self.atten_per_m * h)
 
-    def apply(self, image: np.ndarray, altitude_m: float | None = None) -> np.ndarray:
-        """Correct one float image in [0, 1] (any resolution with the fitted aspect ratio) -> float32 in [0, 1]."""
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_maps"}
+
+    def _affine_maps(self, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+        """(scale, offset) maps (h, w, C) at an image size: out = x / gain * scale + offset. Cached per size, since
+        resizing the grid costs as much as the correction itself and a worker corrects many images of one size."""
         import cv2
 
+        cache = self.__dict__.setdefault("_maps", {})
+        if (w, h) not in cache:
+            mean = cv2.resize(self.mean, (w, h), interpolation=cv2.INTER_LINEAR)
+            std = cv2.resize(self.std, (w, h), interpolation=cv2.INTER_LINEAR)
+            if mean.ndim == 2:
+                mean, std = mean[..., None], std[..., None]
+            scale = (self.target_std / std).astype(np.float32)
+            offset = (self.target_mean - mean * scale).astype(np.float32)
+            cache.clear()  # one size at a time is what workers use; keep memory bounded
+            cache[(w, h)] = (scale, offset)
+        return cache[(w, h)]
+
+    def apply(self, image: np.ndarray, altitude_m: float | None = None) -> np.ndarray:
+        """Correct one float image in [0, 1] (any resolution with the fitted aspect ratio) -> float32 in [0, 1]."""
         img = np.asarray(image, dtype=np.float32)
         grey_in = img.ndim == 2
         c = 1 if grey_in else img.shape[2]
         if c != self.n_channels:
             raise ValueError(f"ColourModel has {self.n_channels} channels, image has {c}")
         h, w = img.shape[:2]
-        mean = cv2.resize(self.mean, (w, h), interpolation=cv2.INTER_LINEAR)
-        std = cv2.resize(self.std, (w, h), interpolation=cv2.INTER_LINEAR)
-        if mean.ndim == 2:
-            mean, std = mean[..., None], std[..., None]
+        scale, offset = self._affine_maps(w, h)
         x = img[..., None] if grey_in else img
-        g = self.gain(altitude_m).astype(np.float32)
-        out = self.target_mean + self.target_std * (x / g - mean) / std
-        out = np.clip(out, 0.0, 1.0).astype(np.float32)
+        # target_mean + target_std * (x / g - mean) / std, as one multiply-add on cached maps
+        out = x * (1.0 / self.gain(altitude_m)).astype(np.float32)
+        out *= scale
+        out += offset
+        np.clip(out, 0.0, 1.0, out=out)
         return out[..., 0] if grey_in else out
 
     def save(self, path: str | Path) -> None:
