@@ -29,21 +29,25 @@ def feature_scale(width_px: int, cfg: FeatureConfig) -> float:
 
 
 def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig) -> np.ndarray:
-    """Float [0, 1] (grey or RGB) or uint8 -> the uint8 grey image SIFT sees, resized by `scale`."""
+    """Float [0, 1] (grey or RGB) or uint8/uint16 -> the uint8 grey image SIFT sees, resized by `scale`."""
     import cv2
 
     img = np.asarray(image)
-    if img.ndim == 3:
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
         img = img.astype(np.float32)
-        img = img[..., 0] * 0.299 + img[..., 1] * 0.587 + img[..., 2] * 0.114
-    if img.dtype != np.uint8:
-        f = img.astype(np.float32)
-        if f.max() > 1.5:
-            f = f / (65535.0 if f.max() > 255 else 255.0)
-        img = np.round(np.clip(f, 0, 1) * 255).astype(np.uint8)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)  # 0.299 R + 0.587 G + 0.114 B
+    # Resize before quantising: one pass over the full image, and the averaging keeps sub-level precision
     if scale != 1.0:
         h, w = img.shape
         img = cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            full = 65535.0
+        else:
+            top = float(img.max()) if img.size else 0.0
+            full = 1.0 if top <= 1.5 else (65535.0 if top > 255 else 255.0)  # floats in 0..1, 0..255 or 0..65535
+        img = cv2.convertScaleAbs(img, alpha=255.0 / full)  # rounds and saturates to 0..255
     if cfg.clahe_clip > 0:
         img = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)).apply(img)
     return img
@@ -54,7 +58,9 @@ def spread_keypoints(kps, n: int, bucket_px: float) -> list:
     bucket's second strongest, and so on (ties by response), so that texture-poor buckets keep what they have."""
     if len(kps) <= n:
         return list(kps)
-    uv = np.array([k.pt for k in kps], dtype=np.float64)
+    import cv2
+
+    uv = cv2.KeyPoint_convert(kps).astype(np.float64)
     response = np.array([k.response for k in kps], dtype=np.float64)
     cell = np.floor(uv / bucket_px).astype(np.int64)
     cell_id = cell[:, 0] * 100003 + cell[:, 1]
@@ -90,7 +96,7 @@ def extract(image: np.ndarray, cfg: FeatureConfig = FeatureConfig(), scale: floa
         kps, desc = sift.detectAndCompute(img, None)
     if desc is None or len(kps) == 0:
         return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), scale, np.zeros(0))
-    uv = np.array([k.pt for k in kps], dtype=np.float64)
+    uv = cv2.KeyPoint_convert(kps).astype(np.float64)
     size = np.array([k.size for k in kps], dtype=np.float64)
     # RootSIFT-free plain SIFT: the contract stores OpenCV's descriptors as float32
     return Features(uv, desc.astype(np.float32), scale, size)
