@@ -82,7 +82,7 @@ class MeshConfig:
     view_focus_weight: float = 1.0
     """Exponent of the relative image sharpness (variance of the Laplacian) in the view score."""
     view_max_candidates: int = 24
-    """Only the best this-many views of a cell (by footprint overlap) are considered for its texture."""
+    """At most this many views texture a cell: those covering most of it (each point by two), then the nearest."""
     blend_levels: int = 5
     """Laplacian pyramid levels of the multi-band blending; 1 disables blending (hard seams)."""
 
@@ -97,3 +97,7 @@ class MeshConfig:
     """Cell size of the bathymetry raster."""
     ortho_tile_px: int = 1024
     """The orthomosaic is computed and blended in square tiles of this many pixels (bounded memory)."""
+    ortho_source: str = "atlas"
+    """"atlas": each ground pixel is dropped onto its cell's textured (LOD 1) mesh and takes the blended atlas colour
+    there, which the texture stage already chose from the best views; "views": every tile chooses and blends the
+    views again on the fused surface (the same method, about ten times the cost)."""

@@ -4,6 +4,9 @@ The map grid is north-up in the output CRS (UTM of the dive origin by default). 
 the local NED frame, dropped vertically onto the fused surface (ray cast), and coloured from the best views that see
 that surface point (`meshing.texture.colour_surface`: near nadir, near the image centre, in focus, occlusions
 tested), multi-band blended; so relief is placed where it is (a true ortho), not where a single image saw it.
+By default (`MeshConfig.ortho_source = "atlas"`) the pixel is dropped onto its cell's textured mesh (LOD 1) instead
+and reads the atlas there, which the texture stage filled by exactly that choice and blend: the same map without
+choosing and blending the views a second time.
 Bathymetry is the surface depth (NED z, m) with, per pixel, the spread of the per-pair surfaces about it and the
 number of pairs that observed it. Everything runs tile by tile, so memory does not grow with the map size.
 """
@@ -17,7 +20,7 @@ import numpy as np
 
 from meshing.config import MeshConfig
 from meshing.raycast import cast_down
-from meshing.texture import View, colour_surface
+from meshing.texture import View, colour_surface, sample
 from pipeline.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
@@ -83,6 +86,76 @@ def ortho_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, scene
     pts, normals = surface_points(scene, north, east, z_top_m)
     rgb, valid, _ = colour_surface(pts, normals, views, cfg, scene, blend_levels)
     return rgb, valid
+
+
+@dataclass
+class AtlasPart:
+    """One cell's textured mesh for the orthomosaic: it colours the ground pixels inside `core_bounds`."""
+
+    vertices: np.ndarray  # (N, 3) local NED
+    triangles: np.ndarray  # (M, 3)
+    uv: np.ndarray  # (N, 2) in [0, 1], v up (TexturedMesh.uv)
+    atlas: np.ndarray  # (H, W, 3) uint8
+    valid: np.ndarray  # (H, W) bool
+    core_bounds: tuple[float, float, float, float]  # (north_min, east_min, north_max, east_max), m
+
+
+def _atlas_lookup(part: AtlasPart, north: np.ndarray, east: np.ndarray,
+                  z_top_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop points (N,) onto a part's mesh: hit (N,) bool, atlas colour (hits, 3) float32, seen (hits,) bool."""
+    import open3d as o3d
+
+    from meshing.raycast import make_scene
+
+    # Coordinates relative to the cell: float32 ray casting keeps sub-millimetre precision near the origin only
+    centre = part.vertices.mean(axis=0)
+    scene = make_scene(part.vertices - centre, part.triangles)
+    rays = np.zeros((len(north), 6), np.float32)
+    rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = north - centre[0], east - centre[1], z_top_m - centre[2], 1.0
+    ans = scene.cast_rays(o3d.core.Tensor(rays))
+    hit = np.isfinite(ans["t_hit"].numpy())
+    tri = part.triangles[ans["primitive_ids"].numpy()[hit].astype(np.int64)]
+    bary = ans["primitive_uvs"].numpy()[hit].astype(np.float64)  # weights of the triangle's 2nd and 3rd vertex
+    uv = (part.uv[tri[:, 0]] * (1 - bary[:, :1] - bary[:, 1:]) + part.uv[tri[:, 1]] * bary[:, :1]
+          + part.uv[tri[:, 2]] * bary[:, 1:])
+    h, w = part.atlas.shape[:2]
+    px = np.stack([uv[:, 0] * w - 0.5, (1.0 - uv[:, 1]) * h - 0.5], axis=1)  # v up -> pixel centres at integers
+    col = sample(part.atlas, px)
+    r = np.clip(np.round(px[:, 1]).astype(np.int64), 0, h - 1)
+    c = np.clip(np.round(px[:, 0]).astype(np.int64), 0, w - 1)
+    return hit, col, part.valid[r, c]
+
+
+def ortho_tile_from_atlases(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, parts: list[AtlasPart],
+                            z_top_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """RGB (h, w, 3) float32 and valid mask of one orthomosaic tile, from the cells' textured meshes.
+
+    Each pixel centre is dropped vertically onto the textured mesh of the cell whose core contains it (cells overlap
+    by a margin, and taking one per pixel avoids flicker between two near-coincident surfaces) and takes the atlas
+    colour at the hit: the best-view, multi-band blended colour of that surface point, so the map is still a true
+    ortho and agrees with the model's texture. Pixels that their own cell missed (ground imaged mostly by pairs of
+    a neighbouring cell) are then looked up in the neighbours' margins.
+    """
+    rr, cc = np.mgrid[rows, cols]
+    north, east = grid.local_ne(frame, rr, cc)
+    north, east = north.ravel(), east.ravel()
+    rgb = np.zeros((len(north), 3), np.float32)
+    valid = np.zeros(len(north), bool)
+    parts = [p for p in parts if len(p.triangles)]
+    for own in (True, False):
+        for part in parts:
+            if own:
+                n0, e0, n1, e1 = part.core_bounds
+            else:
+                (n0, e0), (n1, e1) = part.vertices[:, :2].min(axis=0), part.vertices[:, :2].max(axis=0)
+            idx = np.flatnonzero(~valid & (north >= n0) & (north < n1) & (east >= e0) & (east < e1))
+            if len(idx) == 0:
+                continue
+            hit, col, seen = _atlas_lookup(part, north[idx], east[idx], z_top_m)
+            where = idx[hit]
+            rgb[where] = col
+            valid[where] = seen
+    return rgb.reshape(rr.shape + (3,)), valid.reshape(rr.shape)
 
 
 def tiles(grid: MapGrid, tile_px: int, margin_px: int = 0):

@@ -68,6 +68,56 @@ def normalise_sharpness(views: list[View]) -> None:
         v.sharpness = v.sharpness / med
 
 
+def select_views(footprints_ne: list[np.ndarray], centres_ne: np.ndarray, bounds: tuple[float, float, float, float],
+                 n_max: int, step_m: float = 0.1, depth: int = 2) -> list[int]:
+    """Indices of at most n_max views for texturing a cell: greedily those that cover most of its still uncovered
+    area (each point wanted in `depth` views, for the score to have a choice), then the rest nearest the centre.
+
+    Taking the views nearest the cell centre alone leaves the corners of a cell crossed by several track lines to
+    views that were never chosen, and their texels unseen.
+
+    Args:
+        footprints_ne: per view, the (K, 2) north/east polygon of its imaged ground (convex hull of its pair mesh).
+        centres_ne: (N, 2) each view's camera north/east (ties and the fill go to the nearest the centre).
+        bounds: (north_min, east_min, north_max, east_max) of the area to cover.
+    """
+    from matplotlib.path import Path as MplPath
+
+    n = len(footprints_ne)
+    if n <= n_max:
+        return list(range(n))
+    x0, y0, x1, y1 = bounds
+    gx, gy = np.meshgrid(np.arange(x0 + step_m / 2, x1, step_m), np.arange(y0 + step_m / 2, y1, step_m))
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    cover = np.zeros((n, len(pts)), bool)
+    for k, poly in enumerate(footprints_ne):
+        if len(poly) >= 3:
+            cover[k] = MplPath(np.asarray(poly, float)).contains_points(pts)
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    dist = np.linalg.norm(np.asarray(centres_ne, float) - centre, axis=1)
+    need = np.full(len(pts), depth)
+    free = np.ones(n, bool)
+    chosen: list[int] = []
+    while len(chosen) < n_max:
+        # A point's first view counts before anyone's second: no ground left unseen while views are spare
+        first, more = need == depth, (need > 0) & (need < depth)
+        gain = np.where(free, cover[:, first].sum(axis=1) * (len(pts) + 1) + cover[:, more].sum(axis=1), -1)
+        if gain.max() <= 0:
+            break
+        best = np.flatnonzero(gain == gain.max())
+        k = int(best[np.argmin(dist[best])])
+        chosen.append(k)
+        free[k] = False
+        need[cover[k]] -= 1
+    for k in np.argsort(dist, kind="stable"):
+        if len(chosen) >= n_max:
+            break
+        if free[k]:
+            chosen.append(int(k))
+            free[k] = False
+    return sorted(chosen)
+
+
 def project(points_world: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray]:
     """Pixel coordinates (N, 2) of world points in the view (OpenCV distortion model) and their depth (N,)."""
     cam_T_world = np.linalg.inv(view.world_T_cam)
@@ -242,6 +292,7 @@ class TexturedMesh:
     triangles: np.ndarray  # (M, 3)
     uv: np.ndarray  # (N, 2) in [0, 1], OBJ/trimesh convention (v up)
     atlas: np.ndarray  # (H, W, 3) uint8
+    valid: np.ndarray | None = None  # (H, W) bool: texels that a view saw (the rest is bled gutter or unseen)
 
 
 def parametrize(vertices: np.ndarray, triangles: np.ndarray, cfg: MeshConfig) -> tuple[np.ndarray, np.ndarray,
@@ -335,4 +386,4 @@ def texture_mesh(vertices: np.ndarray, triangles: np.ndarray, views: list[View],
     rgb = fill_invalid(rgb, valid)
     atlas = np.clip(rgb, 0, 255).round().astype(np.uint8)
     uv = np.stack([uv_px[:, 0] / size, 1.0 - uv_px[:, 1] / size], axis=1)
-    return TexturedMesh(V, tris.astype(np.int32), uv, atlas)
+    return TexturedMesh(V, tris.astype(np.int32), uv, atlas, valid)

@@ -109,7 +109,7 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
         V, F, _ = read_ply(out)
         pm = PairMesh(V, F, T, item["stamp_s"])
         return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
-                "cells": _cells_of(pm, cfg), **json.loads(view_out.read_text())}
+                "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm), **json.loads(view_out.read_text())}
     with np.load(item["npz"]) as z:
         pts = np.asarray(z["points_cam_m"], float)
         uv = np.asarray(z["uv_left_px"], float)
@@ -131,7 +131,18 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
     atomic_write_text(view_out, json.dumps(stats))
     _mark([out, view_out], key)
     return {"stem": item["stem"], "n_triangles": len(pm.triangles), "n_dense": n_dense, "bounds_xy": pm.bounds_xy,
-            "skipped": False, "cells": _cells_of(pm, cfg), **stats}
+            "skipped": False, "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm), **stats}
+
+
+def _footprint(pm) -> list:
+    """North/east convex hull (K, 2) of a pair mesh: the ground it imaged, for choosing texture views."""
+    import cv2
+
+    if len(pm.triangles) == 0:
+        return []
+    ne = pm.vertices_world[np.unique(pm.triangles), :2]
+    hull = cv2.convexHull(ne.astype(np.float32)).reshape(-1, 2)
+    return np.round(hull.astype(float), 3).tolist()
 
 
 MIN_CELL_VERTICES = 20
@@ -168,8 +179,12 @@ def pair_meshes(ctx) -> dict:
     bayer = None if b == "none" else b.lower()
     cm = dive.products / COLOUR_MODEL
     tex_size = list(dive.calibration.scaled(cfg.texture_image_scale).image_size)
+    from pipeline.stages_stereo import _altitudes_at
+
+    # The colour model's attenuation is fitted on DVL altitudes: each view is corrected at its own
+    altitudes = _altitudes_at(dive.nav, np.asarray(stamps))
     items, unmatched = [], 0
-    for p, t, r in zip(npzs, stamps, rows):
+    for p, t, r, alt in zip(npzs, stamps, rows, altitudes):
         if r < 0:
             unmatched += 1
             continue
@@ -179,7 +194,8 @@ def pair_meshes(ctx) -> dict:
                 "view_out": str(dive.product(f"meshing/pairs/{p.stem}.view.json")),
                 "left": str(left) if left else None,
                 "view": {"path": str(left), "bayer": bayer, "size": tex_size,
-                         "colour_model": str(cm) if cm.exists() else None} if left else None}
+                         "colour_model": str(cm) if cm.exists() else None} if left else None,
+                "altitude_m": float(alt) if np.isfinite(alt) else None}
         if cfg.dense:
             right = _find_image(dive.image_dir, _right_name(p.stem))
             item.update(right=str(right) if right else None, bayer=bayer)
@@ -192,7 +208,8 @@ def pair_meshes(ctx) -> dict:
     results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
               "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"],
-              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"), "sharpness": r["sharpness"]}
+              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"), "sharpness": r["sharpness"],
+              "altitude_m": it["altitude_m"], "footprint_ne": r["footprint_ne"]}
              for it, r in zip(items, results)]
     atomic_write_text(dive.product("meshing/pairs_index.json"), json.dumps(index))
     wall = time.perf_counter() - t0
@@ -326,16 +343,19 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
             continue
         out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),
                     "dist": cal.dist_left.tolist(), "world_T_cam": r["world_T_cam"],
-                    "colour_model": str(cm) if cm.exists() else None, "sharpness": r.get("sharpness")})
+                    "colour_model": str(cm) if cm.exists() else None, "sharpness": r.get("sharpness"),
+                    "altitude_m": r.get("altitude_m")})
     return out
 
 
 def _make_views(view_specs: list[dict], altitude_m: float | None):
+    """Views of the specs; each is colour-corrected at its own DVL altitude, else at altitude_m."""
     from meshing.texture import View, image_sharpness, normalise_sharpness
 
     views = []
     for v in view_specs:
-        loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], altitude_m)
+        alt = v.get("altitude_m") if v.get("altitude_m") is not None else altitude_m
+        loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], alt)
         view = View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
                     loader=loader)
         # pair_meshes measured it; an index from before that gets it measured here
@@ -364,7 +384,8 @@ def _texture_cell_item(item: dict, cfg) -> dict:
         with atomic_path(col_out) as tmp:
             tmp.write_bytes(ply_bytes(V, F, np.zeros((len(V), 3), np.uint8)))
         with atomic_path(tex_out) as tmp:
-            np.savez(tmp, vertices=np.zeros((0, 3)), triangles=np.zeros((0, 3), np.int32), uv=np.zeros((0, 2)))
+            np.savez(tmp, vertices=np.zeros((0, 3)), triangles=np.zeros((0, 3), np.int32), uv=np.zeros((0, 2)),
+                     valid_bits=np.zeros(0, np.uint8))
         with atomic_path(png_out) as tmp:
             cv2.imwrite(str(tmp), np.zeros((1, 1, 3), np.uint8))
         with atomic_path(lod1_out) as tmp:
@@ -385,7 +406,8 @@ def _texture_cell_item(item: dict, cfg) -> dict:
         tmp.write_bytes(ply_bytes(Vs, Fs, Cs))
     tm = texture_mesh(Vs, Fs, views, cfg, scene)
     with atomic_path(tex_out) as tmp:
-        np.savez(tmp, vertices=tm.vertices, triangles=tm.triangles, uv=tm.uv)
+        # valid_bits: which atlas texels a view saw (np.packbits, atlas shape from the PNG); the ortho reads it
+        np.savez(tmp, vertices=tm.vertices, triangles=tm.triangles, uv=tm.uv, valid_bits=np.packbits(tm.valid))
     with atomic_path(png_out) as tmp:
         cv2.imwrite(str(tmp), tm.atlas[..., ::-1])
     _mark(outs, key)
@@ -404,6 +426,7 @@ def texture(ctx) -> dict:
     """Vertex colours and atlases per cell; meshing/model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
     from meshing.export import (StreamingGlbWriter, StreamingObjWriter, StreamingPlyWriter, TexturedPart,
                                 make_georef, ned_to_crs, prj_text, read_ply, sidecar_json)
+    from meshing.texture import select_views
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
@@ -411,11 +434,18 @@ def texture(ctx) -> dict:
     items = []
     for cell, members in plan:
         base = f"meshing/cells/{cell.name}"
-        # The views that see the cell most: those whose footprint centre is nearest the cell centre
-        x0, y0, x1, y1 = cell.core_bounds
-        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-        members = sorted(members, key=lambda k: float(np.hypot(*(np.array(index[k]["world_T_cam"])[:2, 3] - centre))))
-        members = sorted(members[: cfg.view_max_candidates])
+        if "footprint_ne" in index[0]:
+            x0, y0, x1, y1 = cell.core_bounds
+            pick = select_views([index[k]["footprint_ne"] for k in members],
+                                np.array([np.array(index[k]["world_T_cam"])[:2, 3] for k in members]),
+                                (x0 - 0.1, y0 - 0.1, x1 + 0.1, y1 + 0.1), cfg.view_max_candidates)
+            members = [members[k] for k in pick]
+        else:  # an index from before footprints: the views nearest the cell centre
+            x0, y0, x1, y1 = cell.core_bounds
+            centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+            members = sorted(members, key=lambda k: float(np.hypot(*(np.array(index[k]["world_T_cam"])[:2, 3]
+                                                                      - centre))))
+            members = sorted(members[: cfg.view_max_candidates])
         items.append({"name": cell.name, "ply": str(dive.require(f"{base}.ply")),
                       "colour_out": str(dive.product(f"{base}.colour.ply")),
                       "tex_out": str(dive.product(f"{base}.tex.npz")),
@@ -520,14 +550,27 @@ def _cells_near(cell_plys: list[tuple[tuple[float, float, float, float], str]], 
             and y0 - margin <= b[3]]
 
 
+def _atlas_part(a: dict):
+    import cv2
+
+    from meshing.ortho import AtlasPart
+
+    with np.load(a["tex"]) as z:
+        V, F, uv, bits = z["vertices"], z["triangles"], z["uv"], z["valid_bits"]
+    atlas = cv2.imread(a["png"], cv2.IMREAD_COLOR)[..., ::-1]
+    valid = np.unpackbits(bits, count=atlas.shape[0] * atlas.shape[1]).reshape(atlas.shape[:2]).astype(bool)
+    return AtlasPart(V, F, uv, atlas, valid, tuple(a["core"]))
+
+
 def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
     from meshing.cells import stitch
     from meshing.export import read_ply
-    from meshing.ortho import bathymetry_tile, ortho_tile
+    from meshing.ortho import bathymetry_tile, ortho_tile, ortho_tile_from_atlases
     from meshing.raycast import make_scene
 
     out = Path(item["out"])
-    key = _item_key(item, grid, frame, cfg, inputs=item["cells"] + [v["path"] for v in item["views"]])
+    atlas_files = [f for a in item["atlases"] for f in (a["tex"], a["png"])]
+    key = _item_key(item, grid, frame, cfg, inputs=item["cells"] + [v["path"] for v in item["views"]] + atlas_files)
     if _done([out], key):
         return {"out": str(out), "skipped": True, "peak_rss_mb": _peak_rss_mb()}
     parts = [read_ply(p)[:2] for p in item["cells"]]
@@ -540,8 +583,12 @@ def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
     else:
         scene = make_scene(V, F)
         z_top = float(V[:, 2].min() - 1.0)
-        views = _make_views(item["views"], None) if item["views"] else []
-        rgb, valid = ortho_tile(grid, frame, rs, cs, scene, z_top, views, cfg)
+        if cfg.ortho_source == "atlas":
+            rgb, valid = ortho_tile_from_atlases(grid, frame, rs, cs, [_atlas_part(a) for a in item["atlases"]],
+                                                 z_top)
+        else:
+            views = _make_views(item["views"], None) if item["views"] else []
+            rgb, valid = ortho_tile(grid, frame, rs, cs, scene, z_top, views, cfg)
         bathy = None
         if item.get("bathy"):
             bgrid = item["bathy"]["grid"]
@@ -571,8 +618,11 @@ def ortho(ctx) -> dict:
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     frame = _frame(dive)
+    if cfg.ortho_source not in ("atlas", "views"):
+        raise StageError(f"mesh.ortho_source = {cfg.ortho_source!r}: expected 'atlas' or 'views'")
     index, plan = _cell_plan(dive, cfg)
     cell_plys, lo, hi = [], np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
+    cell_atlases = []
     for cell, _ in plan:
         p = dive.require(f"meshing/cells/{cell.name}.ply")
         V, F, _ = read_ply(p)
@@ -581,6 +631,10 @@ def ortho(ctx) -> dict:
         b = (*V[:, :2].min(0), *V[:, :2].max(0))
         lo, hi = np.minimum(lo, b[:2]), np.maximum(hi, b[2:])
         cell_plys.append((tuple(float(v) for v in b), str(p)))
+        if cfg.ortho_source == "atlas":
+            cell_atlases.append({"tex": str(dive.require(f"meshing/cells/{cell.name}.tex.npz")),
+                                 "png": str(dive.require(f"meshing/cells/{cell.name}.atlas.png")),
+                                 "core": [float(v) for v in cell.core_bounds]})
     if not cell_plys:
         raise StageError("ortho: the fused model is empty (see the fuse report)")
     bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
@@ -589,7 +643,8 @@ def ortho(ctx) -> dict:
     tile = max(ratio, (cfg.ortho_tile_px // ratio) * ratio)
     bgrid = MapGrid(grid.x0, grid.y0, grid.resolution_m * ratio, -(-grid.width // ratio), -(-grid.height // ratio),
                     grid.epsg)
-    margin_px = 2 ** cfg.blend_levels * 2
+    # Tiles chosen and blended from the views need a margin for the blending pyramid; atlas lookups do not
+    margin_px = 2 ** cfg.blend_levels * 2 if cfg.ortho_source == "views" else 0
     pair_bounds = [tuple(r["bounds_xy"]) for r in index]
     items = []
     for k, (rows, cols, inner_r, inner_c) in enumerate(tiles(grid, tile, margin_px)):
@@ -603,10 +658,13 @@ def ortho(ctx) -> dict:
         r0, c0 = rows.start + inner_r.start, cols.start + inner_c.start
         br = (r0 // ratio, -(-(rows.start + inner_r.stop) // ratio))
         bc = (c0 // ratio, -(-(cols.start + inner_c.stop) // ratio))
+        atlases = [a for a in cell_atlases if a["core"][0] <= tb[2] and tb[0] <= a["core"][2]
+                   and a["core"][1] <= tb[3] and tb[1] <= a["core"][3]]
         items.append({"out": str(dive.product(f"ortho/tiles/tile_{k:05d}.npz")), "cells": near,
                       "rows": (rows.start, rows.stop), "cols": (cols.start, cols.stop),
                       "inner": ((inner_r.start, inner_r.stop), (inner_c.start, inner_c.stop)),
-                      "views": _cell_views(dive, cfg, index, members),
+                      "views": _cell_views(dive, cfg, index, members) if cfg.ortho_source == "views" else [],
+                      "atlases": atlases,
                       "bathy": {"grid": bgrid, "rows": br, "cols": bc,
                                 "pair_plys": [str(dive.products / "meshing/pairs" / f"{index[j]['stem']}.ply")
                                               for j in members]}})
@@ -667,6 +725,6 @@ STAGES = [
     ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
      ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),
     ("lod", lod, ["meshing/model.ply"], ["meshing/tiles/tileset.json"], "mesh"),
-    ("ortho", ortho, ["meshing/fused.ply", "meshing/pairs_index.json"],
+    ("ortho", ortho, ["meshing/fused.ply", "meshing/pairs_index.json", "meshing/model.glb"],
      ["ortho/orthomosaic.tif", "ortho/bathymetry.tif"], "mesh"),
 ]

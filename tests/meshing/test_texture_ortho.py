@@ -221,3 +221,78 @@ def test_blending_on_real_seafloor_frames(shared_data):
     far_right = (slice(None), slice(split + 60, min(w, split + 120)))
     assert np.abs(soft_img[far_left] - frames[0][far_left])[rows].mean() < 3.0
     assert np.abs(soft_img[far_right] - warped[far_right])[rows].mean() < 3.0
+
+
+def test_select_views_covers_the_corners_that_the_nearest_views_miss():
+    from matplotlib.path import Path as MplPath
+
+    from meshing.texture import select_views
+
+    def square(n, e, half=0.6):
+        return np.array([[n - half, e - half], [n + half, e - half], [n + half, e + half], [n - half, e + half]])
+
+    # Two track lines cross the cell centre; a third runs along its north edge, far from the centre
+    centres = [(2.5, e) for e in np.arange(0.5, 4.6, 0.25)] + [(n, 2.5) for n in np.arange(0.5, 4.6, 0.25)] \
+        + [(4.6, e) for e in np.arange(0.5, 4.6, 0.5)]
+    centres = np.array(centres)
+    fps = [square(n, e) for n, e in centres]
+    bounds = (0.0, 0.0, 5.0, 5.0)
+    gx, gy = np.meshgrid(np.arange(0.05, 5, 0.1), np.arange(0.05, 5, 0.1))
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    cover = np.array([MplPath(f).contains_points(pts) for f in fps])
+    coverable = cover.any(axis=0)
+
+    def covered(sel):
+        return float(cover[sel].any(axis=0)[coverable].mean())
+
+    nearest = np.argsort(np.linalg.norm(centres - 2.5, axis=1))[:16]
+    chosen = select_views(fps, centres, bounds, 16)
+    assert len(chosen) == 16 and len(set(chosen)) == 16
+    assert covered(chosen) > 0.99, covered(chosen)
+    assert covered(nearest) < 0.8, covered(nearest)
+    # The northern line is reached although its views are the farthest from the centre
+    assert any(centres[k, 0] > 4 for k in chosen)
+    assert select_views(fps[:5], centres[:5], bounds, 16) == [0, 1, 2, 3, 4]
+
+
+def test_orthomosaic_from_the_atlases_matches_the_truth_and_the_view_ortho(syn, fused, scene_fused, views, orthos):
+    from meshing.ortho import AtlasPart, make_grid, ortho_tile_from_atlases
+    from meshing.texture import texture_mesh
+
+    cfg = MeshConfig()
+    parts = []
+    for (cell, _), (V, F) in zip(fused["plan"], [p[:2] for p in fused["parts"]]):
+        if len(F) == 0:
+            continue
+        tm = texture_mesh(V, F, views, cfg, scene_fused)
+        parts.append(AtlasPart(tm.vertices, tm.triangles, tm.uv, tm.atlas, tm.valid, cell.core_bounds))
+    grid = make_grid((0.1, 0.1, 3.1, 2.3), 0.01, FRAME)
+    z_top = float(fused["vertices"][:, 2].min() - 1)
+    rgb, valid = ortho_tile_from_atlases(grid, FRAME, slice(0, grid.height), slice(0, grid.width), parts, z_top)
+    _, out, truth = orthos
+    rgb_views, valid_views = out[5]
+    assert valid.mean() > 0.95 and valid.mean() > valid_views.mean() - 0.01
+    err = _match_error_px(rgb, truth)
+    assert len(err) > 200
+    assert np.median(err) < 2.0 and np.mean(err < 2.0) > 0.9, f"median {np.median(err):.2f} px"
+    # Same choice of views and blend: the two maps agree to a few grey levels
+    both = valid & valid_views
+    diff = np.abs(rgb[both].mean(1) - rgb_views[both].mean(1))
+    assert np.median(diff) < 6, np.median(diff)
+
+
+def test_a_loaded_view_is_read_once_and_held_as_uint8():
+    from meshing.texture import View
+
+    calls = []
+
+    def load():
+        calls.append(1)
+        return np.full((4, 6, 3), 100.4, np.float32)
+
+    v = View(np.eye(3), np.zeros(5), np.eye(4), (6, 4), loader=load)
+    a, b = v.pixels(), v.pixels()
+    assert len(calls) == 1 and a is b and a.dtype == np.uint8 and int(a[0, 0, 0]) == 100
+    v.release()
+    v.pixels()
+    assert len(calls) == 2

@@ -96,3 +96,20 @@ def test_colour_model_grey_and_no_altitude():
     out = model.apply(greys[2])
     assert out.shape == greys[2].shape and abs(out.mean() - model.target_mean) < 0.03
     assert np.all(model.atten_per_m == 0)
+def test_colour_model_apply_is_the_normalisation_at_any_size():
+    """apply() folds the model into cached multiply-add maps; it must equal the formula it documents at every
+    image size it is asked for (the cache is per size)."""
+    import cv2
+
+    from stereo.preprocess import ColourModel
+
+    rng = np.random.default_rng(4)
+    mean = rng.uniform(0.2, 0.6, (12, 16, 3)).astype(np.float32)
+    std = rng.uniform(0.05, 0.2, (12, 16, 3)).astype(np.float32)
+    m = ColourModel(mean, std, np.log([0.4, 0.5, 0.3]), np.array([0.1, 0.3, 0.5]), 2.0, (480, 640))
+    for (h, w), alt in [((480, 640), 2.5), ((240, 320), None), ((480, 640), 1.0)]:
+        img = rng.uniform(0, 1, (h, w, 3)).astype(np.float32)
+        mu = cv2.resize(mean, (w, h), interpolation=cv2.INTER_LINEAR)
+        sd = cv2.resize(std, (w, h), interpolation=cv2.INTER_LINEAR)
+        want = np.clip(m.target_mean + m.target_std * (img / m.gain(alt) - mu) / sd, 0, 1)
+        assert np.allclose(m.apply(img, alt), want, atol=1e-5)
