@@ -156,7 +156,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
         values.insert(Lk(m), np.mean(pts_w, axis=0))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
-    params.setRelativeErrorTol(1e-6)
+    params.setRelativeErrorTol(cfg.relative_error_tol)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     e0 = graph.error(values)
     result = opt.optimize()
