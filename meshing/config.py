@@ -83,6 +83,9 @@ class MeshConfig:
     """Exponent of the relative image sharpness (variance of the Laplacian) in the view score."""
     view_max_candidates: int = 24
     """At most this many views texture a cell: those covering most of it (each point by two), then the nearest."""
+    view_label_step: int = 2
+    """The best view is chosen on every this-many-th texel / ground pixel in each direction and spread over the
+    block (1: at every one); colours are still sampled at every texel."""
     blend_levels: int = 5
     """Laplacian pyramid levels of the multi-band blending; 1 disables blending (hard seams)."""
 

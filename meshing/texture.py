@@ -200,6 +200,29 @@ def sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return out.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[:n]
 
 
+def best_view_labels(points: np.ndarray, normals: np.ndarray, views: list[View], cfg: MeshConfig,
+                     scene=None) -> np.ndarray:
+    """Index of the best-scoring view at each point of an (H, W, 3) grid (-1: empty point or no view sees it)."""
+    H, W = points.shape[:2]
+    flat_p = points.reshape(-1, 3)
+    has = np.all(np.isfinite(flat_p), axis=1)
+    idx = np.flatnonzero(has)
+    best = np.zeros(len(idx))
+    label = np.full(len(idx), -1, np.int64)
+    P, N = flat_p[idx], normals.reshape(-1, 3)[idx]
+    for k, view in enumerate(views):
+        near = np.flatnonzero(footprint_mask(P, view))
+        if len(near) == 0:
+            continue
+        s, _ = view_scores(P[near], N[near], view, cfg, scene)
+        better = s > best[near]
+        best[near[better]] = s[better]
+        label[near[better]] = k
+    labels = np.full(H * W, -1, np.int64)
+    labels[idx] = label
+    return labels.reshape(H, W)
+
+
 def colour_surface(points: np.ndarray, normals: np.ndarray, views: list[View], cfg: MeshConfig, scene=None,
                    blend_levels: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Colour a 2D grid of surface points (texels or ground pixels) from the best views, multi-band blended.
@@ -212,24 +235,19 @@ def colour_surface(points: np.ndarray, normals: np.ndarray, views: list[View], c
     """
     H, W = points.shape[:2]
     levels = cfg.blend_levels if blend_levels is None else blend_levels
-    flat_p = points.reshape(-1, 3)
-    flat_n = normals.reshape(-1, 3)
-    has = np.all(np.isfinite(flat_p), axis=1)
-    idx = np.flatnonzero(has)
-    best = np.zeros(len(idx))
-    label = np.full(len(idx), -1, np.int64)
-    P, N = flat_p[idx], flat_n[idx]
-    for k, view in enumerate(views):
-        near = np.flatnonzero(footprint_mask(P, view))
-        if len(near) == 0:
-            continue
-        s, _ = view_scores(P[near], N[near], view, cfg, scene)
-        better = s > best[near]
-        best[near[better]] = s[better]
-        label[near[better]] = k
-    labels = np.full(H * W, -1, np.int64)
-    labels[idx] = label
-    labels = labels.reshape(H, W)
+    has = np.all(np.isfinite(points), axis=2)
+    step = max(1, int(cfg.view_label_step))
+    if step == 1:
+        labels = best_view_labels(points, normals, views, cfg, scene)
+    else:
+        # The best view changes slowly over the surface: choose it on every step-th point (step^2 fewer ray casts),
+        # spread the choice over the block, and choose per point only where the block's sample point was empty
+        coarse = best_view_labels(points[::step, ::step], normals[::step, ::step], views, cfg, scene)
+        labels = np.repeat(np.repeat(coarse, step, axis=0), step, axis=1)[:H, :W]
+        labels = np.where(has, labels, -1)
+        miss = has & (labels < 0)
+        if miss.any():
+            labels[miss] = best_view_labels(points[miss][None], normals[miss][None], views, cfg, scene)[0]
     blender = MultibandBlender((H, W), 3, levels)
     margin = 2 ** levels * 2
     for k, view in enumerate(views):

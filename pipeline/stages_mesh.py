@@ -493,24 +493,27 @@ def _lod_cell_item(item: dict, cfg) -> dict:
     from meshing.export import read_ply
     from meshing.lod import bounding_box, build_levels, glb_tile
 
+    outs = [Path(p) for p in item["outs"]]
+    info_out = Path(str(outs[0]) + ".json")  # the levels' errors and sizes, for the tileset of a resumed run
+    lod1 = item.get("lod1")
+    key = _item_key(item, cfg, inputs=[item["ply"]] + ([lod1] if lod1 else []))
+    if _done(outs + [info_out], key):
+        return json.loads(info_out.read_text())
     V, F, C = read_ply(item["ply"])
     if len(F) == 0:
         return {"name": item["name"], "levels": []}
-    outs = [Path(p) for p in item["outs"]]
-    lod1 = item.get("lod1")
     known = {1: read_ply(lod1)} if lod1 and len(cfg.lod_face_fractions) > 1 else None
     levels = build_levels(V, F, C, cfg, known)
     info = []
-    key = _item_key(item, cfg, inputs=[item["ply"]] + ([lod1] if lod1 else []))
-    fresh = _done(outs, key)
     for lev, out in zip(levels, outs):
-        if not fresh:
-            with atomic_path(out) as tmp:
-                tmp.write_bytes(glb_tile(lev["vertices"], lev["triangles"], lev["colours"]))
+        with atomic_path(out) as tmp:
+            tmp.write_bytes(glb_tile(lev["vertices"], lev["triangles"], lev["colours"]))
         info.append({"uri": out.name, "geometric_error_m": lev["geometric_error_m"],
                      "n_triangles": len(lev["triangles"])})
-    _mark(outs, key)
-    return {"name": item["name"], "box": bounding_box(V), "levels": info}
+    result = {"name": item["name"], "box": bounding_box(V), "levels": info}
+    atomic_write_text(info_out, json.dumps(result, default=float))
+    _mark(outs + [info_out], key)
+    return result
 
 
 def lod(ctx) -> dict:

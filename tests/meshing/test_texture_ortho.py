@@ -296,3 +296,20 @@ def test_a_loaded_view_is_read_once_and_held_as_uint8():
     v.release()
     v.pixels()
     assert len(calls) == 2
+
+
+def test_best_views_chosen_on_a_coarser_grid_agree_with_the_per_point_choice(fused, scene_fused, views):
+    from meshing.ortho import make_grid, surface_points
+    from meshing.texture import best_view_labels, colour_surface
+
+    grid = make_grid((0.3, 0.3, 2.9, 2.1), 0.01, FRAME)
+    rr, cc = np.mgrid[0:grid.height, 0:grid.width]
+    n, e = grid.local_ne(FRAME, rr, cc)
+    pts, normals = surface_points(scene_fused, n, e, float(fused["vertices"][:, 2].min() - 1))
+    fine = best_view_labels(pts, normals, views, MeshConfig(), scene_fused)
+    _, valid, coarse = colour_surface(pts, normals, views, MeshConfig(view_label_step=2), scene_fused)
+    has = np.all(np.isfinite(pts), axis=2)
+    # Every surface point gets a view; they differ only along the seams (a block's sample point lies on one side)
+    assert np.mean((coarse >= 0) == (fine >= 0)) > 0.99 and (fine[has] >= 0).mean() > 0.95
+    assert (coarse[has] == fine[has]).mean() > 0.9
+    assert valid[has].mean() > 0.95
