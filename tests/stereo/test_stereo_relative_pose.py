@@ -155,3 +155,45 @@ def test_sampled_prefilter_rejects_unrelated_pairs_and_keeps_the_estimate_of_rel
     b = relative_pose(sp_i, sp_j, RelativePoseConfig(prefilter_step=1), 0, 1)
     assert a.accepted and b.accepted and a.n_inliers == b.n_inliers
     assert np.array_equal(a.cam_i_T_cam_j, b.cam_i_T_cam_j)
+
+
+def test_guided_matching_equals_full_matching_when_every_point_is_a_candidate():
+    from stereo.matching import match_descriptors, match_guided
+
+    rng = np.random.default_rng(11)
+    da = rng.normal(size=(300, 128)).astype(np.float32)
+    db = np.concatenate([da[:200] + 0.3 * rng.normal(size=(200, 128)).astype(np.float32),
+                         rng.normal(size=(150, 128)).astype(np.float32)])
+    pa, pb = rng.uniform(0, 1, (300, 2)), rng.uniform(0, 1, (350, 2))
+    full = match_descriptors(da, db, 0.8, True)
+    guided = match_guided(pa, da, pb, db, 10.0, 0.8, True)
+    for f, g in zip(full, guided):
+        assert np.allclose(np.asarray(f, float), np.asarray(g, float), atol=1e-3)
+    assert len(full[0]) > 150
+
+
+def test_guided_relative_pose_keeps_the_estimate_and_the_inliers():
+    """Consecutive pairs in the bundle are matched only near where a navigation-quality prior puts each point:
+    with a prior a few millimetres and 0.1 deg off, the estimate and its inliers are those of full matching."""
+    rng = np.random.default_rng(5)
+    T_true = _T([0.01, -0.02, 0.05], [0.25, 0.02, 0.01])
+    sp_i, sp_j = _pair_points(rng, T_true, noise=False)
+    for sp in (sp_i, sp_j):
+        # Triangulation error as stereo makes it: depth along the viewing ray (sigma from the covariance), and
+        # a small lateral part
+        P = sp.points_cam_m
+        ray = P / P[:, 2:]
+        depth_sigma, lateral_sigma = np.sqrt(sp.points_cov_m2[:, 2, 2]), np.sqrt(sp.points_cov_m2[:, 0, 0])
+        sp.points_cov_m2 = depth_sigma[:, None, None] ** 2 * np.einsum("ni,nj->nij", ray, ray) \
+            + lateral_sigma[:, None, None] ** 2 * np.eye(3)
+        P += ray * (rng.normal(size=len(P)) * depth_sigma)[:, None] + rng.normal(size=P.shape) * lateral_sigma[:, None]
+    full = relative_pose(sp_i, sp_j)
+    prior = T_true @ _T([0.0, 0.0, np.radians(0.1)], [0.004, -0.003, 0.002])
+    guided = relative_pose(sp_i, sp_j, guide_T=prior, guide_radius=0.01)
+    assert full.accepted and guided.accepted
+    assert set(zip(full.inliers_i, full.inliers_j)) <= set(zip(guided.inliers_i, guided.inliers_j))
+    e_rot, e_t = pose_error(guided.cam_i_T_cam_j, T_true)
+    assert e_t < 0.01 and np.degrees(e_rot) < 0.2
+    # Far off (a wrong prior) the guide finds nothing to match and says so
+    bad = relative_pose(sp_i, sp_j, guide_T=_T([0, 0, 0], [1.5, 0, 0]), guide_radius=0.01)
+    assert not bad.accepted and "too few" in bad.reason
