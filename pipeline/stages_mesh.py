@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import resource
 import time
 from functools import lru_cache, partial
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 
 from pipeline.atomic import atomic_open, atomic_path, atomic_write_text
 from pipeline.errors import StageError
+from pipeline.stages import _peak_rss_mb
 
 logger = logging.getLogger(__name__)
 
@@ -28,10 +28,6 @@ TRAJECTORY = "nav/slam.tum"
 PAIRS_DIR = "stereo/pairs"
 COLOUR_MODEL = "stereo/colour_model.npz"
 STAMP_TOL_S = 0.05
-
-
-def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _write_bytes(path: Path, data: bytes) -> None:
@@ -723,7 +719,8 @@ def ortho(ctx) -> dict:
 
 
 STAGES = [
-    ("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL], ["meshing/pairs", "meshing/pairs_index.json"], "mesh"),
+    ("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL], ["meshing/pairs", "meshing/pairs_index.json"],
+     "mesh"),
     ("fuse", fuse, ["meshing/pairs_index.json", "meshing/pairs"], ["meshing/fused.ply"], "mesh"),
     ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
      ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),
