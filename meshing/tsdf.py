@@ -111,14 +111,15 @@ def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, in
 def canonical_order(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The same mesh with vertices sorted by position and faces sorted, so a fused cell's file does not depend on
     the order in which Open3D's parallel hash map visited its blocks (resumed and distributed runs give
-    byte-identical products). Each face keeps its orientation (rotated to start at its smallest index)."""
+    byte-identical products). Each face keeps its orientation (rotated to start at its smallest index).
+
+    Marching cubes emits a few vertices twice at exactly the same position (19 in 260,000 on a survey cell); which
+    copy a face used depended on that visiting order, so copies are welded (and faces that collapse dropped)."""
     if len(V) == 0:
         return V, F
-    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
-    rank = np.empty(len(V), np.int64)
-    rank[order] = np.arange(len(V))
-    V = V[order]
-    F = rank[F]
+    V, rank = np.unique(V, axis=0, return_inverse=True)  # rows sorted by x, then y, then z
+    F = rank.reshape(-1)[F]
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
     roll = np.argmin(F, axis=1)
     idx = (roll[:, None] + np.arange(3)[None, :]) % 3
     F = np.take_along_axis(F, idx, axis=1)

@@ -80,3 +80,27 @@ def test_plan_cells_and_crop():
     assert len(f) == 1 and len(v) == 3 and list(used) == [0, 1, 2]
     v2, f2, _ = stitch([(V[:3], F[:1]), (V[[1, 3, 4]], np.array([[0, 1, 2]]))])
     assert len(v2) == 5 and len(f2) == 2  # the shared vertex (1, 0, 0) is welded
+
+
+def test_canonical_order_does_not_depend_on_vertex_order_even_with_coincident_vertices():
+    """Open3D's marching cubes emits a few vertices twice at one position, in an order that depends on its parallel
+    hash map; the fused cell must still be the same bytes (distributed and resumed runs compare equal)."""
+    from meshing.tsdf import canonical_order
+
+    rng = np.random.default_rng(2)
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0), indexing="ij"), -1).reshape(-1, 2)
+    V = np.column_stack([grid, rng.normal(0, 0.01, len(grid))])
+    F = np.array([[a, a + 5, a + 1] for a in range(len(grid) - 6) if (a + 1) % 5], np.int64)
+    # Duplicate three vertices and let some faces use the copies
+    dup = np.array([7, 12, 13])
+    V2 = np.concatenate([V, V[dup]])
+    F2 = F.copy()
+    for k, d in enumerate(dup):
+        rows = np.flatnonzero((F2 == d).any(axis=1))[::2]  # every second face around d uses the copy
+        F2[rows] = np.where(F2[rows] == d, len(V) + k, F2[rows])
+    ref = canonical_order(V, F)
+    for seed in range(3):
+        p = np.random.default_rng(seed).permutation(len(V2))
+        inv = np.argsort(p)
+        Vp, Fp = canonical_order(V2[p], inv[F2])
+        assert np.array_equal(Vp, ref[0]) and np.array_equal(Fp, ref[1])
