@@ -172,14 +172,11 @@ def _verify_task(h, pair_files: list[str], rp_cfg, gate_sigma: float):
                              gate_sigma)
 
 
-def _vo_task(item: tuple, pair_files: list[str], rp_cfg, guide_radius: float = 0.0):
-    """Relative pose of pairs (i, j) or (i, j, guide cam_i_T_cam_j as nested lists) for guided matching."""
+def _vo_task(ij: tuple[int, int], pair_files: list[str], rp_cfg):
     from stereo.relative_pose import relative_pose
 
-    i, j = item[0], item[1]
-    guide = np.asarray(item[2]) if len(item) > 2 else None
-    return relative_pose(read_pair_product(pair_files[i]), read_pair_product(pair_files[j]), rp_cfg, i, j,
-                         guide_T=guide, guide_radius=guide_radius if guide is not None else 0.0)
+    i, j = ij
+    return relative_pose(read_pair_product(pair_files[i]), read_pair_product(pair_files[j]), rp_cfg, i, j)
 
 
 def _as_cam_trajectory(sol):
@@ -415,12 +412,8 @@ def bundle_adjust(ctx) -> dict:
     off = np.concatenate([[0], np.cumsum(counts)])
     for k, (i, j) in enumerate(ij):
         links.append(Link(int(i), int(j), ii[off[k]:off[k + 1]], jj[off[k]:off[k + 1]]))
-    # Pairs 1 and 2 apart: the pose graph's relative pose is good to millimetres, so their matching is guided
-    T = pg.world_T_x
-    neighbours = [(k, k + d, (np.linalg.inv(T[k]) @ T[k + d]).tolist()) for k in range(n) for d in (1, 2)
-                  if k + d < n]
-    vo = ctx.map(_vo_task, neighbours, pair_files, cfg.relative_pose, cfg.bundle.link_guide_radius,
-                 desc="bundle tracks", unit="pair")
+    neighbours = [(k, k + d) for k in range(n) for d in (1, 2) if k + d < n]
+    vo = ctx.map(_vo_task, neighbours, pair_files, cfg.relative_pose, desc="bundle tracks", unit="pair")
     links += [Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]
     _, rect = feature_rectification(dive.calibration, cfg)
     cache: dict = {}

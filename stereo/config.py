@@ -130,10 +130,6 @@ class BundleConfig:
     """Fewest pairs a track must be seen in."""
     max_iterations: int = 30
     """Levenberg-Marquardt iterations."""
-    link_guide_radius: float = 0.01
-    """The links between pairs 1 and 2 apart in time are matched only among points that the pose-graph relative pose
-    puts within this radius of each other in the image (normalised units: 0.01 ~ 9 px at 680 px, 2 cm on the
-    ground at 2 m); 0 matches all against all as for loop closures."""
     relative_error_tol: float = 1e-3
     """Levenberg-Marquardt stops when an iteration lowers the error by less than this fraction. Demo dive: 1e-3 stops
     after 4 iterations (23 s) with the same aligned ATE as 1e-6 after 10 (55 s): 1.456 mm either way."""

@@ -60,44 +60,6 @@ def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8
     return ia, ib, np.sqrt(d_best[ia])
 
 
-def match_guided(pts_a: np.ndarray, desc_a: np.ndarray, pts_b: np.ndarray, desc_b: np.ndarray, radius: float,
-                 ratio: float = 0.8, mutual: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest-neighbour matches from a to b among the candidates within `radius` of each other in space (points
-    already in one frame, e.g. by a good relative-pose prior): the ratio test compares the two best candidates and the
-    mutual check is among candidates. Costs O(candidates) instead of O(Na Nb).
-
-    Returns:
-        (idx_a, idx_b, dist) as match_descriptors.
-    """
-    from scipy.spatial import cKDTree
-
-    empty = (np.zeros(0, int), np.zeros(0, int), np.zeros(0))
-    if len(pts_a) == 0 or len(pts_b) == 0:
-        return empty
-    pairs = cKDTree(pts_a).query_ball_tree(cKDTree(pts_b), radius)
-    ia = np.repeat(np.arange(len(pairs)), [len(c) for c in pairs])
-    if len(ia) == 0:
-        return empty
-    ib = np.fromiter((k for c in pairs for k in c), dtype=np.int64, count=len(ia))
-    da = np.asarray(desc_a, np.float32)[ia]
-    d2 = np.einsum("ij,ij->i", da, da) - 2 * np.einsum("ij,ij->i", da, np.asarray(desc_b, np.float32)[ib])
-    d2 += np.einsum("ij,ij->i", np.asarray(desc_b, np.float32)[ib], np.asarray(desc_b, np.float32)[ib])
-    d2 = np.maximum(d2, 0.0)
-    # best and second best per a: sort candidates by (a, distance)
-    order = np.lexsort((d2, ia))
-    ia, ib, d2 = ia[order], ib[order], d2[order]
-    first = np.r_[0, np.flatnonzero(np.diff(ia)) + 1]
-    count = np.diff(np.r_[first, len(ia)])
-    d_next = np.where(count > 1, d2[np.minimum(first + 1, len(ia) - 1)], np.inf)
-    a, b, d_best = ia[first], ib[first], d2[first]
-    ok = d_best < (ratio ** 2) * d_next
-    if mutual:
-        col_min = np.full(len(pts_b), np.inf)
-        np.minimum.at(col_min, ib, d2)
-        ok &= d_best <= col_min[b]
-    return a[ok], b[ok], np.sqrt(d_best[ok])
-
-
 def epipolar_mask(uv_rect_left: np.ndarray, uv_rect_right: np.ndarray, cfg: MatchingConfig) -> np.ndarray:
     """(Nl, Nr) True where a right keypoint is in the left keypoint's epipolar band with a valid disparity."""
     dv = np.abs(uv_rect_left[:, 1][:, None] - uv_rect_right[:, 1][None, :])

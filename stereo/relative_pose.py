@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stereo.config import RelativePoseConfig
-from stereo.matching import match_descriptors, match_guided
+from stereo.matching import match_descriptors
 from stereo.pair import StereoPoints
 
 logger = logging.getLogger(__name__)
@@ -160,16 +160,8 @@ def _refine(P_i, C_i, P_j, C_j, R, t, cfg: RelativePoseConfig):
 
 def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfig = RelativePoseConfig(),
                   i: int = 0, j: int = 1, prior_T: np.ndarray | None = None, prior_cov: np.ndarray | None = None,
-                  prior_gate_sigma: float = 5.0, guide_T: np.ndarray | None = None,
-                  guide_radius: float = 0.0) -> RelativePoseResult:
-    """Estimate cam_i_T_cam_j from the stereo points of pairs i and j; never raises for bad data (reason instead).
-
-    guide_T, guide_radius: a relative pose good to a few centimetres (consecutive pairs under the navigation):
-    descriptors are then compared only between points whose directions from camera i lie within guide_radius
-    (normalised image units, 0.01 ~ 9 px at 680 px) once pair j's points are moved by guide_T
-    (stereo.matching.match_guided), instead of all against all. Directions rather than 3D positions because the
-    stereo depth error (centimetres) lies along camera j's ray and barely moves its image in camera i.
-    """
+                  prior_gate_sigma: float = 5.0) -> RelativePoseResult:
+    """Estimate cam_i_T_cam_j from the stereo points of pairs i and j; never raises for bad data (reason instead)."""
     t0 = time.perf_counter()
 
     def reject(reason: str, **kw) -> RelativePoseResult:
@@ -178,14 +170,7 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
     if len(sp_i) < 3 or len(sp_j) < 3:
         return reject(f"too few stereo points ({len(sp_i)}, {len(sp_j)})")
     step = cfg.prefilter_step
-    guided = guide_T is not None and guide_radius > 0
-    if guided:
-        Q = sp_j.points_cam_m @ guide_T[:3, :3].T + guide_T[:3, 3]
-        P = sp_i.points_cam_m
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dir_i, dir_j = P[:, :2] / P[:, 2:], np.where(Q[:, 2:] > 0, Q[:, :2] / Q[:, 2:], 1e6)
-        ia, ib, _ = match_guided(dir_i, sp_i.descriptors, dir_j, sp_j.descriptors, guide_radius, cfg.ratio, True)
-    elif step > 1 and len(sp_i) >= 50 * step:
+    if step > 1 and len(sp_i) >= 50 * step:
         # Most proposed pairs do not overlap (survey preset: 85 % end here, demo 29 %): a 1-in-step sample of pair
         # i's descriptors against all of pair j's finds about 1/step of the matches (the ratio test is unchanged,
         # the mutual check looser) and rejects those pairs at 1/step of the matching cost.
@@ -193,8 +178,7 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
         if len(ia0) < cfg.prefilter_min_matches:
             return reject(f"too few matches ({len(ia0)} in a 1/{step} sample < {cfg.prefilter_min_matches})",
                           n_matches=len(ia0))
-    if not guided:
-        ia, ib, _ = match_descriptors(sp_i.descriptors, sp_j.descriptors, cfg.ratio, True)
+    ia, ib, _ = match_descriptors(sp_i.descriptors, sp_j.descriptors, cfg.ratio, True)
     n = len(ia)
     if n < max(cfg.min_inliers, 3):
         return reject(f"too few matches ({n} < {cfg.min_inliers})", n_matches=n)
