@@ -100,16 +100,21 @@ class AtlasPart:
     core_bounds: tuple[float, float, float, float]  # (north_min, east_min, north_max, east_max), m
 
 
-def _atlas_lookup(part: AtlasPart, north: np.ndarray, east: np.ndarray,
-                  z_top_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Drop points (N,) onto a part's mesh: hit (N,) bool, atlas colour (hits, 3) float32, seen (hits,) bool."""
-    import open3d as o3d
-
+def _centred_scene(part: AtlasPart) -> tuple:
+    """(RaycastingScene, centre): coordinates relative to the cell, since float32 ray casting keeps sub-millimetre
+    precision near the origin only."""
     from meshing.raycast import make_scene
 
-    # Coordinates relative to the cell: float32 ray casting keeps sub-millimetre precision near the origin only
     centre = part.vertices.mean(axis=0)
-    scene = make_scene(part.vertices - centre, part.triangles)
+    return make_scene(part.vertices - centre, part.triangles), centre
+
+
+def _atlas_lookup(part: AtlasPart, scene, centre: np.ndarray, north: np.ndarray, east: np.ndarray,
+                  z_top_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop points (N,) onto a part's mesh (its `_centred_scene`): hit (N,) bool, atlas colour (hits, 3) float32,
+    seen (hits,) bool."""
+    import open3d as o3d
+
     rays = np.zeros((len(north), 6), np.float32)
     rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = north - centre[0], east - centre[1], z_top_m - centre[2], 1.0
     ans = scene.cast_rays(o3d.core.Tensor(rays))
@@ -142,8 +147,9 @@ def ortho_tile_from_atlases(grid: MapGrid, frame: LocalFrame, rows: slice, cols:
     rgb = np.zeros((len(north), 3), np.float32)
     valid = np.zeros(len(north), bool)
     parts = [p for p in parts if len(p.triangles)]
+    scenes: dict[int, tuple] = {}  # a part's scene serves both passes
     for own in (True, False):
-        for part in parts:
+        for k, part in enumerate(parts):
             if own:
                 n0, e0, n1, e1 = part.core_bounds
             else:
@@ -151,7 +157,9 @@ def ortho_tile_from_atlases(grid: MapGrid, frame: LocalFrame, rows: slice, cols:
             idx = np.flatnonzero(~valid & (north >= n0) & (north < n1) & (east >= e0) & (east < e1))
             if len(idx) == 0:
                 continue
-            hit, col, seen = _atlas_lookup(part, north[idx], east[idx], z_top_m)
+            if k not in scenes:
+                scenes[k] = _centred_scene(part)
+            hit, col, seen = _atlas_lookup(part, *scenes[k], north[idx], east[idx], z_top_m)
             where = idx[hit]
             rgb[where] = col
             valid[where] = seen

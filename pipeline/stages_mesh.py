@@ -430,14 +430,13 @@ def texture(ctx) -> dict:
     items = []
     for cell, members in plan:
         base = f"meshing/cells/{cell.name}"
+        x0, y0, x1, y1 = cell.core_bounds
         if "footprint_ne" in index[0]:
-            x0, y0, x1, y1 = cell.core_bounds
             pick = select_views([index[k]["footprint_ne"] for k in members],
                                 np.array([np.array(index[k]["world_T_cam"])[:2, 3] for k in members]),
                                 (x0 - 0.1, y0 - 0.1, x1 + 0.1, y1 + 0.1), cfg.view_max_candidates)
             members = [members[k] for k in pick]
         else:  # an index from before footprints: the views nearest the cell centre
-            x0, y0, x1, y1 = cell.core_bounds
             centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
             members = sorted(members, key=lambda k: float(np.hypot(*(np.array(index[k]["world_T_cam"])[:2, 3]
                                                                       - centre))))
@@ -611,6 +610,7 @@ def ortho(ctx) -> dict:
     """Orthomosaic (RGB COG, ortho/orthomosaic.tif) and bathymetry (depth, uncertainty, count; ortho/bathymetry.tif)."""
     import rasterio
 
+    from meshing.cells import _overlaps
     from meshing.export import read_ply
     from meshing.ortho import MapGrid, make_grid, tiles
 
@@ -652,13 +652,11 @@ def ortho(ctx) -> dict:
         n, e = grid.local_ne(frame, rr, cc)
         tb = (float(n.min()), float(e.min()), float(n.max()), float(e.max()))
         near = _cells_near(cell_plys, tb, 0.3)
-        members = [j for j, b in enumerate(pair_bounds) if b[0] <= tb[2] and tb[0] <= b[2] and b[1] <= tb[3]
-                   and tb[1] <= b[3]]
+        members = [j for j, b in enumerate(pair_bounds) if _overlaps(b, tb)]
         r0, c0 = rows.start + inner_r.start, cols.start + inner_c.start
         br = (r0 // ratio, -(-(rows.start + inner_r.stop) // ratio))
         bc = (c0 // ratio, -(-(cols.start + inner_c.stop) // ratio))
-        atlases = [a for a in cell_atlases if a["core"][0] <= tb[2] and tb[0] <= a["core"][2]
-                   and a["core"][1] <= tb[3] and tb[1] <= a["core"][3]]
+        atlases = [a for a in cell_atlases if _overlaps(a["core"], tb)]
         items.append({"out": str(dive.product(f"ortho/tiles/tile_{k:05d}.npz")), "cells": near,
                       "rows": (rows.start, rows.stop), "cols": (cols.start, cols.stop),
                       "inner": ((inner_r.start, inner_r.stop), (inner_c.start, inner_c.stop)),
