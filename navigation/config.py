@@ -86,6 +86,10 @@ class NavConfig:
     """Iteration limit of the robust solve that only has to separate the outliers (the final solve converges)."""
     compute_covariances: bool = True
     """Recover the marginal covariance of every pose (bulk, from the Bayes tree)."""
+    posterior_samples: int = 64
+    """With the covariances, draw this many samples of the joint posterior (Trajectory.samples): loop-closure
+    proposals take the relative uncertainty of two poses far apart in time from them, which the marginals cannot
+    give (0: none; proposals then add the two marginals, which overstates it once loops have closed)."""
 
     # --- metrics ---
     rpe_distance_m: float = 10.0

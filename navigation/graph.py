@@ -475,29 +475,36 @@ class NavGraph:
             values = self.optimise(final_g, values, ordering=ordering)
         timings["final_solve"] = time.perf_counter() - t
         t = time.perf_counter()
-        covs = None
+        covs, draws = None, None
         if covariances if covariances is not None else cfg.compute_covariances:
             try:
-                covs = marginal_covariances(final_g, values, [X(i) for i in range(self.n)] +
-                                            list(self.bias_keys))
+                keys = [X(i) for i in range(self.n)]
+                btc = BayesTreeCovariance(final_g, values)
+                covs = btc.marginals(keys + list(self.bias_keys))
+                if cfg.posterior_samples > 0:
+                    draws = btc.samples(keys, cfg.posterior_samples)
             except RuntimeError as e:  # gtsam's IndeterminateLinearSystem: report, keep the estimate
                 logger.warning("marginal covariances failed (%s); the solution has none",
                                str(e).strip().splitlines()[0])
                 self.counts["covariances_failed"] = 1
         timings["covariances"] = time.perf_counter() - t
         return self._solution(values, covs, usbl_out, loop_closures, lc_chi2, lc_out, timings,
-                              n_factors=final_g.size())
+                              n_factors=final_g.size(), draws=draws)
 
-    def _solution(self, values, covs, usbl_out, loop_closures, lc_chi2, lc_out, timings, n_factors) -> NavSolution:
+    def _solution(self, values, covs, usbl_out, loop_closures, lc_chi2, lc_out, timings, n_factors,
+                  draws=None) -> NavSolution:
         T = np.array([values.atPose3(X(i)).matrix() for i in range(self.n)])
         cov = None if covs is None else np.array([covs[X(i)] for i in range(self.n)])
-        body = Trajectory(self.stamps, T, cov, np.arange(self.n), {"frame": "body"})
+        smp = None if draws is None else np.array([draws[X(i)] for i in range(self.n)], np.float32)
+        body = Trajectory(self.stamps, T, cov, np.arange(self.n), {"frame": "body"}, smp)
         at_images = body.subset(self.image_nodes)
         at_images.ids = np.arange(len(self.image_nodes))
         C = self.body_T["cam_left"]
+        A = F_adjoint(invert_pose(C))  # tangent errors of world_T_body -> of world_T_cam = world_T_body @ C
         camera = Trajectory(at_images.stamp_s, at_images.world_T_x @ C,
                             None if cov is None else transform_covariances(at_images.covariance, C),
-                            np.arange(len(self.image_nodes)), {"frame": "cam_left"})
+                            np.arange(len(self.image_nodes)), {"frame": "cam_left"},
+                            None if smp is None else (at_images.samples @ A.T.astype(np.float32)))
         usbl = _residuals(self.usbl_rows, values, usbl_out) if self.usbl_rows else None
         gps = _residuals(self.gps_rows, values, [False] * len(self.gps_rows), dims=(0, 1)) if self.gps_rows else None
         arm_d = self.body_T["depth"][:3, 3]
@@ -558,73 +565,111 @@ def _residuals(rows, values, outlier, dims=(0, 1, 2)) -> SensorResiduals:
 def marginal_covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int],
                          ordering: str = "metis") -> dict[int, np.ndarray]:
     """Marginal covariance of every key, from one Bayes tree (see the module docstring); matches gtsam.Marginals."""
-    lin = graph.linearize(values)
-    order = (gtsam.Ordering.MetisGaussianFactorGraph(lin) if ordering == "metis"
-             else gtsam.Ordering.ColamdGaussianFactorGraph(lin))
-    bt = lin.eliminateMultifrontal(order)
-    cliques: dict[int, tuple] = {}  # first frontal key -> (frontal keys, separator keys, R, S, parent ffk)
-    for k in values.keys():  # every clique, including those that hold none of `keys` (e.g. a bias-only root)
-        c = bt[k]
-        cond = c.conditional()
-        ffk = cond.firstFrontalKey()
-        if ffk in cliques:
-            continue
-        allk = list(cond.keys())
-        R = cond.R()
-        nf, acc = 0, 0
-        while acc < R.shape[0]:
-            acc += _key_dim(values, allk[nf])
-            nf += 1
-        model = cond.get_model()
-        S = cond.S() if len(allk) > nf else np.zeros((R.shape[0], 0))
-        if model is not None:
-            sig = np.asarray(model.sigmas())
-            if not np.allclose(sig, 1.0):
-                R, S = R / sig[:, None], S / sig[:, None]
-        p = c.parent()
-        pk = None if (p is None or c.isRoot()) else p.conditional().firstFrontalKey()
-        cliques[ffk] = (allk[:nf], allk[nf:], R, S, pk)
-    # depth-first top-down order
-    children: dict[int | None, list[int]] = {}
-    for ffk, (_, _, _, _, pk) in cliques.items():
-        children.setdefault(pk, []).append(ffk)
-    out: dict[int, np.ndarray] = {}
-    joints: dict[int, tuple[dict[int, slice], np.ndarray]] = {}
-    stack = list(children.get(None, []))
-    while stack:
-        ffk = stack.pop()
-        fk, sk, R, S, pk = cliques[ffk]
-        Rinv, info = dtrtri(np.asarray(R, order="F"), lower=0)  # (scipy's solve_triangular costs ms per call)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"singular conditional at key {gtsam.DefaultKeyFormatter(ffk)}")
-        P = Rinv @ Rinv.T
-        if sk:
-            pidx, pJ = joints[pk]
-            sel = np.concatenate([np.arange(pidx[k].start, pidx[k].stop) for k in sk])
-            Sss = pJ[np.ix_(sel, sel)]
-            M = Rinv @ S
-            Sfs = -M @ Sss
-            Sff = P + M @ Sss @ M.T
-            J = np.block([[Sff, Sfs], [Sfs.T, Sss]])
-        else:
-            J = P
+    return BayesTreeCovariance(graph, values, ordering).marginals(keys)
+
+
+class BayesTreeCovariance:
+    """The linearised graph eliminated once into a Bayes tree, then walked top-down for the marginal covariance of
+    every key or for samples of the joint posterior."""
+
+    def __init__(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: str = "metis"):
+        lin = graph.linearize(values)
+        order = (gtsam.Ordering.MetisGaussianFactorGraph(lin) if ordering == "metis"
+                 else gtsam.Ordering.ColamdGaussianFactorGraph(lin))
+        bt = lin.eliminateMultifrontal(order)
+        # first frontal key -> (frontal keys, separator keys, R^-1, S, parent's first frontal key); unit noise
+        self.cliques: dict[int, tuple] = {}
+        for k in values.keys():  # every clique, including those that hold none of the keys asked (a bias-only root)
+            c = bt[k]
+            cond = c.conditional()
+            ffk = cond.firstFrontalKey()
+            if ffk in self.cliques:
+                continue
+            allk = list(cond.keys())
+            R = cond.R()
+            nf, acc = 0, 0
+            while acc < R.shape[0]:
+                acc += _key_dim(values, allk[nf])
+                nf += 1
+            model = cond.get_model()
+            S = cond.S() if len(allk) > nf else np.zeros((R.shape[0], 0))
+            if model is not None:
+                sig = np.asarray(model.sigmas())
+                if not np.allclose(sig, 1.0):
+                    R, S = R / sig[:, None], S / sig[:, None]
+            Rinv, info = dtrtri(np.asarray(R, order="F"), lower=0)  # (scipy's solve_triangular costs ms per call)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"singular conditional at key {gtsam.DefaultKeyFormatter(ffk)}")
+            p = c.parent()
+            pk = None if (p is None or c.isRoot()) else p.conditional().firstFrontalKey()
+            # copies: gtsam hands out views into the Bayes tree, which goes when __init__ returns
+            self.cliques[ffk] = (allk[:nf], allk[nf:], Rinv, np.array(S, dtype=float, copy=True), pk)
+        self.children: dict[int | None, list[int]] = {}
+        for ffk, (_, _, _, _, pk) in self.cliques.items():
+            self.children.setdefault(pk, []).append(ffk)
+        self._values = values
+
+    def _index(self, keys) -> tuple[dict[int, slice], int]:
         idx, o = {}, 0
-        for k in fk + sk:
-            d = _key_dim(values, k)
+        for k in keys:
+            d = _key_dim(self._values, k)
             idx[k] = slice(o, o + d)
             o += d
-        for k in fk:
-            blk = J[idx[k], idx[k]]
-            out[k] = 0.5 * (blk + blk.T)
-        kids = children.get(ffk, [])
-        if kids:
-            joints[ffk] = (idx, J)
-            stack.extend(kids)
-        # a parent's joint is no longer needed once all its children are done: free lazily
-        if pk is not None and pk in joints and all(ch in out or cliques[ch][0][0] in out
-                                                   for ch in children.get(pk, [])):
-            del joints[pk]
-    return {k: out[k] for k in keys}
+        return idx, o
+
+    def marginals(self, keys: list[int]) -> dict[int, np.ndarray]:
+        cliques, children = self.cliques, self.children
+        out: dict[int, np.ndarray] = {}
+        joints: dict[int, tuple[dict[int, slice], np.ndarray]] = {}
+        stack = list(children.get(None, []))  # depth-first, top-down
+        while stack:
+            ffk = stack.pop()
+            fk, sk, Rinv, S, pk = cliques[ffk]
+            P = Rinv @ Rinv.T
+            if sk:
+                pidx, pJ = joints[pk]
+                sel = np.concatenate([np.arange(pidx[k].start, pidx[k].stop) for k in sk])
+                Sss = pJ[np.ix_(sel, sel)]
+                M = Rinv @ S
+                Sfs = -M @ Sss
+                Sff = P + M @ Sss @ M.T
+                J = np.block([[Sff, Sfs], [Sfs.T, Sss]])
+            else:
+                J = P
+            idx, _ = self._index(fk + sk)
+            for k in fk:
+                blk = J[idx[k], idx[k]]
+                out[k] = 0.5 * (blk + blk.T)
+            kids = children.get(ffk, [])
+            if kids:
+                joints[ffk] = (idx, J)
+                stack.extend(kids)
+            # a parent's joint is no longer needed once all its children are done: free lazily
+            if pk is not None and pk in joints and all(ch in out or cliques[ch][0][0] in out
+                                                       for ch in children.get(pk, [])):
+                del joints[pk]
+        return {k: out[k] for k in keys}
+
+    def samples(self, keys: list[int], n_samples: int, seed: int = 0) -> dict[int, np.ndarray]:
+        """(n_samples, dim) draws of each key's tangent-space error from the joint Gaussian posterior: the sample
+        covariance of any set of keys approximates their joint covariance (e.g. of two poses far apart in time, which
+        the marginals alone cannot give). Top-down ancestral sampling: dx_F = R^-1 (z - S dx_S), z ~ N(0, I).
+        Each clique draws from its own seeded stream, so the samples do not depend on the traversal order."""
+        cliques, children = self.cliques, self.children
+        draws: dict[int, np.ndarray] = {}  # key -> (dim, n_samples)
+        stack = list(children.get(None, []))
+        while stack:
+            ffk = stack.pop()
+            fk, sk, Rinv, S, _ = cliques[ffk]
+            z = np.random.default_rng([seed, int(ffk)]).standard_normal((Rinv.shape[0], n_samples))
+            if sk:
+                z -= S @ np.concatenate([draws[k] for k in sk])
+            x = Rinv @ z
+            idx, _ = self._index(fk)
+            for k in fk:
+                draws[k] = x[idx[k]]
+            stack.extend(children.get(ffk, []))
+        return {k: draws[k].T for k in keys}
 
 
 def _key_dim(values: gtsam.Values, key: int) -> int:

@@ -24,6 +24,9 @@ class Trajectory:
     covariance: np.ndarray | None = None  # (N, 6, 6) Pose3 tangent (rot, trans), or None
     ids: np.ndarray | None = None  # (N,) integer pose ids (ACFR pose files), or None
     meta: dict = field(default_factory=dict)
+    samples: np.ndarray | None = None
+    """(N, K, 6) K draws of each pose's tangent error from the joint posterior, or None: the sample covariance of
+    any two poses' draws approximates their joint covariance (the marginals above lack the correlation)."""
 
     def __post_init__(self) -> None:
         self.stamp_s = np.asarray(self.stamp_s, dtype=float)
@@ -33,6 +36,9 @@ class Trajectory:
             raise ValueError(f"world_T_x must have shape ({n}, 4, 4), got {self.world_T_x.shape}")
         if self.covariance is not None and np.shape(self.covariance) != (n, 6, 6):
             raise ValueError(f"covariance must have shape ({n}, 6, 6), got {np.shape(self.covariance)}")
+        if self.samples is not None and (np.ndim(self.samples) != 3 or np.shape(self.samples)[0] != n
+                                         or np.shape(self.samples)[2] != 6):
+            raise ValueError(f"samples must have shape ({n}, K, 6), got {np.shape(self.samples)}")
 
     def __len__(self) -> int:
         return len(self.stamp_s)
@@ -58,14 +64,17 @@ class Trajectory:
         return cls(np.asarray(stamp_s, dtype=float), T, **kwargs)
 
     def transformed(self, x_T_y: np.ndarray) -> "Trajectory":
-        """Poses world_T_y = world_T_x @ x_T_y (e.g. body -> left camera). Covariances are dropped unless x_T_y = I."""
-        cov = self.covariance if np.allclose(x_T_y, np.eye(4)) else None
-        return Trajectory(self.stamp_s.copy(), self.world_T_x @ x_T_y, cov, self.ids, dict(self.meta))
+        """Poses world_T_y = world_T_x @ x_T_y (e.g. body -> left camera). Covariances and samples
+        are dropped unless x_T_y = I."""
+        same = np.allclose(x_T_y, np.eye(4))
+        return Trajectory(self.stamp_s.copy(), self.world_T_x @ x_T_y, self.covariance if same else None, self.ids,
+                          dict(self.meta), self.samples if same else None)
 
     def subset(self, index: np.ndarray) -> "Trajectory":
         cov = None if self.covariance is None else self.covariance[index]
         ids = None if self.ids is None else self.ids[index]
-        return Trajectory(self.stamp_s[index], self.world_T_x[index], cov, ids, dict(self.meta))
+        smp = None if self.samples is None else self.samples[index]
+        return Trajectory(self.stamp_s[index], self.world_T_x[index], cov, ids, dict(self.meta), smp)
 
 
 def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:

@@ -61,6 +61,16 @@ def footprint_centres(world_T_cam: np.ndarray, altitude_m: np.ndarray) -> np.nda
     return world_T_cam[:, :3, 3] + world_T_cam[:, :3, 2] * np.asarray(altitude_m, float)[:, None]
 
 
+def _footprint_errors(world_T_cam: np.ndarray, samples: np.ndarray, altitude_m: np.ndarray) -> np.ndarray:
+    """(N, K, 2) world north/east error of each footprint centre under each posterior sample (N, K, 6): a camera
+    error [dtheta, dt] in its own frame moves the centre by R (dt + altitude * dtheta x z)."""
+    s = np.asarray(samples, float)
+    local = s[..., 3:].copy()
+    local[..., 0] += altitude_m[:, None] * s[..., 1]  # dtheta x (0, 0, 1) = (dtheta_y, -dtheta_x, 0)
+    local[..., 1] -= altitude_m[:, None] * s[..., 0]
+    return np.einsum("nij,nkj->nki", world_T_cam[:, :2, :3], local)
+
+
 def propose(traj: Trajectory, altitude_m: np.ndarray, half_size_m: np.ndarray, cfg: LoopConfig = LoopConfig(),
             exclude: set[tuple[int, int]] | None = None) -> list[LoopCandidate]:
     """Loop-closure candidates (i < j) from a trajectory of world_T_cam poses.
@@ -94,24 +104,34 @@ def propose(traj: Trajectory, altitude_m: np.ndarray, half_size_m: np.ndarray, c
     radius = d_overlap + cfg.gate_sigma * (sig_max + sig_max.max())
     tree = cKDTree(c)
     exclude = exclude or set()
-    out: dict[int, list[LoopCandidate]] = {}
-    for a in range(len(idx)):
-        for b in tree.query_ball_point(c[a], float(radius[a] + d_overlap.max())):
+    pa, pb = [], []
+    for a, near in enumerate(tree.query_ball_point(c, radius + d_overlap.max())):
+        for b in near:
             i, j = int(idx[a]), int(idx[b])
-            if j <= i or j - i < cfg.min_index_gap or (i, j) in exclude:
-                continue
-            dvec = c[b] - c[a]
-            d = float(np.linalg.norm(dvec))
-            need = 0.5 * (d_overlap[a] + d_overlap[b])
-            excess = max(0.0, d - need)
-            if excess > 0:
-                u = dvec / d
-                s2 = float(u @ (P[a] + P[b]) @ u)
-                m = excess / np.sqrt(s2) if s2 > 0 else np.inf
-            else:
-                m = 0.0
-            if m <= cfg.gate_sigma:
-                out.setdefault(i, []).append(LoopCandidate(i, j, d, m))
+            if j > i and j - i >= cfg.min_index_gap and (i, j) not in exclude:
+                pa.append(a)
+                pb.append(b)
+    if not pa:
+        return []
+    pa, pb = np.asarray(pa), np.asarray(pb)
+    dvec = c[pb] - c[pa]
+    d = np.linalg.norm(dvec, axis=1)
+    excess = np.maximum(0.0, d - 0.5 * (d_overlap[pa] + d_overlap[pb]))
+    u = dvec / np.maximum(d, 1e-12)[:, None]
+    if traj.samples is not None and traj.covariance is not None:
+        # The relative uncertainty of the two footprints from the joint posterior's samples: once loops have closed,
+        # two poses far apart in time are known relative to each other far better than either is in the world.
+        dc = _footprint_errors(traj.world_T_x[idx], traj.samples[idx], alt[idx])  # (M, K, 2)
+        s2 = np.mean(np.einsum("pkd,pd->pk", dc[pb] - dc[pa], u) ** 2, axis=1)
+    else:
+        s2 = np.einsum("pd,pde,pe->p", u, P[pa] + P[pb], u)  # the two marginals, ignoring their correlation
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m = np.where(excess > 0, excess / np.sqrt(s2), 0.0)
+    m[(excess > 0) & ~(s2 > 0)] = np.inf
+    out: dict[int, list[LoopCandidate]] = {}
+    for k in np.flatnonzero(m <= cfg.gate_sigma):
+        i = int(idx[pa[k]])
+        out.setdefault(i, []).append(LoopCandidate(i, int(idx[pb[k]]), float(d[k]), float(m[k])))
     cands: list[LoopCandidate] = []
     for i, lst in out.items():
         lst.sort(key=lambda k: (k.mahalanobis, k.separation_m))

@@ -6,7 +6,7 @@ import pytest
 from navigation import metrics
 from navigation.config import NavConfig
 from navigation.dead_reckoning import dead_reckon
-from navigation.graph import NavGraph, marginal_covariances, solve
+from navigation.graph import BayesTreeCovariance, NavGraph, marginal_covariances, solve
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +97,39 @@ def test_bulk_marginals_match_gtsam_marginals(demo_sim, demo_closures):
     ref = gtsam.Marginals(graph, values)
     for k in keys[:: 7] + keys[-2:]:
         np.testing.assert_allclose(ours[k], ref.marginalCovariance(k), rtol=1e-6, atol=1e-12)
+
+
+def test_posterior_samples_match_gtsam_joint_marginals(demo_sim, demo_closures):
+    """The samples' covariance of two poses far apart in time, whose correlation the marginals lack, against
+    gtsam.Marginals.jointMarginalCovariance; the relative covariance the loop proposals use is far smaller than the
+    sum of the two marginals."""
+    lcs, wrong = demo_closures
+    g = NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="descent_ascent")
+    graph = gtsam.NonlinearFactorGraph(g.graph)
+    for c, w in zip(lcs, wrong):
+        if not w:
+            graph.add(g.closure_factor(c, None))
+    values = g.optimise(graph, g.initial)
+    ki, kj = gtsam.symbol("x", lcs[0].i), gtsam.symbol("x", lcs[0].j)
+    btc = BayesTreeCovariance(graph, values)
+    n = 4000
+    draws = btc.samples([ki, kj], n, seed=3)
+    assert draws[ki].shape == (n, 6)
+    joint = np.cov(np.hstack([draws[ki], draws[kj]]).T, bias=True)
+    ref = gtsam.Marginals(graph, values).jointMarginalCovariance(gtsam.KeyVector([ki, kj])).fullMatrix()
+    # sampling error of a covariance entry ~ sqrt(2 / n) of the diagonal scale
+    scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
+    assert np.max(np.abs(joint - ref) / scale) < 5 * np.sqrt(2 / n)
+    # the same seed gives the same draws, whatever else is asked
+    again = btc.samples([kj], n, seed=3)
+    np.testing.assert_array_equal(again[kj], draws[kj])
+    # relative position error of the two poses: far below what the two marginals alone imply
+    Ti, Tj = values.atPose3(ki), values.atPose3(kj)
+    A = Tj.between(Ti).AdjointMap()  # tangent error of pose i -> its effect in pose j's frame
+    rel = draws[kj] - draws[ki] @ A.T
+    var_rel = np.var(rel[:, 3:], axis=0).sum()
+    var_sum = np.trace((A @ ref[:6, :6] @ A.T)[3:, 3:]) + np.trace(ref[6:, 6:][3:, 3:])
+    assert var_rel < 0.25 * var_sum
 
 
 def test_dr_reports_dropouts_and_bad_input(demo_sim):
