@@ -5,7 +5,8 @@
 DIVE is a simulated or real dive (e.g. `seafloor simulate --preset demo DIR`). Measures, on the dive's images:
   * OpenCV SIFT alone on one image (the floor), one thread;
   * process_pair (SIFT on both images, epipolar-band matching, triangulation) on 1 core;
-  * pairs/s on 2 cores: 2 spawned worker processes, each single-threaded (how the Dask stage runs);
+  * pairs/s on 2 cores: 2 spawned worker processes, each single-threaded (how the Dask stage runs), each loading
+    its half of the pairs itself and starting together at a barrier;
 at features of 680 px width (the default) and at full 1360x1024 (the images resized x2 when the dive is 680x512).
 Then the verification time per loop-closure hypothesis (stereo.relative_pose) between pairs of the dive.
 Prints figures; asserts nothing. Run it alone: it uses both cores.
@@ -18,7 +19,12 @@ import multiprocessing as mp
 import os
 import time
 
-import numpy as np
+# one thread per process, as Dask workers have (they set these too): numpy's BLAS would otherwise run two threads
+# in each of the two processes
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import numpy as np  # noqa: E402
 
 
 def _load(dive_path: str, n: int):
@@ -47,32 +53,41 @@ def _resize(imgs, calib, width: int):
     return out, calib.scaled(f)
 
 
-def _worker(args):
+def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barrier, queue) -> None:
+    """One of two processes: loads its half of the pairs itself (no images through pipes), waits for the other at
+    the barrier, then times its pairs."""
     import cv2
 
     from stereo.config import FeatureConfig, StereoConfig
-    from stereo.pair import process_pair
+    from stereo.pair import feature_rectification, process_pair
 
     cv2.setNumThreads(1)
-    imgs, calib, max_width = args
+    calib, imgs = _load(dive_path, n)
+    imgs, calib = _resize(imgs, calib, width)
+    imgs = imgs[part::2]
     cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width))
+    _, rect = feature_rectification(calib, cfg)
+    process_pair(imgs[0][0], imgs[0][1], calib, cfg, rect=rect)  # warm up
+    barrier.wait()
     t = time.perf_counter()
     for a, b in imgs:
-        process_pair(a, b, calib, cfg)
-    return len(imgs), time.perf_counter() - t
+        process_pair(a, b, calib, cfg, rect=rect)
+    queue.put((len(imgs), time.perf_counter() - t))
 
 
-def bench_pairs(imgs, calib, max_width: int) -> dict:
+def bench_pairs(dive_path: str, n: int, width: int, max_width: int) -> dict:
     import cv2
 
     from stereo.config import FeatureConfig, StereoConfig
     from stereo.features import extract, feature_scale
-    from stereo.pair import process_pair
+    from stereo.pair import feature_rectification, process_pair
 
     cv2.setNumThreads(1)
+    calib, imgs = _load(dive_path, n)
+    imgs, calib = _resize(imgs, calib, width)
     cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width))
-    s = feature_scale(calib.image_size[0], cfg.features)
-    process_pair(imgs[0][0], imgs[0][1], calib, cfg)  # warm up
+    s, rect = feature_rectification(calib, cfg)
+    process_pair(imgs[0][0], imgs[0][1], calib, cfg, rect=rect)  # warm up
     t = time.perf_counter()
     for a, _ in imgs:
         extract(a, cfg.features, s)
@@ -80,19 +95,23 @@ def bench_pairs(imgs, calib, max_width: int) -> dict:
     t = time.perf_counter()
     n_pts = []
     for a, b in imgs:
-        n_pts.append(len(process_pair(a, b, calib, cfg)))
+        n_pts.append(len(process_pair(a, b, calib, cfg, rect=rect)))
     one = (time.perf_counter() - t) / len(imgs)
+    del imgs
     ctx = mp.get_context("spawn")  # fork after OpenCV threads deadlocks
-    half = len(imgs) // 2
-    with ctx.Pool(2) as pool:
-        pool.map(_worker, [(imgs[:1], calib, max_width)] * 2)  # start-up and imports outside the timing
-        t = time.perf_counter()
-        res = pool.map(_worker, [(imgs[:half], calib, max_width), (imgs[half:], calib, max_width)])
-        wall = time.perf_counter() - t
-    n = sum(r[0] for r in res)
+    barrier, queue = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(dive_path, n, part, width, max_width, barrier, queue))
+             for part in (0, 1)]
+    for p in procs:
+        p.start()
+    res = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    wall = max(r[1] for r in res)  # both started together at the barrier
+    n_done = sum(r[0] for r in res)
     return {"image": f"{calib.image_size[0]}x{calib.image_size[1]}", "features_scale": s,
             "sift_one_image_s": sift, "pair_1core_s": one, "pairs_per_s_1core": 1 / one,
-            "pairs_per_s_2cores": n / wall, "points_per_pair_median": float(np.median(n_pts))}
+            "pairs_per_s_2cores": n_done / wall, "points_per_pair_median": float(np.median(n_pts))}
 
 
 def bench_verify(imgs, calib, n_hyp: int = 30) -> dict:
@@ -128,9 +147,8 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; dive {args.dive}, "
           f"{len(imgs)} pairs at {calib.image_size[0]}x{calib.image_size[1]}")
     for width in (680, 1360):
-        im, cal = _resize(imgs, calib, width)
         for max_width in ((680,) if width == 680 else (680, 1360)):
-            r = bench_pairs(im, cal, max_width)
+            r = bench_pairs(args.dive, args.pairs, width, max_width)
             print(f"images {r['image']}, features at scale {r['features_scale']:.2f}: SIFT alone "
                   f"{r['sift_one_image_s'] * 1000:.0f} ms/image; features+stereo+triangulation "
                   f"{r['pair_1core_s'] * 1000:.0f} ms/pair on 1 core ({r['pairs_per_s_1core']:.2f} pairs/s), "

@@ -15,6 +15,26 @@ from pipeline.dive import Dive
 logger = logging.getLogger(__name__)
 
 
+def _one_opencv_thread() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _prepare_workers(client) -> None:
+    """Each Dask worker thread is one unit of parallelism: OpenCV's own pool (pthreads, one thread per core) would
+    put two threads on every core of a full local cluster. Dask already sets OMP/MKL/OpenBLAS to one thread."""
+    from dask.distributed import WorkerPlugin
+
+    class OneOpenCVThread(WorkerPlugin):
+        name = "seafloor-one-opencv-thread"
+
+        def setup(self, worker):
+            _one_opencv_thread()
+
+    client.register_plugin(OneOpenCVThread())
+
+
 @contextlib.contextmanager
 def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
     """A dask.distributed Client: on `scheduler` if given, else a local cluster of worker processes; None = serial."""
@@ -33,13 +53,24 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
     if scheduler:
         logger.info("dask: connecting to %s", scheduler)
         with Client(scheduler, timeout="30s") as client:
+            _prepare_workers(client)
             yield client
         return
+    import dask
+
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers. Any such setting switches off glibc's dynamic
+    # mmap threshold, so every large buffer (each level of a SIFT pyramid) is a fresh mmap that the kernel must
+    # fault in and zero: stereo pairs cost 12 % more in one process and 20 % more in two. The workers keep glibc's
+    # defaults and the one-thread settings.
+    environ = {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items()
+               if not k.startswith("MALLOC_")}
     # Separate worker processes (spawned, not forked: OpenCV threads and fork deadlock), one thread each.
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                      memory_limit=cfg.run.memory_limit_per_worker, silence_logs=logging.WARNING) as cluster, \
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}), \
+            LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                         memory_limit=cfg.run.memory_limit_per_worker, silence_logs=logging.WARNING) as cluster, \
             Client(cluster) as client:
         logger.info("dask: local cluster with %d worker processes", n)
+        _prepare_workers(client)
         yield client
 
 

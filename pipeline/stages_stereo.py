@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -114,13 +115,17 @@ def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None)
     left_path, right_path, out_path, stamp = item
     if os.path.exists(out_path):
         return {"skipped": True}
+    t0 = time.perf_counter()
     left = load_raw_image(left_path, bayer)
     right = load_raw_image(right_path, None)
     if right.ndim == 3:
         right = to_grey(right)
+    t1 = time.perf_counter()
     sp = process_pair(left, right, calib, cfg, stamp)
+    t2 = time.perf_counter()
     write_pair_product(out_path, sp)
-    return {"skipped": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right}
+    return {"skipped": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right,
+            "time_s": (t1 - t0, t2 - t1, time.perf_counter() - t2)}
 
 
 def stereo_pairs(ctx) -> dict:
@@ -137,7 +142,9 @@ def stereo_pairs(ctx) -> dict:
     results = ctx.map(_pair_task, items, calib, cfg, _bayer(dive), desc="stereo pairs", unit="pair")
     done = [r for r in results if not r["skipped"]]
     pts = [r["n_points"] for r in done]
+    busy = np.sum([r["time_s"] for r in done], axis=0) if done else np.zeros(3)
     return {"n_pairs": len(items), "n_processed": len(done), "n_skipped": len(items) - len(done),
+            "worker_time_s": {"load": float(busy[0]), "stereo": float(busy[1]), "write": float(busy[2])},
             "points_per_pair_median": float(np.median(pts)) if pts else None,
             "points_per_pair_min": int(min(pts)) if pts else None,
             "summary": f"{len(items)} pairs ({len(items) - len(done)} already done), "
@@ -412,9 +419,11 @@ def bundle_adjust(ctx) -> dict:
     off = np.concatenate([[0], np.cumsum(counts)])
     for k, (i, j) in enumerate(ij):
         links.append(Link(int(i), int(j), ii[off[k]:off[k + 1]], jj[off[k]:off[k + 1]]))
-    neighbours = [(k, k + d) for k in range(n) for d in (1, 2) if k + d < n]
+    neighbours = [(k, k + d) for k in range(n) for d in range(1, cfg.bundle.neighbour_links + 1) if k + d < n]
+    t_links = time.perf_counter()
     vo = ctx.map(_vo_task, neighbours, pair_files, cfg.relative_pose, desc="bundle tracks", unit="pair")
     links += [Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]
+    t_links = time.perf_counter() - t_links
     _, rect = feature_rectification(dive.calibration, cfg)
     cache: dict = {}
 
@@ -442,7 +451,8 @@ def bundle_adjust(ctx) -> dict:
     reg = registration_errors(res.trajectory, closures, pts)
     out = {"outputs": written, "navigation": nav_how, "n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
-           "registration_error_median_m": float(np.median(reg)) if len(reg) else None}
+           "registration_error_median_m": float(np.median(reg)) if len(reg) else None,
+           "timings_s": {"neighbour_links": t_links, **res.timings_s}}
     truth = _truth(dive)
     if truth is not None and len(truth) == n:
         out["truth"] = {"slam_pose_graph": _ate(pg, truth), "slam": _ate(res.trajectory, truth)}

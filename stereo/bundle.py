@@ -13,8 +13,9 @@
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +59,7 @@ class BundleResult:
     initial_error: float
     final_error: float
     iterations: int
+    timings_s: dict = field(default_factory=dict)  # tracks, graph, optimise
 
 
 def build_tracks(links: Sequence[Link], min_length: int = 2) -> list[list[tuple[int, int]]]:
@@ -113,6 +115,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
 
     X = gtsam.symbol_shorthand.X
     Lk = gtsam.symbol_shorthand.L
+    t0 = time.perf_counter()
     tracks = build_tracks(links, cfg.min_track_length)
     tracks.sort(key=len, reverse=True)
     tracks = tracks[: cfg.max_landmarks]
@@ -142,6 +145,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
             graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(initial.world_T_x[k]),
                                              _prior_noise(cov, cfg.nav_prior_scale)))
     body_P_sensor = gtsam.Pose3(cam_on_pose @ cam_T_rect)
+    t1 = time.perf_counter()
     n_obs = 0
     for m, track in enumerate(tracks):
         pts_w = []
@@ -154,6 +158,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
             pts_w.append(T[:3, :3] @ sp.points_cam_m[f] + T[:3, 3])
             n_obs += 1
         values.insert(Lk(m), np.mean(pts_w, axis=0))
+    t2 = time.perf_counter()
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(cfg.relative_error_tol)
@@ -165,4 +170,6 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     logger.info("bundle adjustment: %d poses, %d tracks, %d observations, error %.4g -> %.4g in %d iterations",
                 n, len(tracks), n_obs, e0, e1, opt.iterations())
     traj = Trajectory(initial.stamp_s, out, initial.covariance, initial.ids, dict(initial.meta))
-    return BundleResult(traj, len(tracks), n_obs, float(e0), float(e1), int(opt.iterations()))
+    t3 = time.perf_counter()
+    return BundleResult(traj, len(tracks), n_obs, float(e0), float(e1), int(opt.iterations()),
+                        {"tracks": t1 - t0, "graph": t2 - t1, "optimise": t3 - t2})
