@@ -133,9 +133,10 @@ class BundleConfig:
     relative_error_tol: float = 1e-3
     """Levenberg-Marquardt stops when an iteration lowers the error by less than this fraction. Demo dive: 1e-3 stops
     after 4 iterations (23 s) with the same aligned ATE as 1e-6 after 10 (55 s): 1.456 mm either way."""
-    neighbour_links: int = 2
+    neighbour_links: int = 1
     """Each pair's features are matched to those of this many following pairs (with the loop closures, the links
-    that make the tracks)."""
+    that make the tracks). Demo dive: 2 gives an aligned ATE of 1.457 mm, 1 gives 1.463 mm in two thirds of the
+    stage's time (48 s instead of 71 s); tracks still run through k, k+1, k+2 by way of the chain."""
     nav_prior_scale: float = 10.0
     """Standard deviations of the per-pose navigation priors (the SLAM marginals) are multiplied by this: the
     marginals of one graph are correlated, so used as independent priors they would count the navigation N times;
