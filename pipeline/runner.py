@@ -15,24 +15,51 @@ from pipeline.dive import Dive
 logger = logging.getLogger(__name__)
 
 
-def _one_opencv_thread() -> None:
+def worker_environ() -> dict:
+    """The environment Dask's nanny gives the local cluster's workers, less its MALLOC_TRIM_THRESHOLD_=65536.
+
+    Any such setting switches off glibc's dynamic mmap threshold, so every large buffer (each level of a SIFT
+    pyramid) is a fresh mmap that the kernel must fault in and zero: stereo pairs cost 12 % more in one process and
+    20 % more in two. The one-thread settings (OMP, MKL, OpenBLAS) stay."""
+    import dask
+
+    return {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items()
+            if not k.startswith("MALLOC_")}
+
+
+# glibc mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def _prepare_worker_process() -> None:
+    """One OpenCV thread (Dask's worker threads are the parallelism; OpenCV's pool would put two threads on every core
+    of a full local cluster) and, where a nanny fixed MALLOC_TRIM_THRESHOLD_ (workers started by hand with Dask's
+    defaults), malloc thresholds that keep large buffers on the heap as glibc's dynamic default would."""
+    import ctypes
+    import os
+
     import cv2
 
     cv2.setNumThreads(1)
+    if "MALLOC_TRIM_THRESHOLD_" in os.environ and "MALLOC_MMAP_THRESHOLD_" not in os.environ:
+        try:
+            libc = ctypes.CDLL("libc.so.6")
+        except OSError:  # not glibc
+            return
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)  # glibc's own ceiling for the dynamic threshold
+        libc.mallopt(_M_TRIM_THRESHOLD, 256 << 20)
 
 
 def _prepare_workers(client) -> None:
-    """Each Dask worker thread is one unit of parallelism: OpenCV's own pool (pthreads, one thread per core) would
-    put two threads on every core of a full local cluster. Dask already sets OMP/MKL/OpenBLAS to one thread."""
     from dask.distributed import WorkerPlugin
 
-    class OneOpenCVThread(WorkerPlugin):
-        name = "seafloor-one-opencv-thread"
+    class PrepareWorker(WorkerPlugin):
+        name = "seafloor-prepare-worker"
 
         def setup(self, worker):
-            _one_opencv_thread()
+            _prepare_worker_process()
 
-    client.register_plugin(OneOpenCVThread())
+    client.register_plugin(PrepareWorker())
 
 
 @contextlib.contextmanager
@@ -58,14 +85,8 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
         return
     import dask
 
-    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers. Any such setting switches off glibc's dynamic
-    # mmap threshold, so every large buffer (each level of a SIFT pyramid) is a fresh mmap that the kernel must
-    # fault in and zero: stereo pairs cost 12 % more in one process and 20 % more in two. The workers keep glibc's
-    # defaults and the one-thread settings.
-    environ = {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items()
-               if not k.startswith("MALLOC_")}
     # Separate worker processes (spawned, not forked: OpenCV threads and fork deadlock), one thread each.
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}), \
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}), \
             LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                          memory_limit=cfg.run.memory_limit_per_worker, silence_logs=logging.WARNING) as cluster, \
             Client(cluster) as client:

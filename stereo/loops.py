@@ -3,7 +3,8 @@
 * propose(): pose pairs that are not neighbours in time and whose image footprints (where each camera's optical axis
   meets the seafloor, +- the footprint half-size) can overlap given the trajectory and its uncertainty. A scipy
   cKDTree over the footprint centres finds the nearby pairs (never all pairs); a Mahalanobis gate on the separation
-  beyond the overlap distance, with the two poses' position covariances, keeps the plausible ones.
+  beyond the overlap distance keeps the plausible ones. Its variance is the two footprints' relative uncertainty,
+  from the joint posterior's samples (Trajectory.samples) when the solver gives them, else the two marginals added.
 * close_loops(): propose -> verify (stereo.relative_pose, with the navigation's prediction as a gate) -> add the
   accepted constraints -> re-solve the navigation graph -> repeat until no new closure is accepted.
 The solver is any callable `solve(constraints) -> Trajectory` (world_T_cam with covariances), normally the
