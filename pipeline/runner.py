@@ -15,39 +15,37 @@ from pipeline.dive import Dive
 logger = logging.getLogger(__name__)
 
 
-def worker_environ() -> dict:
-    """The environment Dask's nanny gives the local cluster's workers, less its MALLOC_TRIM_THRESHOLD_=65536.
-
-    Any such setting switches off glibc's dynamic mmap threshold, so every large buffer (each level of a SIFT
-    pyramid) is a fresh mmap that the kernel must fault in and zero: stereo pairs cost 12 % more in one process and
-    20 % more in two. The one-thread settings (OMP, MKL, OpenBLAS) stay."""
-    import dask
-
-    return {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ") or {}).items()
-            if not k.startswith("MALLOC_")}
-
-
 # glibc mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_malloc_tuned = False  # set once _tune_malloc has changed this process's thresholds
 
 
 def _prepare_worker_process() -> None:
     """One OpenCV thread (Dask's worker threads are the parallelism; OpenCV's pool would put two threads on every core
-    of a full local cluster) and, where a nanny fixed MALLOC_TRIM_THRESHOLD_ (workers started by hand with Dask's
-    defaults), malloc thresholds that keep large buffers on the heap as glibc's dynamic default would."""
-    import ctypes
-    import os
+    of a full local cluster), and malloc thresholds that keep large buffers on the heap.
 
+    glibc serves allocations above its mmap threshold (128 kB, raised dynamically unless any MALLOC_ setting such as
+    the nanny's MALLOC_TRIM_THRESHOLD_ is present) with fresh mmaps that the kernel faults in and zeroes on every use.
+    Each stereo pair allocates hundreds of MB of pyramid levels and image buffers that way. With these thresholds a
+    demo pair takes 451 ms in one process, against 527 ms with glibc's defaults and 544 ms with the nanny's setting."""
     import cv2
 
     cv2.setNumThreads(1)
-    if "MALLOC_TRIM_THRESHOLD_" in os.environ and "MALLOC_MMAP_THRESHOLD_" not in os.environ:
-        try:
-            libc = ctypes.CDLL("libc.so.6")
-        except OSError:  # not glibc
-            return
-        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)  # glibc's own ceiling for the dynamic threshold
-        libc.mallopt(_M_TRIM_THRESHOLD, 256 << 20)
+    _tune_malloc()
+
+
+def _tune_malloc() -> None:
+    import ctypes
+
+    global _malloc_tuned
+    if "MALLOC_MMAP_THRESHOLD_" in os.environ:  # the user's own choice
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return
+    # glibc's ceiling for its dynamic threshold (16 MB images fit under it), and freed buffers kept for the next item
+    _malloc_tuned = bool(libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)) & bool(libc.mallopt(_M_TRIM_THRESHOLD, 256 << 20))
 
 
 def _prepare_workers(client) -> None:
@@ -67,6 +65,7 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
     """A dask.distributed Client: on `scheduler` if given, else a local cluster of worker processes; None = serial."""
     scheduler = scheduler or cfg.run.scheduler or None
     n = workers if workers is not None else (cfg.run.workers or os.cpu_count() or 1)
+    _tune_malloc()  # the driver does the bundle adjustment and the serial work
     if not scheduler and n <= 1:
         yield None
         return
@@ -83,12 +82,9 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
             _prepare_workers(client)
             yield client
         return
-    import dask
-
     # Separate worker processes (spawned, not forked: OpenCV threads and fork deadlock), one thread each.
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}), \
-            LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                         memory_limit=cfg.run.memory_limit_per_worker, silence_logs=logging.WARNING) as cluster, \
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                      memory_limit=cfg.run.memory_limit_per_worker, silence_logs=logging.WARNING) as cluster, \
             Client(cluster) as client:
         logger.info("dask: local cluster with %d worker processes", n)
         _prepare_workers(client)

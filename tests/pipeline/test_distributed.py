@@ -64,11 +64,11 @@ def test_map_on_separate_scheduler_and_workers_matches_serial(tmp_path, loopback
         ctx.client = client
         distributed = ctx.map(_rotate_all, items, rotations)
         pids = set(client.run(os.getpid).values())
-        # workers started by hand keep Dask's MALLOC_TRIM_THRESHOLD_; seafloor's plugin gives them one OpenCV thread
+        # seafloor's plugin prepares workers started by hand too
         from pipeline.runner import _prepare_workers
 
         _prepare_workers(client)
-        assert set(client.run(_worker_settings).values()) == {("65536", "1", 1)}
+        assert set(client.run(_worker_settings).values()) == {(True, "1", 1)}
     assert os.getpid() not in pids and len(pids) == 2  # the work ran in the two worker processes
     assert len(distributed) == len(serial) == len(items)
     for a, b in zip(serial, distributed):
@@ -84,13 +84,15 @@ def _rotate_all(points, rotations):
 def _worker_settings():
     import cv2
 
-    return os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OMP_NUM_THREADS"), cv2.getNumThreads()
+    from pipeline import runner
+
+    return runner._malloc_tuned, os.environ.get("OMP_NUM_THREADS"), cv2.getNumThreads()
 
 
-def test_local_cluster_workers_keep_malloc_defaults_and_one_thread():
-    """The local cluster's workers: no MALLOC_TRIM_THRESHOLD_ (it made every large buffer a fresh mmap, 20 % on
-    stereo pairs), one thread for OpenMP/BLAS and for OpenCV."""
+def test_local_cluster_workers_are_prepared():
+    """The local cluster's workers: malloc thresholds that keep large buffers on the heap (fresh mmaps cost 15-20 %
+    on stereo pairs), one thread for OpenMP/BLAS and for OpenCV."""
     from pipeline.runner import dask_client
 
     with dask_client(load_config("default"), workers=2) as client:
-        assert set(client.run(_worker_settings).values()) == {(None, "1", 1)}
+        assert set(client.run(_worker_settings).values()) == {(True, "1", 1)}
