@@ -3,7 +3,8 @@
     python benchmarks/bench_stereo.py DIVE [--pairs 12]
 
 DIVE is a simulated or real dive (e.g. `seafloor simulate --preset demo DIR`). Measures, on the dive's images:
-  * OpenCV SIFT alone on one image (the floor), one thread;
+  * OpenCV SIFT alone on one image (the floor), one thread (each process set up as a Dask worker is:
+    pipeline.runner._prepare_worker_process);
   * process_pair (SIFT on both images, epipolar-band matching, triangulation) on 1 core;
   * pairs/s on 2 cores: 2 spawned worker processes, each single-threaded (how the Dask stage runs), each loading
     its half of the pairs itself and starting together at a barrier;
@@ -56,12 +57,11 @@ def _resize(imgs, calib, width: int):
 def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barrier, queue) -> None:
     """One of two processes: loads its half of the pairs itself (no images through pipes), waits for the other at
     the barrier, then times its pairs."""
-    import cv2
-
+    from pipeline.runner import _prepare_worker_process
     from stereo.config import FeatureConfig, StereoConfig
     from stereo.pair import feature_rectification, process_pair
 
-    cv2.setNumThreads(1)
+    _prepare_worker_process()  # one OpenCV thread and the malloc thresholds, as in a Dask worker
     calib, imgs = _load(dive_path, n)
     imgs, calib = _resize(imgs, calib, width)
     imgs = imgs[part::2]
@@ -76,13 +76,12 @@ def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barri
 
 
 def bench_pairs(dive_path: str, n: int, width: int, max_width: int) -> dict:
-    import cv2
-
+    from pipeline.runner import _prepare_worker_process
     from stereo.config import FeatureConfig, StereoConfig
     from stereo.features import extract, feature_scale
     from stereo.pair import feature_rectification, process_pair
 
-    cv2.setNumThreads(1)
+    _prepare_worker_process()
     calib, imgs = _load(dive_path, n)
     imgs, calib = _resize(imgs, calib, width)
     cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width))
