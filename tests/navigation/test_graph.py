@@ -83,15 +83,20 @@ def test_isam2_matches_batch(demo_sim):
     assert d.max() < 0.05
 
 
-def test_bulk_marginals_match_gtsam_marginals(demo_sim, demo_closures):
-    """Compare on a small graph (the first 120 s of the dive) with loop closures."""
+def _graph_with_closures(demo_sim, demo_closures, usbl_mode):
+    """The navigation graph with the correct closures as Gaussian factors, and its optimum."""
     lcs, wrong = demo_closures
-    g = NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="all")
+    g = NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode=usbl_mode)
     graph = gtsam.NonlinearFactorGraph(g.graph)
     for c, w in zip(lcs, wrong):
         if not w:
             graph.add(g.closure_factor(c, None))
-    values = g.optimise(graph, g.initial)
+    return g, graph, g.optimise(graph, g.initial)
+
+
+def test_bulk_marginals_match_gtsam_marginals(demo_sim, demo_closures):
+    """Compare on a small graph (the first 120 s of the dive) with loop closures."""
+    g, graph, values = _graph_with_closures(demo_sim, demo_closures, "all")
     keys = [gtsam.symbol("x", i) for i in range(g.n)] + [gtsam.symbol("w", 0)]
     ours = marginal_covariances(graph, values, keys)
     ref = gtsam.Marginals(graph, values)
@@ -103,13 +108,8 @@ def test_posterior_samples_match_gtsam_joint_marginals(demo_sim, demo_closures):
     """The samples' covariance of two poses far apart in time, whose correlation the marginals lack, against
     gtsam.Marginals.jointMarginalCovariance; the relative covariance the loop proposals use is far smaller than the
     sum of the two marginals."""
-    lcs, wrong = demo_closures
-    g = NavGraph(demo_sim.nav, demo_sim.body_T_sensors, NavConfig(), usbl_mode="descent_ascent")
-    graph = gtsam.NonlinearFactorGraph(g.graph)
-    for c, w in zip(lcs, wrong):
-        if not w:
-            graph.add(g.closure_factor(c, None))
-    values = g.optimise(graph, g.initial)
+    lcs = demo_closures[0]
+    _, graph, values = _graph_with_closures(demo_sim, demo_closures, "descent_ascent")
     ki, kj = gtsam.symbol("x", lcs[0].i), gtsam.symbol("x", lcs[0].j)
     btc = BayesTreeCovariance(graph, values)
     n = 4000
