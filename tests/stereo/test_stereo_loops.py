@@ -48,6 +48,39 @@ def test_propose_finds_crossovers_and_never_neighbours(survey):
     assert len(s2) <= len(cands)
 
 
+def test_propose_gates_on_the_relative_uncertainty_of_correlated_poses(survey):
+    """A trajectory that is the truth shifted by one unknown world offset (0.5 m sigma): each pose is uncertain, but
+    every pair's relative position is exact. With the joint posterior's samples only pairs whose footprints truly
+    overlap are proposed; with the marginals alone, pairs up to a metre or more apart come too."""
+    from navigation.trajectory import Trajectory
+    from stereo.loops import footprint_centres
+
+    s = survey
+    n = len(s.pairs)
+    alt = np.full(n, s.altitude_m)
+    half = np.full(n, s.half_size_m)
+    cfg = LoopConfig(max_candidates_per_pair=50)
+    rng = np.random.default_rng(4)
+    offset_world = rng.normal(0, 0.5, size=(64, 3))  # the same draws for every pose
+    T = s.truth.world_T_x.copy()
+    T[:, :3, 3] += offset_world[0]
+    samples = np.zeros((n, 64, 6))
+    samples[..., 3:] = np.einsum("nji,kj->nki", T[:, :3, :3], offset_world)  # world offset in each camera frame
+    cov = np.tile(np.diag([1e-8] * 3 + [0.25] * 3), (n, 1, 1))
+    joint = propose(Trajectory(s.truth.stamp_s, T, cov, samples=samples), alt, half, cfg)
+    marginal = propose(Trajectory(s.truth.stamp_s, T, cov), alt, half, cfg)
+    c = footprint_centres(s.truth.world_T_x, alt)[:, :2]
+    need = 2 * (1 - cfg.footprint_overlap) * s.half_size_m
+    sep = lambda cands: np.array([np.linalg.norm(c[k.j] - c[k.i]) for k in cands])  # noqa: E731
+    assert joint and sep(joint).max() <= need + 1e-6
+    assert sep(marginal).max() > need + 0.5
+    assert {(k.i, k.j) for k in joint} <= {(k.i, k.j) for k in marginal}
+    # every truly overlapping pair is among them
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    true = {(i, j) for i in range(n) for j in range(i + cfg.min_index_gap, n) if d[i, j] < need - 1e-6}
+    assert true <= {(k.i, k.j) for k in joint}
+
+
 def test_relative_prior_matches_truth_within_covariance(survey):
     s = survey
     T, C = relative_prior(s.dead_reckoning, 5, 60)
