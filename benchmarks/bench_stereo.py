@@ -54,20 +54,30 @@ def _resize(imgs, calib, width: int):
     return out, calib.scaled(f)
 
 
-def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barrier, queue) -> None:
-    """One of two processes: loads its half of the pairs itself (no images through pipes), waits for the other at
-    the barrier, then times its pairs."""
+def _prepared(dive_path: str, n: int, width: int, max_width: int, part: int | None = None):
+    """This process set up as a Dask worker is (one OpenCV thread, the malloc thresholds), its pairs loaded (every
+    second one from `part` when given) at `width`, and process_pair warmed up: (imgs, calib, cfg, scale, rect)."""
     from pipeline.runner import _prepare_worker_process
     from stereo.config import FeatureConfig, StereoConfig
     from stereo.pair import feature_rectification, process_pair
 
-    _prepare_worker_process()  # one OpenCV thread and the malloc thresholds, as in a Dask worker
+    _prepare_worker_process()
     calib, imgs = _load(dive_path, n)
     imgs, calib = _resize(imgs, calib, width)
-    imgs = imgs[part::2]
+    if part is not None:
+        imgs = imgs[part::2]
     cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width))
-    _, rect = feature_rectification(calib, cfg)
+    s, rect = feature_rectification(calib, cfg)
     process_pair(imgs[0][0], imgs[0][1], calib, cfg, rect=rect)  # warm up
+    return imgs, calib, cfg, s, rect
+
+
+def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barrier, queue) -> None:
+    """One of two processes: loads its half of the pairs itself (no images through pipes), waits for the other at
+    the barrier, then times its pairs."""
+    from stereo.pair import process_pair
+
+    imgs, calib, cfg, _, rect = _prepared(dive_path, n, width, max_width, part)
     barrier.wait()
     t = time.perf_counter()
     for a, b in imgs:
@@ -76,17 +86,10 @@ def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barri
 
 
 def bench_pairs(dive_path: str, n: int, width: int, max_width: int) -> dict:
-    from pipeline.runner import _prepare_worker_process
-    from stereo.config import FeatureConfig, StereoConfig
-    from stereo.features import extract, feature_scale
-    from stereo.pair import feature_rectification, process_pair
+    from stereo.features import extract
+    from stereo.pair import process_pair
 
-    _prepare_worker_process()
-    calib, imgs = _load(dive_path, n)
-    imgs, calib = _resize(imgs, calib, width)
-    cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width))
-    s, rect = feature_rectification(calib, cfg)
-    process_pair(imgs[0][0], imgs[0][1], calib, cfg, rect=rect)  # warm up
+    imgs, calib, cfg, s, rect = _prepared(dive_path, n, width, max_width)
     t = time.perf_counter()
     for a, _ in imgs:
         extract(a, cfg.features, s)
