@@ -5,7 +5,8 @@
 DIVE is a simulated or real dive (e.g. `seafloor simulate --preset demo DIR`). Measures, on the dive's images:
   * OpenCV SIFT alone on one image (the floor), one thread (each process set up as a Dask worker is:
     pipeline.runner._prepare_worker_process);
-  * process_pair (SIFT on both images, epipolar-band matching, triangulation) on 1 core;
+  * process_pair (left SIFT, tracked into the right image by Lucas-Kanade or, with --method sift, SIFT on both
+    images and epipolar-band matching; triangulation) on 1 core;
   * pairs/s on 2 cores: 2 spawned worker processes, each single-threaded (how the Dask stage runs), each loading
     its half of the pairs itself and starting together at a barrier;
 at features of 680 px width (the default) and at full 1360x1024 (the images resized x2 when the dive is 680x512).
@@ -54,11 +55,11 @@ def _resize(imgs, calib, width: int):
     return out, calib.scaled(f)
 
 
-def _prepared(dive_path: str, n: int, width: int, max_width: int, part: int | None = None):
+def _prepared(dive_path: str, n: int, width: int, max_width: int, method: str, part: int | None = None):
     """This process set up as a Dask worker is (one OpenCV thread, the malloc thresholds), its pairs loaded (every
     second one from `part` when given) at `width`, and process_pair warmed up: (imgs, calib, cfg, scale, rect)."""
     from pipeline.runner import _prepare_worker_process
-    from stereo.config import FeatureConfig, StereoConfig
+    from stereo.config import FeatureConfig, MatchingConfig, StereoConfig
     from stereo.pair import feature_rectification, process_pair
 
     _prepare_worker_process()
@@ -66,18 +67,18 @@ def _prepared(dive_path: str, n: int, width: int, max_width: int, part: int | No
     imgs, calib = _resize(imgs, calib, width)
     if part is not None:
         imgs = imgs[part::2]
-    cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width))
+    cfg = StereoConfig(features=FeatureConfig(max_width_px=max_width), matching=MatchingConfig(method=method))
     s, rect = feature_rectification(calib, cfg)
     process_pair(imgs[0][0], imgs[0][1], calib, cfg, rect=rect)  # warm up
     return imgs, calib, cfg, s, rect
 
 
-def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barrier, queue) -> None:
+def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, method: str, barrier, queue) -> None:
     """One of two processes: loads its half of the pairs itself (no images through pipes), waits for the other at
     the barrier, then times its pairs."""
     from stereo.pair import process_pair
 
-    imgs, calib, cfg, _, rect = _prepared(dive_path, n, width, max_width, part)
+    imgs, calib, cfg, _, rect = _prepared(dive_path, n, width, max_width, method, part)
     barrier.wait()
     t = time.perf_counter()
     for a, b in imgs:
@@ -85,11 +86,11 @@ def _worker(dive_path: str, n: int, part: int, width: int, max_width: int, barri
     queue.put((len(imgs), time.perf_counter() - t))
 
 
-def bench_pairs(dive_path: str, n: int, width: int, max_width: int) -> dict:
+def bench_pairs(dive_path: str, n: int, width: int, max_width: int, method: str) -> dict:
     from stereo.features import extract
     from stereo.pair import process_pair
 
-    imgs, calib, cfg, s, rect = _prepared(dive_path, n, width, max_width)
+    imgs, calib, cfg, s, rect = _prepared(dive_path, n, width, max_width, method)
     t = time.perf_counter()
     for a, _ in imgs:
         extract(a, cfg.features, s)
@@ -102,7 +103,7 @@ def bench_pairs(dive_path: str, n: int, width: int, max_width: int) -> dict:
     del imgs
     ctx = mp.get_context("spawn")  # fork after OpenCV threads deadlocks
     barrier, queue = ctx.Barrier(2), ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(dive_path, n, part, width, max_width, barrier, queue))
+    procs = [ctx.Process(target=_worker, args=(dive_path, n, part, width, max_width, method, barrier, queue))
              for part in (0, 1)]
     for p in procs:
         p.start()
@@ -144,17 +145,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dive")
     ap.add_argument("--pairs", type=int, default=12)
+    ap.add_argument("--method", choices=["lk", "sift", "both"], default="both",
+                    help="stereo.matching.method to time (default both)")
     args = ap.parse_args()
     calib, imgs = _load(args.dive, args.pairs)
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; dive {args.dive}, "
           f"{len(imgs)} pairs at {calib.image_size[0]}x{calib.image_size[1]}")
+    methods = ["lk", "sift"] if args.method == "both" else [args.method]
     for width in (680, 1360):
         for max_width in ((680,) if width == 680 else (680, 1360)):
-            r = bench_pairs(args.dive, args.pairs, width, max_width)
-            print(f"images {r['image']}, features at scale {r['features_scale']:.2f}: SIFT alone "
-                  f"{r['sift_one_image_s'] * 1000:.0f} ms/image; features+stereo+triangulation "
-                  f"{r['pair_1core_s'] * 1000:.0f} ms/pair on 1 core ({r['pairs_per_s_1core']:.2f} pairs/s), "
-                  f"{r['pairs_per_s_2cores']:.2f} pairs/s on 2 cores; {r['points_per_pair_median']:.0f} points/pair")
+            for method in methods:
+                r = bench_pairs(args.dive, args.pairs, width, max_width, method)
+                print(f"{method}: images {r['image']}, features at scale {r['features_scale']:.2f}: SIFT alone "
+                      f"{r['sift_one_image_s'] * 1000:.0f} ms/image; features+stereo+triangulation "
+                      f"{r['pair_1core_s'] * 1000:.0f} ms/pair on 1 core ({r['pairs_per_s_1core']:.2f} pairs/s), "
+                      f"{r['pairs_per_s_2cores']:.2f} pairs/s on 2 cores; {r['points_per_pair_median']:.0f} "
+                      "points/pair")
     v = bench_verify(imgs[: min(len(imgs), 8)], calib)
     print(f"loop-closure verification: {v['verify_s_median'] * 1000:.0f} ms median per hypothesis "
           f"({v['hypotheses']} hypotheses, {v['accepted']} accepted)")

@@ -38,6 +38,19 @@ class FeatureConfig:
 
 @dataclass(frozen=True)
 class MatchingConfig:
+    method: str = "lk"
+    """How the right image's correspondences are found: "lk" tracks the left SIFT keypoints into the rectified right
+    image with pyramidal Lucas-Kanade (the ACFR pipeline's way, Johnson-Roberson et al. 2010; no SIFT on the right
+    image, which halves the cost of a pair); "sift" extracts SIFT on the right image too and matches descriptors in
+    the epipolar band."""
+    lk_window_px: int = 11
+    """Lucas-Kanade window (square, at feature scale)."""
+    lk_levels: int = 3
+    """Pyramid levels above the base image: about +-window/2 * 2^levels px of disparity around the initial guess."""
+    lk_iterations: int = 20
+    """Most Lucas-Kanade iterations per level."""
+    lk_max_fb_px: float = 0.5
+    """A track is kept only when tracking it back into the left image lands within this of where it started."""
     epipolar_band_px: float = 2.0
     """Largest |v_left - v_right| of a stereo match in rectified coordinates, at feature scale."""
     min_disparity_px: float = 1.0

@@ -80,11 +80,15 @@ def extract(image: np.ndarray, cfg: FeatureConfig = FeatureConfig(), scale: floa
         image: (H, W) or (H, W, 3), float in [0, 1] or uint8/uint16, original resolution.
         scale: resize factor; default from cfg.max_width_px.
     """
-    import cv2
-
     if scale is None:
         scale = feature_scale(image.shape[1], cfg)
-    img = to_detector_image(image, scale, cfg)
+    return detect(to_detector_image(image, scale, cfg), cfg, scale)
+
+
+def detect(img: np.ndarray, cfg: FeatureConfig, scale: float) -> Features:
+    """SIFT features of a detector image (to_detector_image) made at `scale`."""
+    import cv2
+
     if cfg.bucket_px > 0 and cfg.n_features > 0:
         # OpenCV keeps the n strongest responses of the whole image, which leaves darker or blander parts (the edge
         # of the light cone) nearly empty and the mesh full of holes there; detect all, keep n spread evenly.

@@ -147,3 +147,56 @@ def match_stereo(uv_left_px: np.ndarray, desc_left: np.ndarray, uv_right_px: np.
         return z, z, np.zeros((0, 2)), np.zeros((0, 2))
     il, ir = match_banded(rl, desc_left, rr, desc_right, cfg)
     return il, ir, rl[il], rr[ir]
+
+
+def global_disparity_px(rect_left: np.ndarray, rect_right: np.ndarray) -> float:
+    """The dominant horizontal shift from the left to the right rectified image (phase correlation), px >= 0.
+
+    A seafloor pair is close to one plane, so this is every point's disparity to within the Lucas-Kanade pyramid's
+    reach; 0 where the correlation finds nothing (the pyramid then searches from zero disparity).
+    """
+    import cv2
+
+    a, b = np.float32(rect_left), np.float32(rect_right)
+    win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
+    (dx, _), response = cv2.phaseCorrelate(a, b, win)
+    return float(-dx) if np.isfinite(dx) and dx < 0 and response > 0.02 else 0.0
+
+
+def track_stereo(rect_left: np.ndarray, rect_right: np.ndarray, uv_rect_left: np.ndarray, cfg: MatchingConfig
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Left keypoints tracked into the rectified right image by pyramidal Lucas-Kanade.
+
+    A track is kept when it converges both ways (forward-backward error <= lk_max_fb_px), stays in the epipolar band
+    and has a disparity in [min_disparity_px, max_disparity_px].
+
+    Args:
+        rect_left, rect_right: the rectified uint8 detector images of the pair.
+        uv_rect_left: (N, 2) keypoints in the rectified left image.
+    Returns:
+        (idx (M,) into uv_rect_left, uv_rect_right (M, 2)).
+    """
+    import cv2
+
+    p0 = np.ascontiguousarray(uv_rect_left, np.float32).reshape(-1, 1, 2)
+    if len(p0) == 0:
+        return np.zeros(0, int), np.zeros((0, 2))
+    guess = p0.copy()
+    guess[..., 0] -= global_disparity_px(rect_left, rect_right)
+    win = (cfg.lk_window_px, cfg.lk_window_px)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.lk_iterations, 0.01)
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(rect_left, rect_right, p0, guess, winSize=win, maxLevel=cfg.lk_levels,
+                                          criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    # back from where it landed, seeded at the start: a small pyramid is enough to confirm a converged track
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(rect_right, rect_left, p1, p0.copy(), winSize=win, maxLevel=1, criteria=crit,
+                                            flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    p0, p1, back = p0[:, 0].astype(float), p1[:, 0].astype(float), back[:, 0].astype(float)
+    disp = p0[:, 0] - p1[:, 0]
+    h, w = rect_right.shape[:2]
+    ok = (st1[:, 0] == 1) & (st2[:, 0] == 1) & np.isfinite(p1).all(1) \
+        & (np.linalg.norm(back - p0, axis=1) <= cfg.lk_max_fb_px) \
+        & (np.abs(p1[:, 1] - p0[:, 1]) <= cfg.epipolar_band_px) \
+        & (disp >= cfg.min_disparity_px) & (disp <= cfg.max_disparity_px) \
+        & (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+    idx = np.nonzero(ok)[0]
+    return idx, p1[idx]

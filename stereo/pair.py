@@ -1,4 +1,5 @@
-"""One stereo pair end to end: SIFT on both images, epipolar-band matching, triangulation.
+"""One stereo pair end to end: SIFT on the left image, its keypoints tracked into the rectified right image by
+Lucas-Kanade (or SIFT on both and epipolar-band matching), triangulation.
 
 The result carries exactly the per-pair product's fields (products/stereo/pairs/<left_stem>.npz, docs/stereo.md).
 """
@@ -11,8 +12,8 @@ import numpy as np
 
 from stereo.camera import StereoCalibration
 from stereo.config import StereoConfig
-from stereo.features import extract, feature_scale
-from stereo.matching import match_stereo
+from stereo.features import detect, extract, feature_scale, to_detector_image
+from stereo.matching import match_stereo, track_stereo
 from stereo.rectify import Rectification, rectify
 from stereo.triangulation import triangulate_rectified
 
@@ -69,12 +70,23 @@ def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, 
         s, rect = feature_rectification(calib, cfg)
     else:
         s = rect.calib.image_size[0] / calib.image_size[0]
-    fl = extract(left, cfg.features, s)
-    fr = extract(right, cfg.features, s)
-    il, ir, rl, rr = match_stereo(fl.uv_px, fl.descriptors, fr.uv_px, fr.descriptors, rect, cfg.matching)
+    if cfg.matching.method == "lk":
+        img_l = to_detector_image(left, s, cfg.features)
+        fl = detect(img_l, cfg.features, s)
+        rect_l, rect_r = rect.rectify_images(img_l, to_detector_image(right, s, cfg.features))
+        rl_all = rect.rectify_points(fl.uv_px, "left") if len(fl) else np.zeros((0, 2))
+        il, rr = track_stereo(rect_l, rect_r, rl_all, cfg.matching)
+        rl, n_right = rl_all[il], len(il)
+    elif cfg.matching.method == "sift":
+        fl = extract(left, cfg.features, s)
+        fr = extract(right, cfg.features, s)
+        il, ir, rl, rr = match_stereo(fl.uv_px, fl.descriptors, fr.uv_px, fr.descriptors, rect, cfg.matching)
+        n_right = len(fr)
+    else:
+        raise ValueError(f"stereo.matching.method = {cfg.matching.method!r}: expected 'lk' or 'sift'")
     pts, cov = triangulate_rectified(rl, rr, rect, cfg.matching.sigma_px)
     z = pts[:, 2] if len(pts) else np.zeros(0)
     ok = np.isfinite(z) & (z >= cfg.matching.min_depth_m) & (z <= cfg.matching.max_depth_m)
     il = il[ok]
     return StereoPoints(pts[ok], cov[ok], fl.uv_full_px()[il], fl.descriptors[il], float(stamp_s), s, rl[ok], rr[ok],
-                        len(fl), len(fr))
+                        len(fl), n_right)
