@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from stereo.camera import StereoCalibration
 from stereo.config import MatchingConfig, StereoConfig
@@ -28,9 +29,10 @@ def _middlebury(stereo_data):
     return left, right, calib, disp, (f, doffs, B)
 
 
-def test_middlebury_depth_within_1_percent(stereo_data):
+@pytest.mark.parametrize("method", ["lk", "sift"])
+def test_middlebury_depth_within_1_percent(stereo_data, method):
     left, right, calib, disp, (f, doffs, B) = _middlebury(stereo_data)
-    sp = process_pair(left, right, calib, StereoConfig())
+    sp = process_pair(left, right, calib, StereoConfig(matching=MatchingConfig(method=method)))
     assert len(sp) > 800
     u, v = np.round(sp.uv_left_px.T).astype(int)
     d_gt = disp[v, u]
@@ -135,3 +137,59 @@ def test_keypoints_spread_over_the_image_not_only_where_texture_is_strong():
     assert dim_share(strongest) < 0.15
     assert 0.35 < dim_share(spread) < 0.65
     assert spread.descriptors.shape == (1000, 128)
+
+
+def _render_plane_pair(calib, depth_m: float = 2.0, tilt: float = 0.15):
+    """Left and right images of a textured plane Z = depth + tilt * X (left camera frame), through each camera's
+    distortion, and the plane's true depth at any left pixel."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    tex = cv2.GaussianBlur(rng.random((1400, 1400)).astype(np.float32), (0, 0), 1.5)
+    tex = (tex - tex.min()) / (tex.max() - tex.min())
+    texel_m = 0.002  # texture covers 2.8 m x 2.8 m centred on the optical axis
+
+    def render(K, dist, R, t):  # camera pose: x_cam = R x_left + t
+        w, h = calib.image_size
+        uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        ray = cv2.undistortPoints(np.stack([uu.ravel(), vv.ravel()], 1)[:, None], K, dist).reshape(-1, 2)
+        d_cam = np.column_stack([ray, np.ones(len(ray))])
+        d_left = d_cam @ R  # R^T d
+        c_left = -R.T @ t
+        # plane n.x = depth with n = (-tilt, 0, 1)
+        n = np.array([-tilt, 0.0, 1.0])
+        lam = (depth_m - n @ c_left) / (d_left @ n)
+        X = c_left + lam[:, None] * d_left
+        mx = (X[:, 0] / texel_m + 700).reshape(h, w).astype(np.float32)
+        my = (X[:, 1] / texel_m + 700).reshape(h, w).astype(np.float32)
+        return cv2.remap(tex, mx, my, cv2.INTER_CUBIC)
+
+    left = render(calib.K_left, calib.dist_left, np.eye(3), np.zeros(3))
+    right = render(calib.K_right, calib.dist_right, calib.right_R_left, np.ravel(calib.right_t_left_m))
+    return left, right, lambda P: depth_m + tilt * P[:, 0]
+
+
+@pytest.mark.parametrize("method", ["lk", "sift"])
+def test_stereo_methods_recover_a_tilted_plane(method):
+    """Both ways of finding the right image's correspondences triangulate a rendered plane to its true depth;
+    Lucas-Kanade keeps at least as many points as SIFT matching, at half the features' cost."""
+    calib = _synthetic_rig()
+    left, right, plane_z = _render_plane_pair(calib)
+    sp = process_pair(left, right, calib, StereoConfig(matching=MatchingConfig(method=method)))
+    P = sp.points_cam_m
+    rel = np.abs(P[:, 2] - plane_z(P)) / plane_z(P)
+    assert len(sp) > 1500, len(sp)
+    # measured: lk 0.033 % / 0.10 %, sift 0.040 % / 0.17 %
+    assert np.median(rel) < 0.001, np.median(rel)
+    assert np.percentile(rel, 95) < 0.004, np.percentile(rel, 95)
+    if method == "lk":
+        sift = process_pair(left, right, calib, StereoConfig(matching=MatchingConfig(method="sift")))
+        assert len(sp) >= len(sift)
+        assert sp.n_left == 4000 and len(sp) <= sp.n_right <= sp.n_left  # n_right: the tracks kept
+
+
+def test_unknown_stereo_method_is_a_clear_error():
+    calib = _synthetic_rig()
+    img = np.zeros((512, 680), np.float32)
+    with pytest.raises(ValueError, match="stereo.matching.method"):
+        process_pair(img, img, calib, StereoConfig(matching=MatchingConfig(method="census")))
