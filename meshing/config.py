@@ -62,6 +62,10 @@ class MeshConfig:
     """Face count of each level as a fraction of the full cell mesh, finest first."""
     lod_min_faces: int = 200
     """No level is simplified below this many faces."""
+    lod_simplifier: str = "fqmr"
+    """Quadric edge collapse by "fqmr" (pyfqmr, Fast Quadric Mesh Simplification: about 10x faster, borders kept
+    exactly, vertex colours from the nearest vertex of the finer mesh) or "meshlab" (pymeshlab, with normal
+    preservation and planar quadrics; colours carried through the collapses)."""
 
     # --- texturing (meshing/texture.py, meshing/blend.py) ---
     texture_texel_m: float = 0.004

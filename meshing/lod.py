@@ -1,4 +1,5 @@
-"""Levels of detail: per cell, quadric edge collapse (pymeshlab) at several levels, and a 3D Tiles tileset.
+"""Levels of detail: per cell, quadric edge collapse (pyfqmr or pymeshlab) at several levels, and a 3D Tiles
+tileset.
 
 Each cell becomes a chain of tiles, coarsest first, each refined (REPLACE) by the next finer level, down to the full
 fused cell mesh; the `geometricError` of a tile is the measured error (99th percentile distance of the full mesh's
@@ -20,19 +21,40 @@ logger = logging.getLogger(__name__)
 
 
 def simplify(vertices: np.ndarray, triangles: np.ndarray, target_faces: int,
-             colours: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Quadric edge collapse to about `target_faces` faces, borders and vertex colours kept."""
-    import pymeshlab
-
+             colours: np.ndarray | None = None, method: str = "fqmr") -> tuple[np.ndarray, np.ndarray,
+                                                                              np.ndarray | None]:
+    """Quadric edge collapse to about `target_faces` faces, borders and vertex colours kept (MeshConfig.lod_simplifier
+    says how)."""
     if len(triangles) <= target_faces:
         return vertices, triangles, colours
+    # Centre the coordinates: both libraries work in float and world coordinates lose precision
+    centre = vertices.mean(axis=0)
+    if method == "fqmr":
+        import pyfqmr
+        from scipy.spatial import cKDTree
+
+        s = pyfqmr.Simplify()
+        s.setMesh(np.ascontiguousarray(vertices - centre, np.float64), np.ascontiguousarray(triangles, np.int32))
+        # preserve_border: a cell's border vertices stay exactly where they are, so neighbouring tiles meet
+        s.simplify_mesh(target_count=int(target_faces), aggressiveness=7, preserve_border=True, verbose=False)
+        V, F, _ = s.getMesh()
+        V = np.asarray(V, np.float64) + centre
+        F = np.asarray(F, np.int32)
+        C = None
+        if colours is not None:
+            # a collapsed vertex sits on the surface between its parents: the nearest one's colour is theirs
+            _, nearest = cKDTree(vertices).query(V)
+            C = np.asarray(colours, np.uint8)[nearest]
+        return V, F, C
+    if method != "meshlab":
+        raise ValueError(f"mesh.lod_simplifier = {method!r}: expected 'fqmr' or 'meshlab'")
+    import pymeshlab
+
     kw = {}
     if colours is not None:
         rgba = np.ones((len(vertices), 4))
         rgba[:, :3] = np.asarray(colours, float) / 255.0
         kw["v_color_matrix"] = rgba
-    # Centre the coordinates: meshlab works in float and world coordinates lose precision
-    centre = vertices.mean(axis=0)
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices - centre, face_matrix=triangles, **kw))
     ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(target_faces), preserveboundary=True,
@@ -74,7 +96,7 @@ def build_levels(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarra
     """Levels finest first: dicts with vertices, triangles, colours, geometric_error_m.
 
     known: {level: (V, F, C)} levels already simplified (the texture stage makes level 1 for its atlas mesh), used
-    instead of simplifying again; they must be `simplify(previous level, level_target(...), C)`.
+    instead of simplifying again; they must be `simplify(previous level, level_target(...), C, cfg.lod_simplifier)`.
     """
     levels = []
     V, F, C = vertices, triangles, colours
@@ -82,7 +104,7 @@ def build_levels(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarra
         if known and k in known:
             V, F, C = known[k]
         else:
-            V, F, C = simplify(V, F, level_target(len(triangles), k, cfg), C)
+            V, F, C = simplify(V, F, level_target(len(triangles), k, cfg), C, cfg.lod_simplifier)
         err = 0.0 if k == 0 else level_error(vertices, V, F)
         levels.append({"vertices": V, "triangles": F, "colours": C, "geometric_error_m": err})
     # A coarser level is never claimed to be better than a finer one

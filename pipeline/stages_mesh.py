@@ -396,8 +396,10 @@ def _texture_cell_item(item: dict, cfg) -> dict:
     with atomic_path(col_out) as tmp:
         tmp.write_bytes(ply_bytes(V, F, colours))
     # The atlas mesh is LOD level 1, coloured, which the lod stage takes over instead of simplifying again
-    Vs, Fs, Cs = simplify(V, F, level_target(len(F), 1, cfg), colours) if len(cfg.lod_face_fractions) > 1 \
-        else (V, F, colours)
+    if len(cfg.lod_face_fractions) > 1:
+        Vs, Fs, Cs = simplify(V, F, level_target(len(F), 1, cfg), colours, cfg.lod_simplifier)
+    else:
+        Vs, Fs, Cs = V, F, colours
     with atomic_path(lod1_out) as tmp:
         tmp.write_bytes(ply_bytes(Vs, Fs, Cs))
     tm = texture_mesh(Vs, Fs, views, cfg, scene)

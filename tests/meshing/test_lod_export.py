@@ -21,18 +21,26 @@ def cell_mesh(fused):
     return cell, V, F
 
 
-def test_lod_levels_shrink_with_bounded_error(cell_mesh):
+@pytest.mark.parametrize("simplifier", ["fqmr", "meshlab"])
+def test_lod_levels_shrink_with_bounded_error(cell_mesh, simplifier):
     from meshing.cells import boundary_edges
     from meshing.lod import build_levels
 
     cell, V, F = cell_mesh
-    colours = np.full((len(V), 3), 100, np.uint8)
-    levels = build_levels(V, F, colours, MeshConfig(lod_face_fractions=(1.0, 0.2, 0.04)))
+    # colours that vary over the cell: each level's must follow the surface, not be scrambled
+    colours = np.clip(np.column_stack([V[:, 0] * 40 % 256, V[:, 1] * 40 % 256, np.full(len(V), 100)]), 0,
+                      255).astype(np.uint8)
+    levels = build_levels(V, F, colours, MeshConfig(lod_face_fractions=(1.0, 0.2, 0.04), lod_simplifier=simplifier))
     faces = [len(lv["triangles"]) for lv in levels]
     errors = [lv["geometric_error_m"] for lv in levels]
     assert faces[0] == len(F) and faces[1] < 0.25 * faces[0] and faces[2] < 0.06 * faces[0]
     assert errors[0] == 0 and 0 < errors[1] < errors[2] < 0.05
     assert levels[2]["colours"].shape == (len(levels[2]["vertices"]), 3)
+    from scipy.spatial import cKDTree
+
+    for lv in levels[1:]:
+        _, k = cKDTree(V).query(lv["vertices"])
+        assert np.median(np.abs(lv["colours"].astype(int) - colours[k].astype(int)).max(1)) <= 2
     # Borders are preserved: the coarse level's outline stays on the cell's outline (no cracks between tiles)
     be = boundary_edges(levels[2]["triangles"])
     mid = levels[2]["vertices"][be].mean(1)
@@ -189,3 +197,14 @@ def test_streamed_obj_and_glb_equal_the_in_memory_ones(cell_mesh, tmp_path):
         assert np.allclose(a.vertices, b.vertices, atol=1e-4)
         assert np.allclose(b.visual.uv, p.uv, atol=1e-6)  # the v flip of glTF undone on load
         assert b.visual.material.baseColorTexture.size == a.visual.material.baseColorTexture.size
+
+
+def test_simplifiers_agree_on_the_error_of_a_level(cell_mesh):
+    """pyfqmr (the default, ~10x faster) loses no more than pymeshlab's quadric collapse does, by much."""
+    from meshing.lod import level_error, simplify
+
+    _, V, F = cell_mesh
+    err = {m: level_error(V, *simplify(V, F, len(F) // 5, None, m)[:2]) for m in ("fqmr", "meshlab")}
+    assert 0 < err["fqmr"] < 2.0 * err["meshlab"] + 1e-4, err
+    with pytest.raises(ValueError, match="mesh.lod_simplifier"):
+        simplify(V, F, len(F) // 5, None, "bogus")
