@@ -25,8 +25,10 @@ class CalibrationConfig:
 class FeatureConfig:
     max_width_px: int = 680
     """Features are extracted on images downscaled to at most this width (1360 -> 680: scale 0.5)."""
-    n_features: int = 4000
-    """Most SIFT keypoints per image (0: unlimited)."""
+    n_features: int = 3000
+    """Most SIFT keypoints per image (0: unlimited). Lucas-Kanade stereo keeps about 93 % of them (survey pairs:
+    2,790 points of 3,000), more than SIFT matching kept of 4,000 (2,650); 4,000 would give 3,700 points, and loop
+    closures and neighbour links, whose matching grows with the square of the points, would take twice as long."""
     bucket_px: float = 40.0
     """The n_features keypoints are spread over square buckets of this size (at feature scale): each bucket's
     strongest first, then each one's second strongest, ...; 0 keeps OpenCV's n strongest of the whole image."""

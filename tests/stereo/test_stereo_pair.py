@@ -185,7 +185,8 @@ def test_stereo_methods_recover_a_tilted_plane(method):
     if method == "lk":
         sift = process_pair(left, right, calib, StereoConfig(matching=MatchingConfig(method="sift")))
         assert len(sp) >= len(sift)
-        assert sp.n_left == 4000 and len(sp) <= sp.n_right <= sp.n_left  # n_right: the tracks kept
+        # n_right: the tracks kept
+        assert sp.n_left == StereoConfig().features.n_features and len(sp) <= sp.n_right <= sp.n_left
 
 
 def test_unknown_stereo_method_is_a_clear_error():
