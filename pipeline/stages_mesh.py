@@ -95,17 +95,16 @@ def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
 def _pair_mesh_item(item: dict, cfg, calib) -> dict:
     from meshing.export import ply_bytes, read_ply
     from meshing.pair_mesh import PairMesh, build_pair_mesh, dense_points_sgbm
-    from meshing.texture import image_sharpness
 
-    out, view_out = Path(item["out"]), Path(item["view_out"])
+    out = Path(item["out"])
     T = np.asarray(item["world_T_cam"])
-    view = item["view"]
-    key = _item_key(item, cfg, inputs=[item["npz"]] + ([view["path"]] if view else []))
-    if _done([out, view_out], key):
+    images = [item[k] for k in ("left", "right") if cfg.dense and item.get(k)]
+    key = _item_key(item, cfg, inputs=[item["npz"]] + images)
+    if _done([out], key):
         V, F, _ = read_ply(out)
         pm = PairMesh(V, F, T, item["stamp_s"])
         return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
-                "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm), **json.loads(view_out.read_text())}
+                "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm)}
     with np.load(item["npz"]) as z:
         pts = np.asarray(z["points_cam_m"], float)
         uv = np.asarray(z["uv_left_px"], float)
@@ -121,13 +120,9 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
     pm = build_pair_mesh(pts, uv, T, cfg, item["stamp_s"])
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(pm.vertices_world, pm.triangles))
-    # The texture view's focus measure, once per pair here rather than in every cell and tile that it may serve
-    stats = {"sharpness": image_sharpness(_load_view_image(view["path"], view["bayer"], tuple(view["size"]),
-                                                           view["colour_model"], None)) if view else 1.0}
-    atomic_write_text(view_out, json.dumps(stats))
-    _mark([out, view_out], key)
+    _mark([out], key)
     return {"stem": item["stem"], "n_triangles": len(pm.triangles), "n_dense": n_dense, "bounds_xy": pm.bounds_xy,
-            "skipped": False, "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm), **stats}
+            "skipped": False, "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm)}
 
 
 def _footprint(pm) -> list:
@@ -173,8 +168,6 @@ def pair_meshes(ctx) -> dict:
     calib = dive.calibration if cfg.dense else None
     b = dive.spec.images.bayer
     bayer = None if b == "none" else b.lower()
-    cm = dive.products / COLOUR_MODEL
-    tex_size = list(dive.calibration.scaled(cfg.texture_image_scale).image_size)
     from pipeline.stages_stereo import _altitudes_at
 
     # The colour model's attenuation is fitted on DVL altitudes: each view is corrected at its own
@@ -187,10 +180,7 @@ def pair_meshes(ctx) -> dict:
         left = _find_image(dive.image_dir, p.stem)
         item = {"npz": str(p), "stem": p.stem, "stamp_s": t, "world_T_cam": traj.world_T_x[r].tolist(),
                 "out": str(dive.product(f"meshing/pairs/{p.stem}.ply")),
-                "view_out": str(dive.product(f"meshing/pairs/{p.stem}.view.json")),
                 "left": str(left) if left else None,
-                "view": {"path": str(left), "bayer": bayer, "size": tex_size,
-                         "colour_model": str(cm) if cm.exists() else None} if left else None,
                 "altitude_m": float(alt) if np.isfinite(alt) else None}
         if cfg.dense:
             right = _find_image(dive.image_dir, _right_name(p.stem))
@@ -204,7 +194,7 @@ def pair_meshes(ctx) -> dict:
     results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
               "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"],
-              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"), "sharpness": r["sharpness"],
+              "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"),
               "altitude_m": it["altitude_m"], "footprint_ne": r["footprint_ne"]}
              for it, r in zip(items, results)]
     atomic_write_text(dive.product("meshing/pairs_index.json"), json.dumps(index))
@@ -354,7 +344,8 @@ def _make_views(view_specs: list[dict], altitude_m: float | None):
         loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], alt)
         view = View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
                     loader=loader)
-        # pair_meshes measured it; an index from before that gets it measured here
+        # Measured on the image that the cell loads anyway: loading every image for it once in pair_meshes took
+        # 60 % of that stage, and an image serves 1.4 cells on average
         view.sharpness = v["sharpness"] if v.get("sharpness") is not None else image_sharpness(view.pixels())
         views.append(view)
     normalise_sharpness(views)

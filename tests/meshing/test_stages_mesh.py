@@ -46,9 +46,9 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
     assert all(r and r["status"] == "done" for r in reports.values())
     fuse = reports["fuse"]["result"]
     assert fuse["n_empty_cells"] == 0 and fuse["n_cells"] >= 4
-    # pair_meshes measured each texture view once: focus, DVL altitude (the simulator flies about 2 m up), footprint
+    # pair_meshes measured each texture view once: DVL altitude (the simulator flies about 2 m up), footprint
     index = json.loads((dive.products / "meshing/pairs_index.json").read_text())
-    assert all(r["sharpness"] > 0 and len(r["footprint_ne"]) >= 3 for r in index)
+    assert all(len(r["footprint_ne"]) >= 3 and r["left_image"] for r in index)
     alts = np.array([r["altitude_m"] for r in index], float)
     assert np.all(np.isfinite(alts)) and 1.0 < np.median(alts) < 4.0
 
