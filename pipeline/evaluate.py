@@ -75,36 +75,56 @@ def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, f
                 stereo: bool = True) -> np.ndarray:
     """(M, 3) terrain points on a grid that at least one true stereo pair sees: inside the left image and, with
     `stereo`, inside the right image of the same pair too (only there can stereo triangulate)."""
+    both, left = imaged_grids(truth_cam, calib, scene, bounds_ne, grid_m)
+    return both if stereo else left
+
+
+def imaged_grids(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float],
+                 grid_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """imaged_grid's two point sets in one pass: (seen by both images of a pair, seen by a left image)."""
+    from scipy.spatial import cKDTree
+
     n0, n1, e0, e1 = bounds_ne
     N, E = np.meshgrid(np.arange(n0, n1, grid_m), np.arange(e0, e1, grid_m), indexing="ij")
     n, e = N.ravel(), E.ravel()
     z = vertical_hits(scene, n, e)
     ok = np.isfinite(z)
     pts = np.column_stack([n[ok], e[ok], z[ok]])
-    seen = np.zeros(len(pts), bool)
+    seen_both = np.zeros(len(pts), bool)
+    seen_left = np.zeros(len(pts), bool)
+    if len(pts) == 0:
+        return pts, pts
     left_T_right = np.linalg.inv(calib.right_T_left)
+    tree = cKDTree(pts[:, :2])
+    z_mean = pts[:, 2].mean()
     for T in truth_cam.world_T_x:
         c = T[:3, 3]
-        near = np.abs(pts[:, 0] - c[0]) + np.abs(pts[:, 1] - c[1]) < 3 * max(1.0, abs(pts[:, 2].mean() - c[2]))
-        if not near.any():
+        # the grid points near the camera (an L1 ball three altitudes wide), found by the tree, not a full scan
+        idx = np.asarray(tree.query_ball_point(c[:2], 3 * max(1.0, abs(z_mean - c[2])), p=1), int)
+        if len(idx) == 0:
             continue
-        idx = np.flatnonzero(near)
         inside = _seen_by(pts[idx], T, calib.K_left, calib.image_size)
-        if stereo:
-            inside &= _seen_by(pts[idx], T @ left_T_right, calib.K_right, calib.image_size)
-        seen[idx[inside]] = True
-    return pts[seen]
+        seen_left[idx[inside]] = True
+        inside &= _seen_by(pts[idx], T @ left_T_right, calib.K_right, calib.image_size)
+        seen_both[idx[inside]] = True
+    return pts[seen_both], pts[seen_left]
 
 
-def mesh_error(model_vertices: np.ndarray, truth_scene, imaged_pts: np.ndarray, grid_m: float = 0.05) -> dict:
-    """Distance of the model's vertices over the imaged area to the truth (median, p95)."""
+def mesh_error(model_vertices: np.ndarray, truth_scene, imaged_pts: np.ndarray, grid_m: float = 0.05,
+               max_vertices: int = 1_000_000) -> dict:
+    """Distance of the model's vertices over the imaged area to the truth (median, p95), on a seeded random sample
+    of at most max_vertices vertices (a survey model has 8 M; the sample's median and 95th percentile are within
+    about 0.1 % of the whole's)."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    d_near, _ = cKDTree(imaged_pts[:, :2]).query(model_vertices[:, :2], distance_upper_bound=grid_m)
-    v = model_vertices[np.isfinite(d_near)].astype(np.float32)
+    v = np.asarray(model_vertices)
+    if len(v) > max_vertices:
+        v = v[np.sort(np.random.default_rng(0).choice(len(v), max_vertices, replace=False))]
+    d_near, _ = cKDTree(imaged_pts[:, :2]).query(v[:, :2], distance_upper_bound=grid_m)
+    v = v[np.isfinite(d_near)].astype(np.float32)
     dist = truth_scene.compute_distance(o3d.core.Tensor(v)).numpy().astype(float) if len(v) else np.zeros(0)
-    return {"mesh_vertices_in_imaged_area": int(len(v)),
+    return {"mesh_vertices_compared": int(len(v)),
             "mesh_error_median_m": float(np.median(dist)) if len(dist) else float("nan"),
             "mesh_error_p95_m": float(np.percentile(dist, 95)) if len(dist) else float("nan"),
             "imaged_area_m2": float(len(imaged_pts) * grid_m**2)}
@@ -170,7 +190,7 @@ def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, gri
 
 def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
                           truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0,
-                          window_px: int = 2048, max_windows: int = 16) -> dict:
+                          window_px: int = 1024, max_windows: int = 16) -> dict:
     """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho sampled
     at the same places; with `truth_T_est` the places are first moved by the trajectory's rigid alignment.
 

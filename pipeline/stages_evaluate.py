@@ -120,7 +120,7 @@ def evaluate(ctx) -> dict:
         tmesh = trimesh.load(terrain, process=False)
         scene = ev.terrain_scene(tmesh)
         lo, hi = tmesh.bounds
-        imaged = ev.imaged_grid(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
+        imaged, left_only = ev.imaged_grids(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
         # The alignment of the trajectory that placed the model (the final one that exists).
         truth_T_est = None
         for stem in reversed(TRAJECTORIES):
@@ -143,7 +143,6 @@ def evaluate(ctx) -> dict:
             model_scene = ev.terrain_scene(ev._Mesh(v, f))
             del v, f
             figures["coverage_share"] = ev.mesh_coverage(model_scene, imaged)
-            left_only = ev.imaged_grid(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]), stereo=False)
             figures["coverage_share_of_left_image_area"] = ev.mesh_coverage(model_scene, left_only)
             del model_scene
         bathy = dive.products / "ortho" / "bathymetry.tif"

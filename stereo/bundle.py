@@ -117,8 +117,13 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     Lk = gtsam.symbol_shorthand.L
     t0 = time.perf_counter()
     tracks = build_tracks(links, cfg.min_track_length)
-    tracks.sort(key=len, reverse=True)
-    tracks = tracks[: cfg.max_landmarks]
+    if len(tracks) > cfg.max_landmarks:
+        # Longest first; ties in a seeded random order, so that the cut thins the tracks of its length evenly over
+        # the dive instead of keeping those of the first pairs (which left the last ones of a survey with few)
+        order = np.random.default_rng(0).permutation(len(tracks))
+        tracks = [tracks[k] for k in order]
+        tracks.sort(key=len, reverse=True)
+        tracks = tracks[: cfg.max_landmarks]
     n = len(initial)
     used_pairs = sorted({p for t in tracks for p, _ in t})
     cache: dict[int, StereoPoints] = {p: pairs(p) for p in used_pairs}
