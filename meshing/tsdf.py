@@ -42,17 +42,54 @@ def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int]
     """Depth image (h, w) float32 in m of a placed pair mesh seen from its own camera; 0 where empty or outside
     `bounds_xy` (x_min, y_min, x_max, y_max)."""
     w, h = image_size
+    depth = np.zeros((h, w), np.float32)
     if len(mesh.triangles) == 0:
-        return np.zeros((h, w), np.float32)
+        return depth
+    window = _pixel_window(mesh, K, w, h, bounds_xy)
+    if window is None:
+        return depth
+    r0, r1, c0, c1 = window
+    u, v = np.meshgrid(np.arange(c0, c1, dtype=float), np.arange(r0, r1, dtype=float))
     scene = make_scene(mesh.vertices_world, mesh.triangles)
-    t_hit, hit = raycast_pixels(scene, mesh.world_T_cam, K, w, h)
-    depth = np.where(np.isfinite(t_hit), t_hit, 0.0)
+    t_hit, hit = raycast_pixels(scene, mesh.world_T_cam, K, w, h, np.stack([u.ravel(), v.ravel()], axis=1))
+    d = np.where(np.isfinite(t_hit), t_hit, 0.0)
     if bounds_xy is not None:
         x0, y0, x1, y1 = bounds_xy
         with np.errstate(invalid="ignore"):
             inside = (hit[..., 0] >= x0) & (hit[..., 0] <= x1) & (hit[..., 1] >= y0) & (hit[..., 1] <= y1)
-        depth[~inside] = 0.0
-    return depth.astype(np.float32)
+        d[~inside] = 0.0
+    depth[r0:r1, c0:c1] = d.reshape(r1 - r0, c1 - c0)
+    return depth
+
+
+def _pixel_window(mesh: PairMesh, K: np.ndarray, w: int, h: int,
+                  bounds_xy: tuple[float, float, float, float] | None) -> tuple[int, int, int, int] | None:
+    """(r0, r1, c0, c1): the pixels whose rays can meet the mesh inside bounds_xy, None when none can.
+
+    A hit inside the bounds lies in the box of the bounds (clipped to the mesh's extent) over the mesh's depths;
+    its pixel is inside the projection of that box's corners. A pair mesh covers a third of a cell's fuse area on
+    average, so casting only there halves the rays (same depths: the rays of those pixels are the same).
+    """
+    if bounds_xy is None:
+        return 0, h, 0, w
+    V = mesh.vertices_world
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    x0, y0 = max(bounds_xy[0], lo[0]), max(bounds_xy[1], lo[1])
+    x1, y1 = min(bounds_xy[2], hi[0]), min(bounds_xy[3], hi[1])
+    if x0 > x1 or y0 > y1:
+        return None
+    corners = np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (lo[2], hi[2])])
+    cam_T_world = np.linalg.inv(mesh.world_T_cam)
+    p = corners @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+    if np.any(p[:, 2] <= 1e-6):
+        return 0, h, 0, w  # a corner behind the camera: no simple bound, cast them all
+    u = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]
+    v = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
+    c0, c1 = max(0, int(np.floor(u.min())) - 1), min(w, int(np.ceil(u.max())) + 2)
+    r0, r1 = max(0, int(np.floor(v.min())) - 1), min(h, int(np.ceil(v.max())) + 2)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return r0, r1, c0, c1
 
 
 def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, int], cfg: MeshConfig,

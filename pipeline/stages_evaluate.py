@@ -121,6 +121,7 @@ def evaluate(ctx) -> dict:
         scene = ev.terrain_scene(tmesh)
         lo, hi = tmesh.bounds
         imaged, left_only = ev.imaged_grids(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
+        del scene, tmesh
         # The alignment of the trajectory that placed the model (the final one that exists).
         truth_T_est = None
         for stem in reversed(TRAJECTORIES):
@@ -131,27 +132,12 @@ def evaluate(ctx) -> dict:
                 figures["model placed by"] = stem
                 break
         frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
-        if model.exists():
-            m = trimesh.load(model, process=False)
-            v, f = np.asarray(m.vertices), np.asarray(m.faces)
-            del m
-            figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
-            if truth_T_est is not None:
-                v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
-            figures.update(ev.mesh_error(v, scene, imaged))
-            # one raycasting scene of the model (15 M triangles on the survey preset) for both coverage figures
-            model_scene = ev.terrain_scene(ev._Mesh(v, f))
-            del v, f
-            figures["coverage_share"] = ev.mesh_coverage(model_scene, imaged)
-            figures["coverage_share_of_left_image_area"] = ev.mesh_coverage(model_scene, left_only)
-            del model_scene
-        bathy = dive.products / "ortho" / "bathymetry.tif"
-        if bathy.exists():
-            figures.update(ev.bathymetry_error(bathy, frame, scene, imaged, truth_T_est=truth_T_est))
-        ortho = dive.products / "ortho" / "orthomosaic.tif"
-        if ortho.exists() and (truth_dir / "texture_ortho.tif").exists():
-            figures.update(ev.ortho_geometric_error(ortho, truth_dir / "texture_ortho.tif", frame, truth_T_est,
-                                                   float(np.median(imaged[:, 2]))))
+        # The model's figures and the maps' figures are independent: one worker each
+        parts = [k for k, p in (("model", model), ("maps", dive.products / "ortho")) if p.exists()]
+        for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), imaged,
+                            left_only, truth_T_est, frame, float(np.median(imaged[:, 2])) if len(imaged) else 0.0,
+                            desc="evaluate", unit="part"):
+            figures.update(part)
 
     atomic_write_text(dive.product("evaluation/truth.json"),
                       json.dumps({"figures": figures, "navigation": nav_table, "acceptance": _targets_table(figures)[1]},
@@ -174,6 +160,43 @@ def evaluate(ctx) -> dict:
             "html": ["evaluation/navigation.html"], "metrics": figures, "acceptance": verdicts,
             "warnings": [f"acceptance figure not met: {k} = {figures.get(k)}" for k, v in verdicts.items()
                          if v == "FAIL"]}
+
+
+def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, imaged: np.ndarray,
+                   left_only: np.ndarray, truth_T_est: np.ndarray | None, frame, seafloor_depth_m: float) -> dict:
+    """The figures of the model ("model": error against the terrain, coverage) or of the maps ("maps": bathymetry,
+    orthomosaic), each against the true terrain."""
+    from pathlib import Path
+
+    import trimesh
+
+    from pipeline import evaluate as ev
+
+    products_dir, truth = Path(products), Path(truth_dir)
+    scene = ev.terrain_scene(trimesh.load(terrain, process=False))
+    figures: dict = {}
+    if kind == "model":
+        m = trimesh.load(products_dir / "meshing" / "model.ply", process=False)
+        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+        del m
+        figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
+        if truth_T_est is not None:
+            v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
+        figures.update(ev.mesh_error(v, scene, imaged))
+        # one raycasting scene of the model (15 M triangles on the survey preset) for both coverage figures
+        model_scene = ev.terrain_scene(ev._Mesh(v, f))
+        del v, f
+        figures["coverage_share"] = ev.mesh_coverage(model_scene, imaged)
+        figures["coverage_share_of_left_image_area"] = ev.mesh_coverage(model_scene, left_only)
+        return figures
+    bathy = products_dir / "ortho" / "bathymetry.tif"
+    if bathy.exists():
+        figures.update(ev.bathymetry_error(bathy, frame, scene, imaged, truth_T_est=truth_T_est))
+    ortho = products_dir / "ortho" / "orthomosaic.tif"
+    if ortho.exists() and (truth / "texture_ortho.tif").exists():
+        figures.update(ev.ortho_geometric_error(ortho, truth / "texture_ortho.tif", frame, truth_T_est,
+                                               seafloor_depth_m))
+    return figures
 
 
 STAGES = [("evaluate", evaluate, [], ["evaluation/truth.json"], None, True)]

@@ -404,6 +404,35 @@ def _texture_cell_item(item: dict, cfg) -> dict:
             "peak_rss_mb": _peak_rss_mb()}
 
 
+def _model_export_item(kind: str, parts: list[dict], products: str, frame, georef, border_m: float) -> dict:
+    """One of the textured model's exports from the cells: "ply" (meshing/model.ply, NED with vertex colours,
+    welded at the cell borders) or "obj_glb" (meshing/model.obj/.mtl/atlases and model.glb in the CRS)."""
+    from meshing.export import (StreamingGlbWriter, StreamingObjWriter, StreamingPlyWriter, TexturedPart,
+                                ned_to_crs, read_ply)
+
+    meshing = Path(products) / "meshing"
+    if kind == "ply":
+        with atomic_path(meshing / "model.ply") as tmp:
+            with StreamingPlyWriter(tmp, colours=True, border_m=border_m) as w:
+                for part in parts:
+                    V, F, C = read_ply(part["colour"])
+                    w.add(V, F, C, tuple(part["core"]))
+        return {"n_vertices": w.n_vertices, "n_triangles": w.n_faces}
+    # OBJ and GLB cell by cell: only one cell's textured mesh is in memory at a time
+    with atomic_path(meshing / "model.obj") as obj_tmp, atomic_path(meshing / "model.glb") as glb_tmp, \
+            StreamingObjWriter(obj_tmp, "model") as obj, StreamingGlbWriter(glb_tmp) as glb:
+        for p in parts:
+            with np.load(p["tex"]) as z:
+                if len(z["triangles"]) == 0:
+                    continue
+                part = TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
+                                    Path(p["png"]).read_bytes(), p["name"])
+            _write_bytes(meshing / obj.add(part), part.atlas_png)
+            glb.add(part)
+        atomic_write_text(meshing / "model.mtl", obj.mtl_text)
+    return {}
+
+
 def _frame(dive):
     from pipeline.geo import LocalFrame
 
@@ -413,8 +442,7 @@ def _frame(dive):
 
 def texture(ctx) -> dict:
     """Vertex colours and atlases per cell; meshing/model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
-    from meshing.export import (StreamingGlbWriter, StreamingObjWriter, StreamingPlyWriter, TexturedPart,
-                                make_georef, ned_to_crs, prj_text, read_ply, sidecar_json)
+    from meshing.export import make_georef, prj_text, sidecar_json
     from meshing.texture import select_views
 
     cfg = ctx.cfg.mesh
@@ -446,25 +474,13 @@ def texture(ctx) -> dict:
     wall = time.perf_counter() - t0
     frame = _frame(dive)
     georef = make_georef(frame, cfg.crs_epsg)
-    with atomic_path(dive.product("meshing/model.ply")) as tmp:
-        with StreamingPlyWriter(tmp, colours=True, border_m=max(0.05, 4 * cfg.voxel_size_m)) as w:
-            for it, (cell, _) in zip(items, plan):
-                V, F, C = read_ply(it["colour_out"])
-                w.add(V, F, C, cell.core_bounds)
-    n_vertices, n_triangles = w.n_vertices, w.n_faces
-    # OBJ and GLB cell by cell: only one cell's textured mesh is in memory at a time
-    with atomic_path(dive.product("meshing/model.obj")) as obj_tmp, \
-            atomic_path(dive.product("meshing/model.glb")) as glb_tmp, \
-            StreamingObjWriter(obj_tmp, "model") as obj, StreamingGlbWriter(glb_tmp) as glb:
-        for it in items:
-            with np.load(it["tex_out"]) as z:
-                if len(z["triangles"]) == 0:
-                    continue
-                part = TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
-                                    Path(it["png_out"]).read_bytes(), it["name"])
-            _write_bytes(dive.product(f"meshing/{obj.add(part)}"), part.atlas_png)
-            glb.add(part)
-        atomic_write_text(dive.product("meshing/model.mtl"), obj.mtl_text)
+    # The two exports are independent: one worker stitches model.ply while the other writes the OBJ and the GLB
+    dive.product("meshing/model.ply")
+    parts = [{"colour": it["colour_out"], "tex": it["tex_out"], "png": it["png_out"], "name": it["name"],
+              "core": list(cell.core_bounds)} for it, (cell, _) in zip(items, plan)]
+    made = ctx.map(_model_export_item, ["ply", "obj_glb"], parts, str(dive.products), frame, georef,
+                   max(0.05, 4 * cfg.voxel_size_m), desc="model files", unit="file")
+    n_vertices, n_triangles = made[0]["n_vertices"], made[0]["n_triangles"]
     atomic_write_text(dive.product("meshing/model.crs.json"), sidecar_json(georef, frame))
     atomic_write_text(dive.product("meshing/model.prj"), prj_text(georef.epsg))
     ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), n_vertices,

@@ -110,16 +110,15 @@ def colour_model(ctx) -> dict:
 def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None) -> dict:
     """One pair: load, SIFT, match, triangulate, write. Top-level so that Dask can pickle it."""
     from stereo.pair import process_pair
-    from stereo.preprocess import load_raw_image, to_grey
+    from stereo.preprocess import load_raw_grey
 
     left_path, right_path, out_path, stamp = item
     if os.path.exists(out_path):
         return {"skipped": True}
     t0 = time.perf_counter()
-    left = load_raw_image(left_path, bayer)
-    right = load_raw_image(right_path, None)
-    if right.ndim == 3:
-        right = to_grey(right)
+    # features need grey only: no float colour image of the left camera
+    left = load_raw_grey(left_path, bayer)
+    right = load_raw_grey(right_path, None)
     t1 = time.perf_counter()
     sp = process_pair(left, right, calib, cfg, stamp)
     t2 = time.perf_counter()

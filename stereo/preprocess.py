@@ -83,6 +83,35 @@ def load_raw_image(path: str | Path, bayer: str | None) -> np.ndarray:
     return to_float(img)
 
 
+def load_raw_grey(path: str | Path, bayer: str | None) -> np.ndarray:
+    """Read an image file as one grey channel in its own type (uint8/uint16; what the feature detector takes).
+
+    A Bayer mosaic goes straight to grey with OpenCV's Bayer-to-grey conversion (the luminance of the bilinear
+    demosaic, as to_grey(load_raw_image(...)) to within a grey level) without the float RGB image in between: a
+    third of the cost for a stage that only needs features.
+    """
+    import cv2
+
+    from pipeline.errors import SensorDataError
+
+    path = Path(path)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SensorDataError(f"{path}: cannot read the image (missing or not an image file)")
+    if bayer:
+        code = _BAYER_TO_RGB.get(bayer.lower())
+        if code is None:
+            raise ValueError(f"unknown Bayer pattern {bayer!r}; expected one of {sorted(_BAYER_TO_RGB)}")
+        if img.ndim != 2:
+            raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
+        if img.dtype not in (np.uint8, np.uint16):
+            img = np.round(np.clip(img, 0, 1) * 65535).astype(np.uint16)
+        return cv2.cvtColor(img, getattr(cv2, code.replace("2RGB", "2GRAY")))
+    if img.ndim == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    return img
+
+
 def to_grey(image: np.ndarray) -> np.ndarray:
     """(H, W, 3) RGB or (H, W) float -> (H, W) float32 luminance."""
     if image.ndim == 2:

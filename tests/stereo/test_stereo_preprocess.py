@@ -48,6 +48,29 @@ def test_load_raw_image_16bit_tiff(tmp_path):
     assert grey.shape == (96, 128) and abs(grey.mean() - raw16.mean() / 65535) < 1e-4
 
 
+def test_load_raw_grey_is_the_luminance_of_the_demosaiced_image(tmp_path):
+    """The stereo stage reads the left camera's mosaic straight to grey: the same grey levels as demosaicing to
+    colour and taking the luminance, to within one 8-bit level (what SIFT sees)."""
+    import cv2
+
+    from stereo.preprocess import load_raw_grey, to_grey
+
+    rng = np.random.default_rng(0)
+    rgb = np.clip(_smooth_rgb() + 0.1 * cv2.GaussianBlur(rng.random((96, 128, 3)), (0, 0), 1.5), 0, 1)
+    p = tmp_path / "PR_20240101_000000_000_LC16.tif"
+    cv2.imwrite(str(p), (_mosaic_rggb(rgb) * 65535).astype(np.uint16))
+    grey = load_raw_grey(p, "rggb")
+    assert grey.shape == (96, 128) and grey.dtype == np.uint16
+    ref = to_grey(load_raw_image(p, "rggb"))
+    assert np.abs(grey / 65535.0 - ref).max() < 1.0 / 255, np.abs(grey / 65535.0 - ref).max()
+    # colour files come out grey too, in their own type
+    q = tmp_path / "rgb.png"
+    cv2.imwrite(str(q), (rgb[..., ::-1] * 255).astype(np.uint8))
+    assert load_raw_grey(q, None).shape == (96, 128) and load_raw_grey(q, None).dtype == np.uint8
+    with pytest.raises(ValueError, match="Bayer pattern"):
+        load_raw_grey(p, "rgbg")
+
+
 def test_load_raw_image_missing_file(tmp_path):
     from pipeline.errors import SensorDataError
 
