@@ -81,6 +81,13 @@ class RelativePoseConfig:
     prefilter_min_matches: int = 10
     """Matches the 1/prefilter_step sample needs. Unrelated images give about 0.7 % of the sampled descriptors by
     chance (4-5 of 650); every accepted closure of the demo and survey dives had at least 22."""
+    guide_sigma: float = 4.0
+    """When the 1/prefilter_step sample's matches agree on a pose (RANSAC), the full matching compares descriptors
+    only between points that this pose brings within guide_sigma of each other in pair i's camera (a few candidates
+    each instead of all of pair j's points); 0 matches all against all. The estimate is still made from the matches
+    alone, as without the guide."""
+    guide_floor_rad: float = 0.002
+    """Direction uncertainty of a guided match besides its stereo depth noise (keypoint position, sample pose)."""
     ransac_iterations: int = 500
     """RANSAC iterations (3-point Kabsch hypotheses)."""
     ransac_threshold_sigma: float = 3.0

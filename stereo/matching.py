@@ -60,6 +60,38 @@ def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8
     return ia, ib, np.sqrt(d_best[ia])
 
 
+def match_candidates(desc_a: np.ndarray, desc_b: np.ndarray, cand_a: np.ndarray, cand_b: np.ndarray,
+                     ratio: float = 0.8, mutual: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio + mutual matching over given candidate pairs (cand_a[k], cand_b[k]) only, e.g. those that a predicted
+    motion brings close together: match_descriptors(..., mask) at the cost of the candidates alone.
+
+    Returns:
+        (idx_a, idx_b) of the matches, sorted by idx_a.
+    """
+    cand_a, cand_b = np.asarray(cand_a, np.int64), np.asarray(cand_b, np.int64)
+    if len(cand_a) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    diff = np.asarray(desc_a, np.float32)[cand_a] - np.asarray(desc_b, np.float32)[cand_b]
+    d2 = np.einsum("ij,ij->i", diff, diff)
+    # per a: its candidates by distance; the first is its best, the second the ratio test's rival
+    order = np.lexsort((d2, cand_a))
+    a_s, b_s, d_s = cand_a[order], cand_b[order], d2[order]
+    starts = np.flatnonzero(np.r_[True, a_s[1:] != a_s[:-1]])
+    ends = np.r_[starts[1:], len(a_s)]
+    d_next = np.where(ends - starts > 1, d_s[np.minimum(starts + 1, len(a_s) - 1)], np.inf)
+    ok = d_s[starts] < ratio ** 2 * d_next
+    ia, ib = a_s[starts][ok], b_s[starts][ok]
+    if mutual and len(ia):
+        # per b: the a nearest to it among all of its candidates must be this one
+        order_b = np.lexsort((d2, cand_b))
+        first_b = np.r_[True, cand_b[order_b][1:] != cand_b[order_b][:-1]]
+        best_a = np.full(int(cand_b.max()) + 1, -1)
+        best_a[cand_b[order_b][first_b]] = cand_a[order_b][first_b]
+        keep = best_a[ib] == ia
+        ia, ib = ia[keep], ib[keep]
+    return ia, ib
+
+
 def epipolar_mask(uv_rect_left: np.ndarray, uv_rect_right: np.ndarray, cfg: MatchingConfig) -> np.ndarray:
     """(Nl, Nr) True where a right keypoint is in the left keypoint's epipolar band with a valid disparity."""
     dv = np.abs(uv_rect_left[:, 1][:, None] - uv_rect_right[:, 1][None, :])

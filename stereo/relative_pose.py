@@ -1,6 +1,8 @@
 """6-DOF relative pose between two stereo pairs from their triangulated SIFT points (3D-3D), as in Mahon et al. 2008.
 
-1. Match the SIFT descriptors of the two left images (ratio + mutual checks).
+1. Match the SIFT descriptors of the two left images (ratio + mutual checks): a 1/4 sample of pair i's first
+   (unrelated pairs end there); when the sample's matches agree on a pose (RANSAC), the full matching compares only
+   the points that this pose brings close together (`guided_matches`), else all against all.
 2. RANSAC over 3-point Kabsch hypotheses; a correspondence is an inlier when its residual is within
    `ransac_threshold_sigma` of its (isotropic upper-bound) point uncertainty.
 3. Refine with a redescending (Geman-McClure) M-estimator on the Mahalanobis residuals
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -158,6 +160,63 @@ def _refine(P_i, C_i, P_j, C_j, R, t, cfg: RelativePoseConfig):
     return R, t, m2, J, W
 
 
+def _sample_pose(sp_i: StereoPoints, sp_j: StereoPoints, ia: np.ndarray, ib: np.ndarray, cfg: RelativePoseConfig,
+                 i: int, j: int) -> np.ndarray | None:
+    """cam_i_T_cam_j from a sample's matches by RANSAC + Kabsch, None when too few of them agree."""
+    P_i, P_j = sp_i.points_cam_m[ia], sp_j.points_cam_m[ib]
+    s2 = np.trace(sp_i.points_cov_m2[ia], axis1=1, axis2=2) + np.trace(sp_j.points_cov_m2[ib], axis1=1, axis2=2)
+    # fewer iterations than the main RANSAC: a sample that needs more has too few inliers to guide anything
+    inl = _ransac(P_i, P_j, s2, replace(cfg, ransac_iterations=min(cfg.ransac_iterations, 100)),
+                  np.random.default_rng(cfg.seed + 7919 * i + j + 1))
+    if inl.sum() < max(8, cfg.min_inliers // 2):
+        return None
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = kabsch(P_j[inl], P_i[inl])
+    return T
+
+
+def _direction_var(P: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Largest variance (rad^2) of each point's direction (x/z, y/z) under its covariance. Stereo depth noise runs
+    along the ray of the camera that triangulated the point, so from that camera it is small; from another camera
+    |t| away it is about (|t| sigma_z / Z^2)^2."""
+    x, y, z = P[:, 0], P[:, 1], P[:, 2]
+    J = np.zeros((len(P), 2, 3))
+    J[:, 0, 0] = J[:, 1, 1] = 1.0 / z
+    J[:, 0, 2], J[:, 1, 2] = -x / z ** 2, -y / z ** 2
+    S = J @ C @ np.swapaxes(J, 1, 2)
+    a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+    return 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b ** 2)
+
+
+def guided_matches(sp_i: StereoPoints, sp_j: StereoPoints, i_T_j: np.ndarray, gate_sigma: float,
+                   floor_rad: float = 0.002, ratio: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio + mutual descriptor matches between the points of pairs i and j that the motion i_T_j brings within
+    gate_sigma of each other, as directions from pair i's camera (uncertainty: both points' covariances, and
+    floor_rad for the keypoints and the motion)."""
+    from scipy.spatial import cKDTree
+
+    from stereo.matching import match_candidates
+
+    R, t = i_T_j[:3, :3], i_T_j[:3, 3]
+    P_i = sp_i.points_cam_m
+    Q = sp_j.points_cam_m @ R.T + t
+    fi, fq = np.flatnonzero(P_i[:, 2] > 1e-3), np.flatnonzero(Q[:, 2] > 1e-3)
+    if len(fi) == 0 or len(fq) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    var_q = _direction_var(Q[fq], R[None] @ sp_j.points_cov_m2[fq] @ R.T[None])
+    # one radius per query point: its own variance, and that of pair i's points (95th percentile: a few odd
+    # covariances must not widen every search)
+    var_i = float(np.percentile(_direction_var(P_i[fi], sp_i.points_cov_m2[fi]), 95))
+    radius = gate_sigma * np.sqrt(var_q + var_i + floor_rad ** 2)
+    near = cKDTree(P_i[fi, :2] / P_i[fi, 2:3]).query_ball_point(Q[fq, :2] / Q[fq, 2:3], radius)
+    counts = np.fromiter((len(c) for c in near), np.int64, len(near))
+    if counts.sum() == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    cand_i = fi[np.concatenate([np.asarray(c, np.int64) for c in near if c])]
+    cand_j = np.repeat(fq, counts)
+    return match_candidates(sp_i.descriptors, sp_j.descriptors, cand_i, cand_j, ratio, True)
+
+
 def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfig = RelativePoseConfig(),
                   i: int = 0, j: int = 1, prior_T: np.ndarray | None = None, prior_cov: np.ndarray | None = None,
                   prior_gate_sigma: float = 5.0) -> RelativePoseResult:
@@ -170,15 +229,20 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
     if len(sp_i) < 3 or len(sp_j) < 3:
         return reject(f"too few stereo points ({len(sp_i)}, {len(sp_j)})")
     step = cfg.prefilter_step
+    ia = None
     if step > 1 and len(sp_i) >= 50 * step:
         # Most proposed pairs do not overlap (survey preset: 85 % end here, demo 29 %): a 1-in-step sample of pair
         # i's descriptors against all of pair j's finds about 1/step of the matches (the ratio test is unchanged,
         # the mutual check looser) and rejects those pairs at 1/step of the matching cost.
-        ia0, _, _ = match_descriptors(sp_i.descriptors[::step], sp_j.descriptors, cfg.ratio, True)
+        ia0, ib0, _ = match_descriptors(sp_i.descriptors[::step], sp_j.descriptors, cfg.ratio, True)
         if len(ia0) < cfg.prefilter_min_matches:
             return reject(f"too few matches ({len(ia0)} in a 1/{step} sample < {cfg.prefilter_min_matches})",
                           n_matches=len(ia0))
-    ia, ib, _ = match_descriptors(sp_i.descriptors, sp_j.descriptors, cfg.ratio, True)
+        guide = _sample_pose(sp_i, sp_j, ia0 * step, ib0, cfg, i, j) if cfg.guide_sigma > 0 else None
+        if guide is not None:
+            ia, ib = guided_matches(sp_i, sp_j, guide, cfg.guide_sigma, cfg.guide_floor_rad, cfg.ratio)
+    if ia is None:
+        ia, ib, _ = match_descriptors(sp_i.descriptors, sp_j.descriptors, cfg.ratio, True)
     n = len(ia)
     if n < max(cfg.min_inliers, 3):
         return reject(f"too few matches ({n} < {cfg.min_inliers})", n_matches=n)

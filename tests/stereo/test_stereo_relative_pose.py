@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 
 from stereo.config import RelativePoseConfig
 from stereo.pair import StereoPoints
@@ -151,7 +152,50 @@ def test_sampled_prefilter_rejects_unrelated_pairs_and_keeps_the_estimate_of_rel
     assert not res.accepted and "in a 1/4 sample" in res.reason
     full = relative_pose(sp_i, unrelated, RelativePoseConfig(prefilter_step=1), 0, 2)
     assert not full.accepted and "too few" in full.reason  # what the full matching concludes too
-    a = relative_pose(sp_i, sp_j, RelativePoseConfig(), 0, 1)
+    a = relative_pose(sp_i, sp_j, RelativePoseConfig(guide_sigma=0.0), 0, 1)
     b = relative_pose(sp_i, sp_j, RelativePoseConfig(prefilter_step=1), 0, 1)
     assert a.accepted and b.accepted and a.n_inliers == b.n_inliers
     assert np.array_equal(a.cam_i_T_cam_j, b.cam_i_T_cam_j)
+    # guided by the sample's pose (the default), the full matching finds the same estimate to within its noise
+    c = relative_pose(sp_i, sp_j, RelativePoseConfig(), 0, 1)
+    dt, dr = pose_error(c.cam_i_T_cam_j, b.cam_i_T_cam_j)
+    assert c.accepted and abs(c.n_inliers - b.n_inliers) < 0.03 * b.n_inliers and dt < 1e-3 and dr < 0.05
+
+
+def test_candidate_matching_equals_masked_matching():
+    from stereo.matching import match_candidates, match_descriptors
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(300, 128)).astype(np.float32)
+    b = np.vstack([a[:200] + 0.3 * rng.normal(size=(200, 128)), rng.normal(size=(150, 128))]).astype(np.float32)
+    mask = rng.random((300, 350)) < 0.05
+    mask[np.arange(200), np.arange(200)] = True
+    ia, ib, _ = match_descriptors(a, b, 0.8, True, mask.copy())
+    ca, cb = np.nonzero(mask)
+    perm = rng.permutation(len(ca))  # in any order
+    ja, jb = match_candidates(a, b, ca[perm], cb[perm], 0.8, True)
+    assert len(ia) > 150
+    assert set(zip(ia.tolist(), ib.tolist())) == set(zip(ja.tolist(), jb.tolist()))
+
+
+@pytest.mark.parametrize("T", [_T([0.01, -0.01, 0.05], [0.25, 0.02, 0.01]),  # consecutive pairs
+                               _T([0.03, 0.02, 1.2], [0.6, -0.9, 0.1])])  # a loop closure, turned
+def test_matching_guided_by_the_sample_pose_finds_what_full_matching_finds(T):
+    """The default: the 1/4 sample's pose guides the full matching. Same inliers (>= 98 %) and the same accuracy
+    as matching all against all."""
+    rng = np.random.default_rng(8)
+    sp_i, sp_j = _pair_points(rng, T, n=1500, n_outliers=100)
+    full = relative_pose(sp_i, sp_j, RelativePoseConfig(guide_sigma=0.0), 0, 1)
+    guided = relative_pose(sp_i, sp_j, RelativePoseConfig(), 0, 1)
+    assert full.accepted and guided.accepted, (full.reason, guided.reason)
+    same = set(zip(full.inliers_i.tolist(), full.inliers_j.tolist())) & \
+        set(zip(guided.inliers_i.tolist(), guided.inliers_j.tolist()))
+    assert len(same) >= 0.98 * full.n_inliers, (len(same), full.n_inliers)
+    for res in (full, guided):
+        dt, dr = pose_error(res.cam_i_T_cam_j, T)
+        assert dt < 0.005 and dr < 0.2, (dt, dr)
+    # really guided: a wrong guide finds next to nothing
+    from stereo.relative_pose import guided_matches
+
+    ia, _ = guided_matches(sp_i, sp_j, T @ _T([0, 0, 0], [0.2, 0, 0]), 4.0)
+    assert len(ia) < 0.2 * full.n_matches
