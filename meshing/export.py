@@ -77,12 +77,62 @@ def ply_bytes(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray |
     return ("\n".join(header) + "\n").encode() + v.tobytes() + f.tobytes()
 
 
+_OWN_VERTEX = ["property double x", "property double y", "property double z"]
+_OWN_COLOUR = ["property uchar red", "property uchar green", "property uchar blue"]
+
+
+def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """The layout that ply_bytes and StreamingPlyWriter write, read straight into numpy; None for any other PLY.
+
+    trimesh takes ~10 ms to load even a small PLY (its caches hash every array): the fuse and ortho stages read
+    thousands of pair meshes."""
+    with open(path, "rb") as f:
+        head = f.read(1024)
+        end = head.find(b"end_header\n")
+        if not head.startswith(b"ply\n") or end < 0:
+            return None
+        lines = head[:end].decode("ascii", "replace").split("\n")
+        try:
+            if lines[1] != "format binary_little_endian 1.0" or not lines[2].startswith("element vertex ") \
+                    or lines[3:6] != _OWN_VERTEX:
+                return None
+            n = int(lines[2].split()[2])
+            colours = lines[6:9] == _OWN_COLOUR
+            rest = lines[9:] if colours else lines[6:]
+            if len(rest) != 3 or not rest[0].startswith("element face ") \
+                    or rest[1] != "property list uchar int vertex_indices" or rest[2] != "":
+                return None
+            m = int(rest[0].split()[2])
+        except (IndexError, ValueError):
+            return None
+        vdt = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8")] + ([("r", "u1"), ("g", "u1"), ("b", "u1")]
+                                                                  if colours else []))
+        fdt = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
+        f.seek(end + len("end_header\n"))
+        body = f.read()
+    if len(body) != n * vdt.itemsize + m * fdt.itemsize:
+        return None  # truncated, or faces that are not all triangles: let the general reader say what is wrong
+    v = np.frombuffer(body, vdt, n)
+    faces = np.frombuffer(body, fdt, m, offset=n * vdt.itemsize)
+    if m and np.any(faces["n"] != 3):
+        return None
+    V = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    C = np.stack([v["r"], v["g"], v["b"]], axis=1) if colours else None
+    return V, np.ascontiguousarray(faces["i"], np.int32).reshape(-1, 3), C
+
+
 def read_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Vertices (N, 3), triangles (M, 3) and vertex colours (N, 3) uint8 or None, of a PLY (any writer)."""
     import trimesh
 
     from pipeline.errors import SensorDataError
 
+    try:
+        own = _read_own_ply(path)
+    except OSError as e:
+        raise SensorDataError(f"{path}: not a readable PLY mesh ({e})") from None
+    if own is not None:
+        return own
     try:
         mesh = trimesh.load(path, process=False, force="mesh")
     except Exception as e:

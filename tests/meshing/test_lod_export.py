@@ -208,3 +208,31 @@ def test_simplifiers_agree_on_the_error_of_a_level(cell_mesh):
     assert 0 < err["fqmr"] < 2.0 * err["meshlab"] + 1e-4, err
     with pytest.raises(ValueError, match="mesh.lod_simplifier"):
         simplify(V, F, len(F) // 5, None, "bogus")
+
+
+def test_read_ply_fast_path_round_trips_and_other_plys_still_load(tmp_path):
+    import trimesh
+
+    from meshing.export import _read_own_ply, ply_bytes, read_ply
+    from pipeline.errors import SensorDataError
+
+    rng = np.random.default_rng(0)
+    V = rng.normal(size=(50, 3)) + 1000.0  # world coordinates: float64 keeps the millimetres
+    F = rng.integers(0, 50, size=(80, 3)).astype(np.int32)
+    C = rng.integers(0, 255, size=(50, 3)).astype(np.uint8)
+    for colours in (None, C):
+        p = tmp_path / f"own_{colours is None}.ply"
+        p.write_bytes(ply_bytes(V, F, colours))
+        assert _read_own_ply(p) is not None  # numpy, not trimesh
+        V2, F2, C2 = read_ply(p)
+        assert np.array_equal(V2, V) and np.array_equal(F2, F)
+        assert (C2 is None) if colours is None else np.array_equal(C2, C)
+    # another writer's PLY (ASCII) goes through trimesh
+    q = tmp_path / "ascii.ply"
+    q.write_bytes(trimesh.Trimesh(V, F, process=False).export(file_type="ply", encoding="ascii"))
+    assert _read_own_ply(q) is None and np.allclose(read_ply(q)[0], V)
+    # a truncated file is an error naming it
+    t = tmp_path / "truncated.ply"
+    t.write_bytes(ply_bytes(V, F)[:-7])
+    with pytest.raises(SensorDataError, match="truncated.ply"):
+        read_ply(t)
