@@ -180,8 +180,9 @@ def bathymetry_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, 
                     pair_scenes: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Depth (m, NED z; NaN = no data), uncertainty (m) and observation count of one bathymetry tile.
 
-    The uncertainty is the RMS spread of the per-pair surfaces (`pair_scenes`, RaycastingScenes) about the fused
-    one; the count is the number of pair surfaces over the pixel.
+    The uncertainty is the RMS spread of the per-pair surfaces (`pair_scenes`: RaycastingScenes, or (scene,
+    (north_min, east_min, north_max, east_max)) to cast only the pixels over that box) about the fused one; the count
+    is the number of pair surfaces over the pixel.
     """
     rr, cc = np.mgrid[rows, cols]
     north, east = grid.local_ne(frame, rr, cc)
@@ -189,7 +190,14 @@ def bathymetry_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, 
     sq = np.zeros_like(z)
     count = np.zeros(z.shape, np.int32)
     for ps in pair_scenes:
-        zp, _ = cast_down(ps, north, east, z_top_m)
+        ps, box = ps if isinstance(ps, tuple) else (ps, None)
+        # a vertical ray outside a pair mesh's box cannot meet it: a pair covers a quarter of a tile or less
+        sel = np.ones(z.shape, bool) if box is None else \
+            (north >= box[0]) & (north <= box[2]) & (east >= box[1]) & (east <= box[3])
+        if not sel.any():
+            continue
+        zp = np.full(z.shape, np.nan)
+        zp[sel] = cast_down(ps, north[sel], east[sel], z_top_m)[0]
         ok = np.isfinite(zp) & np.isfinite(z)
         sq[ok] += (zp[ok] - z[ok]) ** 2
         count[ok] += 1

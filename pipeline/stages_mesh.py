@@ -602,7 +602,8 @@ def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
             pair_scenes = []
             for ply in item["bathy"]["pair_plys"]:
                 pv, pf, _ = read_ply(ply)
-                pair_scenes.append(make_scene(pv, pf))
+                if len(pf):
+                    pair_scenes.append((make_scene(pv, pf), (*pv[:, :2].min(axis=0), *pv[:, :2].max(axis=0))))
             bathy = bathymetry_tile(bgrid, frame, slice(*item["bathy"]["rows"]), slice(*item["bathy"]["cols"]),
                                     scene, z_top, pair_scenes)
     with atomic_path(out) as tmp:
