@@ -306,7 +306,8 @@ def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour
 
     from stereo.preprocess import load_raw_image
 
-    img = load_raw_image(path, bayer)
+    # as read (uint16) when the colour model corrects it: its multiply scales to [0, 1] at the same time
+    img = load_raw_image(path, bayer, as_float=not colour_model)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     if colour_model:

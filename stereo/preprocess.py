@@ -40,8 +40,9 @@ def to_float(image: np.ndarray) -> np.ndarray:
     return np.clip(image.astype(np.float32), 0.0, 1.0)
 
 
-def demosaic(raw: np.ndarray, bayer: str = "rggb") -> np.ndarray:
-    """Demosaic a single-channel Bayer mosaic (uint8/uint16/float) into (H, W, 3) float32 RGB in [0, 1]."""
+def demosaic(raw: np.ndarray, bayer: str = "rggb", as_float: bool = True) -> np.ndarray:
+    """Demosaic a single-channel Bayer mosaic (uint8/uint16/float) into (H, W, 3) float32 RGB in [0, 1] (or, with
+    as_float=False, RGB in the mosaic's integer type)."""
     import cv2
 
     code = _BAYER_TO_RGB.get(bayer.lower())
@@ -53,11 +54,11 @@ def demosaic(raw: np.ndarray, bayer: str = "rggb") -> np.ndarray:
         # cvtColor's Bayer path takes 8/16-bit only: quantise floats to 16 bit
         raw = np.round(np.clip(raw, 0, 1) * 65535).astype(np.uint16)
     rgb = cv2.cvtColor(raw, getattr(cv2, code))
-    return to_float(rgb)
+    return to_float(rgb) if as_float else rgb
 
 
-def load_raw_image(path: str | Path, bayer: str | None) -> np.ndarray:
-    """Read an image file as float32 in [0, 1].
+def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True) -> np.ndarray:
+    """Read an image file as float32 in [0, 1] (as_float=False: in the file's own type, e.g. uint16).
 
     Args:
         path: a 16-bit (or 8-bit) TIFF/PNG/JPEG.
@@ -77,10 +78,10 @@ def load_raw_image(path: str | Path, bayer: str | None) -> np.ndarray:
     if bayer:
         if img.ndim != 2:
             raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
-        return demosaic(img, bayer)
+        return demosaic(img, bayer, as_float)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
-    return to_float(img)
+    return to_float(img) if as_float else img
 
 
 def load_raw_grey(path: str | Path, bayer: str | None) -> np.ndarray:
@@ -233,8 +234,13 @@ class ColourModel:
         return cache[(w, h)]
 
     def apply(self, image: np.ndarray, altitude_m: float | None = None) -> np.ndarray:
-        """Correct one float image in [0, 1] (any resolution with the fitted aspect ratio) -> float32 in [0, 1]."""
-        img = np.asarray(image, dtype=np.float32)
+        """Correct one image (float in [0, 1], or uint8/uint16 taken as their full range; any resolution with the
+        fitted aspect ratio) -> float32 in [0, 1]."""
+        img = np.asarray(image)
+        # integer images are scaled to [0, 1] in the same multiply as the gain: one pass fewer over the image
+        full = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype)
+        if full is None:
+            img, full = img.astype(np.float32, copy=False), 1.0
         grey_in = img.ndim == 2
         c = 1 if grey_in else img.shape[2]
         if c != self.n_channels:
@@ -243,7 +249,7 @@ class ColourModel:
         scale, offset = self._affine_maps(w, h)
         x = img[..., None] if grey_in else img
         # target_mean + target_std * (x / g - mean) / std, as one multiply-add on cached maps
-        out = x * (1.0 / self.gain(altitude_m)).astype(np.float32)
+        out = np.multiply(x, (1.0 / (full * self.gain(altitude_m))).astype(np.float32), dtype=np.float32)
         out *= scale
         out += offset
         np.clip(out, 0.0, 1.0, out=out)
