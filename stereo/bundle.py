@@ -63,30 +63,32 @@ class BundleResult:
 
 
 def build_tracks(links: Sequence[Link], min_length: int = 2) -> list[list[tuple[int, int]]]:
-    """Union-find of (pair, feature) observations over the links; tracks with a pair twice are dropped."""
-    parent: dict[tuple[int, int], tuple[int, int]] = {}
+    """Connected components of (pair, feature) observations over the links (scipy.sparse.csgraph), each track its
+    observations sorted; tracks with a pair twice are dropped."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    def find(a):
-        while parent.setdefault(a, a) != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for ln in links:
-        for a, b in zip(ln.idx_i.tolist(), ln.idx_j.tolist()):
-            ra, rb = find((ln.i, a)), find((ln.j, b))
-            if ra != rb:
-                parent[ra] = rb
-    groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
-    for node in list(parent):
-        groups.setdefault(find(node), []).append(node)
-    tracks = []
-    for obs in groups.values():
-        pairs = [p for p, _ in obs]
-        if len(set(pairs)) != len(pairs) or len(obs) < min_length:
-            continue
-        tracks.append(sorted(obs))
-    return tracks
+    links = [ln for ln in links if len(ln.idx_i)]
+    if not links:
+        return []
+    # one int64 key per observation: pair in the high 32 bits, feature in the low
+    a = np.concatenate([(np.int64(ln.i) << 32) + np.asarray(ln.idx_i, np.int64) for ln in links])
+    b = np.concatenate([(np.int64(ln.j) << 32) + np.asarray(ln.idx_j, np.int64) for ln in links])
+    keys, node = np.unique(np.concatenate([a, b]), return_inverse=True)
+    node = node.reshape(-1)
+    n, m = len(keys), len(a)
+    _, label = connected_components(coo_matrix((np.ones(m, np.int8), (node[:m], node[m:])), shape=(n, n)),
+                                    directed=False)
+    pair, feat = keys >> 32, keys & 0xFFFFFFFF
+    order = np.lexsort((feat, pair, label))
+    lab, pair, feat = label[order], pair[order], feat[order]
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+    ends = np.r_[starts[1:], len(lab)]
+    twice = np.zeros(lab.max() + 1, bool)
+    twice[lab[1:][(lab[1:] == lab[:-1]) & (pair[1:] == pair[:-1])]] = True
+    keep = (ends - starts >= min_length) & ~twice[lab[starts]]
+    pairs_l, feats_l = pair.tolist(), feat.tolist()
+    return [list(zip(pairs_l[s:e], feats_l[s:e])) for s, e in zip(starts[keep].tolist(), ends[keep].tolist())]
 
 
 def _prior_noise(cov: np.ndarray | None, scale: float):
