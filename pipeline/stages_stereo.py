@@ -50,6 +50,24 @@ def read_pair_product(path: str | os.PathLike):
         raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
 
 
+def read_pair_geometry(path: str | os.PathLike):
+    """The per-pair product's points and rectified image positions only (StereoPoints with no descriptors and no
+    covariances: 0 rows), what the bundle adjustment reads: a sixth of the bytes of read_pair_product."""
+    from pipeline.errors import SensorDataError
+    from stereo.pair import StereoPoints
+
+    try:
+        with np.load(path) as z:
+            pts = np.asarray(z["points_cam_m"], float)
+            return StereoPoints(pts, np.zeros((0, 3, 3)), np.asarray(z["uv_left_px"], float),
+                                np.zeros((0, 128), np.float32), float(z["stamp_s"]), float(z["feature_scale"]),
+                                np.asarray(z["uv_rect_left_px"], float), np.asarray(z["uv_rect_right_px"], float))
+    except FileNotFoundError:
+        raise SensorDataError(f"{path}: missing per-pair stereo product (run the stereo_pairs stage)") from None
+    except (OSError, KeyError, ValueError) as e:
+        raise SensorDataError(f"{path}: not a per-pair stereo product with rectified positions ({e})") from e
+
+
 def _bayer(dive) -> str | None:
     b = str(dive.spec.images.bayer)
     return None if b.lower() == "none" else b.lower()
@@ -428,7 +446,7 @@ def bundle_adjust(ctx) -> dict:
 
     def load(k: int):
         if k not in cache:
-            cache[k] = read_pair_product(pair_files[k])
+            cache[k] = read_pair_geometry(pair_files[k])
         return cache[k]
 
     nav, cam, nav_how = _bundle_nav(ctx, n)

@@ -62,9 +62,14 @@ class BundleResult:
     timings_s: dict = field(default_factory=dict)  # tracks, graph, optimise
 
 
-def build_tracks(links: Sequence[Link], min_length: int = 2) -> list[list[tuple[int, int]]]:
+def build_tracks(links: Sequence[Link], min_length: int = 2, max_tracks: int | None = None
+                 ) -> list[list[tuple[int, int]]]:
     """Connected components of (pair, feature) observations over the links (scipy.sparse.csgraph), each track its
-    observations sorted; tracks with a pair twice are dropped."""
+    observations sorted; tracks with a pair twice are dropped.
+
+    max_tracks: keep at most this many, longest first; ties in a seeded random order, so that the cut thins the
+    tracks of its length evenly over the dive instead of keeping those of the first pairs (which left the last
+    ones of a survey with few)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -87,8 +92,13 @@ def build_tracks(links: Sequence[Link], min_length: int = 2) -> list[list[tuple[
     twice = np.zeros(lab.max() + 1, bool)
     twice[lab[1:][(lab[1:] == lab[:-1]) & (pair[1:] == pair[:-1])]] = True
     keep = (ends - starts >= min_length) & ~twice[lab[starts]]
+    starts, ends = starts[keep], ends[keep]
+    if max_tracks is not None and len(starts) > max_tracks:
+        order = np.random.default_rng(0).permutation(len(starts))
+        order = order[np.argsort(-(ends - starts)[order], kind="stable")][:max_tracks]
+        starts, ends = starts[order], ends[order]
     pairs_l, feats_l = pair.tolist(), feat.tolist()
-    return [list(zip(pairs_l[s:e], feats_l[s:e])) for s, e in zip(starts[keep].tolist(), ends[keep].tolist())]
+    return [list(zip(pairs_l[s:e], feats_l[s:e])) for s, e in zip(starts.tolist(), ends.tolist())]
 
 
 def _prior_noise(cov: np.ndarray | None, scale: float):
@@ -118,14 +128,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     X = gtsam.symbol_shorthand.X
     Lk = gtsam.symbol_shorthand.L
     t0 = time.perf_counter()
-    tracks = build_tracks(links, cfg.min_track_length)
-    if len(tracks) > cfg.max_landmarks:
-        # Longest first; ties in a seeded random order, so that the cut thins the tracks of its length evenly over
-        # the dive instead of keeping those of the first pairs (which left the last ones of a survey with few)
-        order = np.random.default_rng(0).permutation(len(tracks))
-        tracks = [tracks[k] for k in order]
-        tracks.sort(key=len, reverse=True)
-        tracks = tracks[: cfg.max_landmarks]
+    tracks = build_tracks(links, cfg.min_track_length, cfg.max_landmarks)
     n = len(initial)
     used_pairs = sorted({p for t in tracks for p, _ in t})
     cache: dict[int, StereoPoints] = {p: pairs(p) for p in used_pairs}

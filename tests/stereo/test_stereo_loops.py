@@ -197,3 +197,18 @@ def test_bundle_adjustment_keeps_navigation_factors(survey, loop_run, ba_links):
                        NavFactors(g, v, X, body_T_cam))
     before, after = _ate_aligned(res.trajectory, s.truth), _ate_aligned(ba.trajectory, s.truth)
     assert after < 0.6 * before and after < 0.005, (before, after)
+
+
+def test_track_cap_keeps_the_longest_and_thins_the_rest_evenly_over_the_dive():
+    from stereo.bundle import Link, build_tracks
+
+    # 100 pairs, each linked to the next by 50 features (tracks of 2), plus 30 long tracks through pairs 0..4
+    links = [Link(k, k + 1, np.arange(100, 150), np.arange(200, 250)) for k in range(99)]
+    links += [Link(k, k + 1, np.arange(30), np.arange(30)) for k in range(4)]
+    tracks = build_tracks(links)
+    assert len(tracks) == 99 * 50 + 30 and all(t == sorted(t) for t in tracks)
+    capped = build_tracks(links, max_tracks=530)
+    assert [len(t) for t in capped[:30]] == [5] * 30 and len(capped) == 530
+    first_pairs = np.array([t[0][0] for t in capped[30:]])
+    # the 500 short ones come from the whole dive, not from its first ten pairs
+    assert first_pairs.min() < 10 and first_pairs.max() > 88 and 35 < np.median(first_pairs) < 65
