@@ -43,6 +43,12 @@ def to_float(image: np.ndarray) -> np.ndarray:
 def demosaic(raw: np.ndarray, bayer: str = "rggb", as_float: bool = True) -> np.ndarray:
     """Demosaic a single-channel Bayer mosaic (uint8/uint16/float) into (H, W, 3) float32 RGB in [0, 1] (or, with
     as_float=False, RGB in the mosaic's integer type)."""
+    rgb = _from_bayer(raw, bayer, "RGB")
+    return to_float(rgb) if as_float else rgb
+
+
+def _from_bayer(raw: np.ndarray, bayer: str, to: str) -> np.ndarray:
+    """OpenCV's Bayer conversion of a mosaic to "RGB" or "GRAY", in the mosaic's integer type (floats: 16 bit)."""
     import cv2
 
     code = _BAYER_TO_RGB.get(bayer.lower())
@@ -53,8 +59,21 @@ def demosaic(raw: np.ndarray, bayer: str = "rggb", as_float: bool = True) -> np.
     if raw.dtype not in (np.uint8, np.uint16):
         # cvtColor's Bayer path takes 8/16-bit only: quantise floats to 16 bit
         raw = np.round(np.clip(raw, 0, 1) * 65535).astype(np.uint16)
-    rgb = cv2.cvtColor(raw, getattr(cv2, code))
-    return to_float(rgb) if as_float else rgb
+    return cv2.cvtColor(raw, getattr(cv2, code.replace("2RGB", f"2{to}")))
+
+
+def _imread(path: str | Path, bayer: str | None) -> np.ndarray:
+    """The file as stored (cv2.IMREAD_UNCHANGED); a clear error for a missing file or a mosaic that is not one."""
+    import cv2
+
+    from pipeline.errors import SensorDataError
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SensorDataError(f"{path}: cannot read the image (missing or not an image file)")
+    if bayer and img.ndim != 2:
+        raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
+    return img
 
 
 def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True) -> np.ndarray:
@@ -69,15 +88,8 @@ def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True) -
     """
     import cv2
 
-    from pipeline.errors import SensorDataError
-
-    path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SensorDataError(f"{path}: cannot read the image (missing or not an image file)")
+    img = _imread(path, bayer)
     if bayer:
-        if img.ndim != 2:
-            raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
         return demosaic(img, bayer, as_float)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
@@ -93,21 +105,9 @@ def load_raw_grey(path: str | Path, bayer: str | None) -> np.ndarray:
     """
     import cv2
 
-    from pipeline.errors import SensorDataError
-
-    path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SensorDataError(f"{path}: cannot read the image (missing or not an image file)")
+    img = _imread(path, bayer)
     if bayer:
-        code = _BAYER_TO_RGB.get(bayer.lower())
-        if code is None:
-            raise ValueError(f"unknown Bayer pattern {bayer!r}; expected one of {sorted(_BAYER_TO_RGB)}")
-        if img.ndim != 2:
-            raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
-        if img.dtype not in (np.uint8, np.uint16):
-            img = np.round(np.clip(img, 0, 1) * 65535).astype(np.uint16)
-        return cv2.cvtColor(img, getattr(cv2, code.replace("2RGB", "2GRAY")))
+        return _from_bayer(img, bayer, "GRAY")
     if img.ndim == 3:
         return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
     return img
