@@ -40,7 +40,9 @@ class View:
             return self.image
         if self.loader is None:
             raise ValueError("View has neither image nor loader")
-        self.image = np.clip(np.asarray(self.loader(), np.float32), 0, 255).round().astype(np.uint8)
+        img = np.asarray(self.loader())
+        # a uint8 image (what the stages' loader gives) as it is: the float round trip took 15 ms a full-size view
+        self.image = img if img.dtype == np.uint8 else np.clip(img.astype(np.float32), 0, 255).round().astype(np.uint8)
         return self.image
 
     def release(self) -> None:
@@ -192,11 +194,21 @@ def sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     n = len(uv)
     if n == 0:
         return np.zeros((0, image.shape[2] if image.ndim == 3 else 1), np.float32)
+    img = np.asarray(image)
+    uv = np.asarray(uv, float)
+    if img.dtype != np.float32 and np.isfinite(uv).all():
+        # only the part of the image that the samples touch becomes float32 (a cell's samples cover a fraction of
+        # a view; converting all of a 1360x1024 view took 15 ms a pass): every bilinear tap stays inside the crop,
+        # and the crop meets the image's own border wherever the samples reach past it
+        h, w = img.shape[:2]
+        c0, r0 = (max(0, min(int(np.floor(uv[:, k].min())) - 1, lim - 1)) for k, lim in ((0, w), (1, h)))
+        c1, r1 = (max(lo + 1, min(int(np.ceil(uv[:, k].max())) + 2, lim)) for k, lo, lim in ((0, c0, w), (1, r0, h)))
+        img, uv = img[r0:r1, c0:c1], uv - np.array([c0, r0], float)
     width = 4096
     pad = (-n) % width
     mx = np.pad(np.nan_to_num(uv[:, 0], nan=-10).astype(np.float32), (0, pad)).reshape(-1, width)
     my = np.pad(np.nan_to_num(uv[:, 1], nan=-10).astype(np.float32), (0, pad)).reshape(-1, width)
-    img = np.asarray(image, np.float32)
+    img = np.asarray(img, np.float32)
     out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[:n]
 

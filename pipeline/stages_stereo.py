@@ -414,6 +414,7 @@ def _bundle_nav(ctx, n_pairs: int):
 def bundle_adjust(ctx) -> dict:
     """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
     from navigation.trajectory import Trajectory, read_tum
+    from pipeline.errors import StageError
     from stereo.bundle import Link, bundle_adjust as run_bundle
     from stereo.loops import registration_errors
     from stereo.pair import feature_rectification
@@ -449,6 +450,14 @@ def bundle_adjust(ctx) -> dict:
             cache[k] = read_pair_geometry(pair_files[k])
         return cache[k]
 
+    # closures name features by index: pair products remade since (stereo_pairs alone, then --from bundle_adjust)
+    # would be read at the wrong points, or past their end
+    for ln in links[: len(ij)]:
+        for k, idx in ((ln.i, ln.idx_i), (ln.j, ln.idx_j)):
+            if len(idx) and int(idx.max()) >= len(load(k)):
+                raise StageError(f"stereo/pose_graph.npz: closure {ln.i}-{ln.j} uses feature {int(idx.max())} of "
+                                 f"{pair_files[k]}, which has {len(load(k))} points: the loop closures were made "
+                                 "from other pair products; run again from loop_closures")
     nav, cam, nav_how = _bundle_nav(ctx, n)
     if nav is None:
         ctx.log.warning("bundle_adjust: %s; keeping the navigation as priors from the pose-graph SLAM", nav_how)

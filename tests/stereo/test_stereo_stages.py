@@ -63,3 +63,17 @@ def test_stereo_stages_on_tiny_dive(tiny_dive, tmp_path):
     assert pairs[3].exists()
     rep = json.loads((out / "reports" / "stereo_pairs.json").read_text())["result"]
     assert rep["n_processed"] == 1
+    # pair products remade behind the loop closures' back: a clear error, not an IndexError deep in the bundle
+    from pipeline.errors import StageError
+    from pipeline.stages_stereo import write_pair_product
+
+    with np.load(out / "stereo" / "pose_graph.npz") as z:
+        i = int(z["closure_ij"][0][0])
+    sp = read_pair_product(pairs[i])
+    keep = np.arange(len(sp)) < 10
+    sp = type(sp)(sp.points_cam_m[keep], sp.points_cov_m2[keep], sp.uv_left_px[keep], sp.descriptors[keep],
+                  sp.stamp_s, sp.feature_scale, sp.uv_rect_left_px[keep], sp.uv_rect_right_px[keep])
+    write_pair_product(pairs[i], sp)
+    with pytest.raises(StageError, match="run again from loop_closures"):
+        run_stages(dive, cfg, [s for s in stages if s.name == "bundle_adjust"], force=True)
+
