@@ -36,36 +36,27 @@ def write_pair_product(path: str | os.PathLike, sp) -> None:
             np.savez(f, **sp.to_arrays())
 
 
-def read_pair_product(path: str | os.PathLike):
-    """Read a per-pair .npz product -> stereo.pair.StereoPoints."""
+def read_pair_product(path: str | os.PathLike, geometry_only: bool = False):
+    """Read a per-pair .npz product -> stereo.pair.StereoPoints.
+
+    geometry_only: the points and image positions alone, without descriptors and covariances (0 rows): what the
+    bundle adjustment reads, a sixth of the bytes.
+    """
     from pipeline.errors import SensorDataError
     from stereo.pair import StereoPoints
 
     try:
         with np.load(path) as z:
-            return StereoPoints.from_arrays(z)
-    except FileNotFoundError:
-        raise SensorDataError(f"{path}: missing per-pair stereo product (run the stereo_pairs stage)") from None
-    except (OSError, KeyError, ValueError) as e:
-        raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
-
-
-def read_pair_geometry(path: str | os.PathLike):
-    """The per-pair product's points and rectified image positions only (StereoPoints with no descriptors and no
-    covariances: 0 rows), what the bundle adjustment reads: a sixth of the bytes of read_pair_product."""
-    from pipeline.errors import SensorDataError
-    from stereo.pair import StereoPoints
-
-    try:
-        with np.load(path) as z:
-            pts = np.asarray(z["points_cam_m"], float)
-            return StereoPoints(pts, np.zeros((0, 3, 3)), np.asarray(z["uv_left_px"], float),
-                                np.zeros((0, 128), np.float32), float(z["stamp_s"]), float(z["feature_scale"]),
+            if not geometry_only:
+                return StereoPoints.from_arrays(z)
+            return StereoPoints(np.asarray(z["points_cam_m"], float), np.zeros((0, 3, 3)),
+                                np.asarray(z["uv_left_px"], float), np.zeros((0, 128), np.float32),
+                                float(z["stamp_s"]), float(z["feature_scale"]),
                                 np.asarray(z["uv_rect_left_px"], float), np.asarray(z["uv_rect_right_px"], float))
     except FileNotFoundError:
         raise SensorDataError(f"{path}: missing per-pair stereo product (run the stereo_pairs stage)") from None
     except (OSError, KeyError, ValueError) as e:
-        raise SensorDataError(f"{path}: not a per-pair stereo product with rectified positions ({e})") from e
+        raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
 
 
 def _bayer(dive) -> str | None:
@@ -447,7 +438,7 @@ def bundle_adjust(ctx) -> dict:
 
     def load(k: int):
         if k not in cache:
-            cache[k] = read_pair_geometry(pair_files[k])
+            cache[k] = read_pair_product(pair_files[k], geometry_only=True)
         return cache[k]
 
     # closures name features by index: pair products remade since (stereo_pairs alone, then --from bundle_adjust)

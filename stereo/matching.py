@@ -220,8 +220,8 @@ def track_stereo(rect_left: np.ndarray, rect_right: np.ndarray, uv_rect_left: np
     p1, st1, _ = cv2.calcOpticalFlowPyrLK(rect_left, rect_right, p0, guess, winSize=win, maxLevel=cfg.lk_levels,
                                           criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
     # back from where it landed, seeded at the start: a small pyramid is enough to confirm a converged track
-    back, st2, _ = cv2.calcOpticalFlowPyrLK(rect_right, rect_left, p1, p0.copy(), winSize=win, maxLevel=1, criteria=crit,
-                                            flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(rect_right, rect_left, p1, p0.copy(), winSize=win, maxLevel=1,
+                                            criteria=crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
     p0, p1, back = p0[:, 0].astype(float), p1[:, 0].astype(float), back[:, 0].astype(float)
     disp = p0[:, 0] - p1[:, 0]
     h, w = rect_right.shape[:2]
