@@ -60,25 +60,31 @@ def ned_to_crs(vertices_ned: np.ndarray, frame: LocalFrame, georef: Georef) -> n
 def ply_bytes(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray | None = None) -> bytes:
     """Binary little-endian PLY of a mesh (float64 vertices keep millimetres at any coordinate), RGB uint8 colours."""
     n, m = len(vertices), len(triangles)
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}", "property double x",
-              "property double y", "property double z"]
-    vdt = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-    if colours is not None:
-        header += ["property uchar red", "property uchar green", "property uchar blue"]
-        vdt += [("r", "u1"), ("g", "u1"), ("b", "u1")]
-    header += [f"element face {m}", "property list uchar int vertex_indices", "end_header"]
+    vdt, fdt = _ply_records(colours is not None)
     v = np.empty(n, dtype=vdt)
     v["x"], v["y"], v["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
     if colours is not None:
         v["r"], v["g"], v["b"] = colours[:, 0], colours[:, 1], colours[:, 2]
-    f = np.empty(m, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    f = np.empty(m, dtype=fdt)
     f["n"] = 3
     f["i"] = triangles
-    return ("\n".join(header) + "\n").encode() + v.tobytes() + f.tobytes()
+    return _ply_header(n, m, colours is not None) + v.tobytes() + f.tobytes()
 
 
-_OWN_VERTEX = ["property double x", "property double y", "property double z"]
-_OWN_COLOUR = ["property uchar red", "property uchar green", "property uchar blue"]
+def _ply_records(colours: bool) -> tuple[np.dtype, np.dtype]:
+    """The vertex and face records of our own PLY layout: float64 x y z (+ uint8 r g b), then uchar 3 + 3 int32."""
+    v = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")] + ([("r", "u1"), ("g", "u1"), ("b", "u1")] if colours else [])
+    return np.dtype(v), np.dtype([("n", "u1"), ("i", "<i4", (3,))])
+
+
+def _ply_header(n_vertices: int, n_faces: int, colours: bool) -> bytes:
+    """The header of our own PLY layout (ply_bytes, StreamingPlyWriter; _read_own_ply reads exactly this)."""
+    lines = ["ply", "format binary_little_endian 1.0", f"element vertex {n_vertices}", "property double x",
+             "property double y", "property double z"]
+    if colours:
+        lines += ["property uchar red", "property uchar green", "property uchar blue"]
+    lines += [f"element face {n_faces}", "property list uchar int vertex_indices", "end_header"]
+    return ("\n".join(lines) + "\n").encode()
 
 
 def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
@@ -86,29 +92,20 @@ def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | No
 
     trimesh takes ~10 ms to load even a small PLY (its caches hash every array): the fuse and ortho stages read
     thousands of pair meshes."""
+    import re
+
     with open(path, "rb") as f:
         head = f.read(1024)
-        end = head.find(b"end_header\n")
-        if not head.startswith(b"ply\n") or end < 0:
+        end = head.find(b"end_header\n") + len(b"end_header\n")
+        counts = re.search(rb"element vertex (\d+)\n.*element face (\d+)\n", head[:end], re.S)
+        if counts is None:
             return None
-        lines = head[:end].decode("ascii", "replace").split("\n")
-        try:
-            if lines[1] != "format binary_little_endian 1.0" or not lines[2].startswith("element vertex ") \
-                    or lines[3:6] != _OWN_VERTEX:
-                return None
-            n = int(lines[2].split()[2])
-            colours = lines[6:9] == _OWN_COLOUR
-            rest = lines[9:] if colours else lines[6:]
-            if len(rest) != 3 or not rest[0].startswith("element face ") \
-                    or rest[1] != "property list uchar int vertex_indices" or rest[2] != "":
-                return None
-            m = int(rest[0].split()[2])
-        except (IndexError, ValueError):
+        n, m = int(counts[1]), int(counts[2])
+        colours = b"property uchar red" in head[:end]
+        if head[:end] != _ply_header(n, m, colours):
             return None
-        vdt = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8")] + ([("r", "u1"), ("g", "u1"), ("b", "u1")]
-                                                                  if colours else []))
-        fdt = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
-        f.seek(end + len("end_header\n"))
+        vdt, fdt = _ply_records(colours)
+        f.seek(end)
         body = f.read()
     if len(body) != n * vdt.itemsize + m * fdt.itemsize:
         return None  # truncated, or faces that are not all triangles: let the general reader say what is wrong
@@ -200,10 +197,7 @@ class StreamingPlyWriter:
         self.n_faces = 0
         self._v = tempfile.TemporaryFile(dir=os.path.dirname(self.path) or ".")
         self._f = tempfile.TemporaryFile(dir=os.path.dirname(self.path) or ".")
-        vdt = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-        if colours:
-            vdt += [("r", "u1"), ("g", "u1"), ("b", "u1")]
-        self._vdt = np.dtype(vdt)
+        self._vdt, self._fdt = _ply_records(colours)
 
     def __enter__(self) -> "StreamingPlyWriter":
         return self
@@ -253,7 +247,7 @@ class StreamingPlyWriter:
         self.n_vertices += n_new
         tri = index[triangles]
         ok = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
-        f = np.empty(int(ok.sum()), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        f = np.empty(int(ok.sum()), dtype=self._fdt)
         f["n"] = 3
         f["i"] = tri[ok]
         self._f.write(f.tobytes())
@@ -262,13 +256,8 @@ class StreamingPlyWriter:
     def close(self) -> None:
         import shutil
 
-        header = ["ply", "format binary_little_endian 1.0", f"element vertex {self.n_vertices}",
-                  "property double x", "property double y", "property double z"]
-        if self.colours:
-            header += ["property uchar red", "property uchar green", "property uchar blue"]
-        header += [f"element face {self.n_faces}", "property list uchar int vertex_indices", "end_header"]
         with open(self.path, "wb") as out:
-            out.write(("\n".join(header) + "\n").encode())
+            out.write(_ply_header(self.n_vertices, self.n_faces, self.colours))
             for tmp in (self._v, self._f):
                 tmp.seek(0)
                 shutil.copyfileobj(tmp, out, 1 << 22)
