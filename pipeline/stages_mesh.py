@@ -330,8 +330,7 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
             continue
         out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),
                     "dist": cal.dist_left.tolist(), "world_T_cam": r["world_T_cam"],
-                    "colour_model": str(cm) if cm.exists() else None, "sharpness": r.get("sharpness"),
-                    "altitude_m": r.get("altitude_m")})
+                    "colour_model": str(cm) if cm.exists() else None, "altitude_m": r.get("altitude_m")})
     return out
 
 
@@ -347,7 +346,7 @@ def _make_views(view_specs: list[dict], altitude_m: float | None):
                     loader=loader)
         # Measured on the image that the cell loads anyway: loading every image for it once in pair_meshes took
         # 60 % of that stage, and an image serves 1.4 cells on average
-        view.sharpness = v["sharpness"] if v.get("sharpness") is not None else image_sharpness(view.pixels())
+        view.sharpness = image_sharpness(view.pixels())
         views.append(view)
     normalise_sharpness(views)
     return views
@@ -476,7 +475,6 @@ def texture(ctx) -> dict:
     frame = _frame(dive)
     georef = make_georef(frame, cfg.crs_epsg)
     # The two exports are independent: one worker stitches model.ply while the other writes the OBJ and the GLB
-    dive.product("meshing/model.ply")
     parts = [{"colour": it["colour_out"], "tex": it["tex_out"], "png": it["png_out"], "name": it["name"],
               "core": list(cell.core_bounds)} for it, (cell, _) in zip(items, plan)]
     made = ctx.map(_model_export_item, ["ply", "obj_glb"], parts, str(dive.products), frame, georef,
