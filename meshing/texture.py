@@ -201,8 +201,8 @@ def sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
         # a view; converting all of a 1360x1024 view took 15 ms a pass): every bilinear tap stays inside the crop,
         # and the crop meets the image's own border wherever the samples reach past it
         h, w = img.shape[:2]
-        c0, r0 = (max(0, min(int(np.floor(uv[:, k].min())) - 1, lim - 1)) for k, lim in ((0, w), (1, h)))
-        c1, r1 = (max(lo + 1, min(int(np.ceil(uv[:, k].max())) + 2, lim)) for k, lo, lim in ((0, c0, w), (1, r0, h)))
+        c0, r0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 1, 0, [w - 1, h - 1])
+        c1, r1 = np.maximum(np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [w, h]), [c0 + 1, r0 + 1])
         img, uv = img[r0:r1, c0:c1], uv - np.array([c0, r0], float)
     width = 4096
     pad = (-n) % width
