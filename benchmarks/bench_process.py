@@ -17,51 +17,79 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
 
-class _MemorySampler(threading.Thread):
-    """Total RSS of this process and all its descendants, sampled every `period_s` (seconds since the epoch, MB)."""
+def _sample(parent_pid: int, path: str, period_s: float) -> None:
+    """Sampler process: one CSV row every `period_s` until the parent exits or the row file's stop flag appears."""
+    import psutil
+
+    parent, me = psutil.Process(parent_pid), os.getpid()
+    stop = Path(path + ".stop")
+    last = psutil.cpu_times()
+    # written as it goes, so that the figures survive a run that dies (e.g. killed for memory)
+    with open(path, "w") as f:
+        f.write("unix_time_s,total_rss_mb,cores_busy\n")
+        while parent.is_running() and not stop.exists():
+            time.sleep(period_s)
+            now = psutil.cpu_times()
+            busy = now.user + now.nice + now.system - last.user - last.nice - last.system
+            total_cpu = sum(now) - sum(last)
+            last = now
+            cores = busy / total_cpu * psutil.cpu_count() if total_cpu > 0 else float("nan")
+            total = 0
+            for p in [parent, *parent.children(recursive=True)]:
+                try:
+                    if p.pid != me:
+                        total += p.memory_info().rss
+                except psutil.Error:
+                    pass
+            f.write(f"{time.time():.2f},{total / 1e6:.1f},{cores:.2f}\n")
+            f.flush()
+
+
+class _MemorySampler:
+    """Total RSS of this process and all its descendants, and the cores busy on the whole machine (user + system
+    time over the interval, so idle cores show where a stage leaves the machine waiting), sampled every
+    `period_s` (seconds since the epoch, MB, cores).
+
+    The sampling runs in its own process: a thread of this one starves while a long C++ call holds the GIL (GTSAM's
+    optimisation in bundle_adjust), and would miss that stage's memory peak and idle cores."""
 
     def __init__(self, path: Path, period_s: float = 0.5) -> None:
-        super().__init__(daemon=True)
-        self.path, self.period_s, self.samples, self._stop_event = path, period_s, [], threading.Event()
+        self.path, self.period_s, self.samples, self._proc = path, period_s, [], None
 
     @classmethod
     def load(cls, path: Path) -> "_MemorySampler":
         s = cls(path)
         s.samples = [tuple(map(float, line.split(","))) for line in path.read_text().splitlines()[1:] if line]
+        s.samples = [x if len(x) == 3 else (*x, float("nan")) for x in s.samples]  # files from before cores_busy
         return s
 
-    def run(self) -> None:
-        import psutil
+    def start(self) -> None:
+        import multiprocessing
 
-        me = psutil.Process()
-        # written as it goes, so that the figures survive a run that dies (e.g. killed for memory)
-        with open(self.path, "w") as f:
-            f.write("unix_time_s,total_rss_mb\n")
-            while not self._stop_event.is_set():
-                total = 0
-                for p in [me, *me.children(recursive=True)]:
-                    try:
-                        total += p.memory_info().rss
-                    except psutil.Error:
-                        pass
-                self.samples.append((time.time(), total / 1e6))
-                f.write(f"{self.samples[-1][0]:.2f},{self.samples[-1][1]:.1f}\n")
-                f.flush()
-                self._stop_event.wait(self.period_s)
+        Path(str(self.path) + ".stop").unlink(missing_ok=True)
+        self._proc = multiprocessing.get_context("spawn").Process(
+            target=_sample, args=(os.getpid(), str(self.path), self.period_s), daemon=True)
+        self._proc.start()
 
     def stop(self) -> None:
-        self._stop_event.set()
-        self.join()
+        flag = Path(str(self.path) + ".stop")
+        flag.touch()
+        self._proc.join()
+        flag.unlink(missing_ok=True)
+        self.samples = self.load(self.path).samples
 
     def peak_mb(self, t0: float = -float("inf"), t1: float = float("inf")) -> float:
-        inside = [mb for t, mb in self.samples if t0 <= t <= t1]
+        inside = [mb for t, mb, _ in self.samples if t0 <= t <= t1]
         return max(inside, default=0.0)
+
+    def mean_cores(self, t0: float = -float("inf"), t1: float = float("inf")) -> float:
+        inside = [c for t, _, c in self.samples if t0 <= t <= t1 and c == c]
+        return sum(inside) / len(inside) if inside else float("nan")
 
 
 def _loopback_cluster(tmp: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
@@ -139,13 +167,15 @@ def main() -> None:
     n_pairs = len(load_nav(dive, load_dive_spec(dive / "dive.yaml")).images)
     print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")
-    print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver max so far MB':>21s} {'all processes peak MB':>22s}")
+    print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver max so far MB':>21s} {'all processes peak MB':>22s}"
+          f" {'cores busy':>10s}")
     for finished, name, w, rss in rows:
         t1 = datetime.strptime(finished, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc).timestamp() + 1.0
         print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:21.0f} "
-              f"{sampler.peak_mb(t1 - w - 2.0, t1):22.0f}")
+              f"{sampler.peak_mb(t1 - w - 2.0, t1):22.0f} {sampler.mean_cores(t1 - w - 1.0, t1 - 1.0):10.2f}")
     wall = wall or sum(w for _, _, w, _ in rows)  # --table-only: the stages' sum
-    print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f}")
+    print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f} "
+          f"{sampler.mean_cores():10.2f}")
 
 
 if __name__ == "__main__":
