@@ -62,8 +62,26 @@ class BundleResult:
     timings_s: dict = field(default_factory=dict)  # tracks, graph, optimise
 
 
-def build_tracks(links: Sequence[Link], min_length: int = 2, max_tracks: int | None = None
-                 ) -> list[list[tuple[int, int]]]:
+@dataclass
+class Tracks:
+    """Tracks as flat arrays: track t's observations are (pair[k], feature[k]) for k in starts[t]:ends[t], sorted."""
+
+    pair: np.ndarray  # (n_obs,) int64
+    feature: np.ndarray  # (n_obs,) int64
+    starts: np.ndarray  # (n_tracks,) int64
+    ends: np.ndarray  # (n_tracks,) int64
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def observations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(track, pair, feature) of every observation, in track order."""
+        lengths = self.ends - self.starts
+        idx = np.repeat(self.starts - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(lengths.sum())
+        return np.repeat(np.arange(len(self)), lengths), self.pair[idx], self.feature[idx]
+
+
+def track_arrays(links: Sequence[Link], min_length: int = 2, max_tracks: int | None = None) -> Tracks:
     """Connected components of (pair, feature) observations over the links (scipy.sparse.csgraph), each track its
     observations sorted; tracks with a pair twice are dropped.
 
@@ -75,7 +93,8 @@ def build_tracks(links: Sequence[Link], min_length: int = 2, max_tracks: int | N
 
     links = [ln for ln in links if len(ln.idx_i)]
     if not links:
-        return []
+        empty = np.zeros(0, np.int64)
+        return Tracks(empty, empty, empty, empty)
     # one int64 key per observation: pair in the high 32 bits, feature in the low
     a = np.concatenate([(np.int64(ln.i) << 32) + np.asarray(ln.idx_i, np.int64) for ln in links])
     b = np.concatenate([(np.int64(ln.j) << 32) + np.asarray(ln.idx_j, np.int64) for ln in links])
@@ -97,8 +116,15 @@ def build_tracks(links: Sequence[Link], min_length: int = 2, max_tracks: int | N
         order = np.random.default_rng(0).permutation(len(starts))
         order = order[np.argsort(-(ends - starts)[order], kind="stable")][:max_tracks]
         starts, ends = starts[order], ends[order]
-    pairs_l, feats_l = pair.tolist(), feat.tolist()
-    return [list(zip(pairs_l[s:e], feats_l[s:e])) for s, e in zip(starts.tolist(), ends.tolist())]
+    return Tracks(pair, feat, starts, ends)
+
+
+def build_tracks(links: Sequence[Link], min_length: int = 2, max_tracks: int | None = None
+                 ) -> list[list[tuple[int, int]]]:
+    """`track_arrays` as lists of (pair, feature) observations."""
+    t = track_arrays(links, min_length, max_tracks)
+    pairs_l, feats_l = t.pair.tolist(), t.feature.tolist()
+    return [list(zip(pairs_l[s:e], feats_l[s:e])) for s, e in zip(t.starts.tolist(), t.ends.tolist())]
 
 
 def _prior_noise(cov: np.ndarray | None, scale: float):
@@ -128,10 +154,24 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     X = gtsam.symbol_shorthand.X
     Lk = gtsam.symbol_shorthand.L
     t0 = time.perf_counter()
-    tracks = build_tracks(links, cfg.min_track_length, cfg.max_landmarks)
+    tracks = track_arrays(links, cfg.min_track_length, cfg.max_landmarks)
+    track, pair, feat = tracks.observations()
     n = len(initial)
-    used_pairs = sorted({p for t in tracks for p, _ in t})
-    cache: dict[int, StereoPoints] = {p: pairs(p) for p in used_pairs}
+    cache: dict[int, StereoPoints] = {p: pairs(p) for p in np.unique(pair).tolist()}
+    # every observation's measurement and world point, gathered pair by pair
+    n_obs = len(track)
+    uvl, uvr, pts_w = np.empty((n_obs, 2)), np.empty((n_obs, 2)), np.empty((n_obs, 3))
+    by_pair = np.argsort(pair, kind="stable")
+    cuts = np.flatnonzero(np.r_[True, pair[by_pair][1:] != pair[by_pair][:-1], True])
+    for s0, s1 in zip(cuts[:-1], cuts[1:]):
+        rows = by_pair[s0:s1]
+        p = int(pair[rows[0]])
+        sp, f, T = cache[p], feat[rows], initial.world_T_x[p]
+        uvl[rows], uvr[rows] = sp.uv_rect_left_px[f], sp.uv_rect_right_px[f]
+        pts_w[rows] = sp.points_cam_m[f] @ T[:3, :3].T + T[:3, 3]
+    # each landmark starts at the mean of its observations' points
+    lengths = (tracks.ends - tracks.starts).astype(float)
+    mean_w = np.stack([np.bincount(track, pts_w[:, c], len(tracks)) for c in range(3)], axis=1) / lengths[:, None]
     K = gtsam.Cal3_S2Stereo(rect.f_px, rect.f_px, 0.0, rect.cx_px, rect.cy_px, rect.baseline_m)
     cam_T_rect = np.eye(4)
     cam_T_rect[:3, :3] = rect.R1.T
@@ -156,22 +196,22 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
                                              _prior_noise(cov, cfg.nav_prior_scale)))
     body_P_sensor = gtsam.Pose3(cam_on_pose @ cam_T_rect)
     t1 = time.perf_counter()
-    n_obs = 0
-    for m, track in enumerate(tracks):
-        pts_w = []
-        for p, f in track:
-            sp = cache[p]
-            uvl, uvr = sp.uv_rect_left_px[f], sp.uv_rect_right_px[f]
-            graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(uvl[0], uvr[0], 0.5 * (uvl[1] + uvr[1])),
-                                                  noise, pose_key(p), Lk(m), K, body_P_sensor))
-            T = initial.world_T_x[p]
-            pts_w.append(T[:3, :3] @ sp.points_cam_m[f] + T[:3, 3])
-            n_obs += 1
-        values.insert(Lk(m), np.mean(pts_w, axis=0))
+    # the one loop over observations, on Python numbers (the factors cannot be made in bulk)
+    pose_keys = [pose_key(k) for k in range(n)]
+    land_keys = [Lk(m) for m in range(len(tracks))]
+    v_mid = 0.5 * (uvl[:, 1] + uvr[:, 1])
+    add, Factor, Point = graph.add, gtsam.GenericStereoFactor3D, gtsam.StereoPoint2
+    for m, p, ul, ur, v in zip(track.tolist(), pair.tolist(), uvl[:, 0].tolist(), uvr[:, 0].tolist(),
+                               v_mid.tolist()):
+        add(Factor(Point(ul, ur, v), noise, pose_keys[p], land_keys[m], K, body_P_sensor))
+    for m in range(len(tracks)):
+        values.insert(land_keys[m], mean_w[m])
     t2 = time.perf_counter()
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(cfg.relative_error_tol)
+    params.setlambdaInitial(max(params.getlambdaInitial(), cfg.lambda_min))
+    params.setlambdaLowerBound(cfg.lambda_min)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     e0 = graph.error(values)
     result = opt.optimize()

@@ -155,6 +155,10 @@ class BundleConfig:
     relative_error_tol: float = 1e-3
     """Levenberg-Marquardt stops when an iteration lowers the error by less than this fraction. Demo dive: 1e-3 stops
     after 4 iterations (23 s) with the same aligned ATE as 1e-6 after 10 (55 s): 1.456 mm either way."""
+    lambda_min: float = 1e-3
+    """Least Levenberg-Marquardt damping. With less, GTSAM's Cholesky finds the bundle's linear systems
+    indeterminate, so after every accepted step LM would first try lambda/10, fail and solve again: survey dive, 26 s
+    instead of 38 s for the same four steps (each accepted at 1e-3) and the same poses to the bit."""
     neighbour_links: int = 1
     """Each pair's features are matched to those of this many following pairs (with the loop closures, the links
     that make the tracks). Demo dive: 2 gives an aligned ATE of 1.457 mm, 1 gives 1.463 mm in two thirds of the
