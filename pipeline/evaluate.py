@@ -29,6 +29,10 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 
+IMAGED_GRID_M = 0.05
+"""Spacing of the lattice of imaged points (imaged_grids) that the model and map figures are taken on."""
+
+
 def terrain_scene(terrain_mesh):
     """An Open3D RaycastingScene of a trimesh/open3d mesh (float32)."""
     import open3d as o3d
@@ -71,7 +75,8 @@ def _seen_by(pts: np.ndarray, world_T_cam: np.ndarray, K: np.ndarray, size: tupl
     return front & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
 
 
-def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float], grid_m: float = 0.05,
+def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float],
+                grid_m: float = IMAGED_GRID_M,
                 stereo: bool = True) -> np.ndarray:
     """(M, 3) terrain points on a grid that at least one true stereo pair sees: inside the left image and, with
     `stereo`, inside the right image of the same pair too (only there can stereo triangulate)."""
@@ -80,7 +85,7 @@ def imaged_grid(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, f
 
 
 def imaged_grids(truth_cam, calib, scene, bounds_ne: tuple[float, float, float, float],
-                 grid_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+                 grid_m: float = IMAGED_GRID_M) -> tuple[np.ndarray, np.ndarray]:
     """imaged_grid's two point sets in one pass: (seen by both images of a pair, seen by a left image)."""
     from scipy.spatial import cKDTree
 
@@ -133,15 +138,78 @@ def mesh_error(model_vertices: np.ndarray, truth_scene, imaged_pts: np.ndarray, 
 def mesh_coverage(model_scene, imaged_pts: np.ndarray, tol_m: float = 0.10) -> float:
     """Share of the imaged points under which the model lies within `tol_m` vertically."""
     z_model = vertical_hits(model_scene, imaged_pts[:, 0], imaged_pts[:, 1])
+    return covered_share(z_model, imaged_pts, tol_m)
+
+
+def covered_share(z_model: np.ndarray, imaged_pts: np.ndarray, tol_m: float = 0.10) -> float:
+    """Share of the imaged points whose model depth z_model (NaN: none) is within `tol_m` of their own."""
     covered = np.isfinite(z_model) & (np.abs(z_model - imaged_pts[:, 2]) < tol_m)
     return float(covered.mean()) if len(covered) else 0.0
+
+
+def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray, east_m: np.ndarray,
+                   grid_m: float, chunk: int = 2_000_000) -> np.ndarray:
+    """vertical_hits of a mesh at points on a lattice of spacing grid_m (imaged_grids' points): the depth of its
+    first surface from above, NaN where there is none, found by rasterising the triangles onto the lattice.
+
+    A raycasting scene of a survey model (15 M triangles) takes 15-30 s to build for a few 100,000 vertical rays;
+    the model's triangles (~1 cm) are far smaller than the lattice, so most hold no node and this takes a few
+    seconds."""
+    ne = np.column_stack([north_m, east_m]).astype(float)
+    if len(ne) == 0:
+        return np.zeros(0)
+    origin = ne.min(axis=0)
+    ij = np.rint((ne - origin) / grid_m).astype(np.int64)
+    if np.abs(origin + ij * grid_m - ne).max() > 1e-6 * grid_m + 1e-9:
+        raise ValueError(f"lattice_depths: the points are not on a lattice of {grid_m} m")
+    shape = ij.max(axis=0) + 1
+    z_first = np.full(shape, np.inf)
+    V = np.asarray(vertices, float)
+    # lattice coordinates of the vertices, so that a node is an integer point
+    vi, vj = (V[:, 0] - origin[0]) / grid_m, (V[:, 1] - origin[1]) / grid_m
+    faces = np.asarray(faces)
+    for c0 in range(0, len(faces), chunk):
+        f = faces[c0:c0 + chunk].astype(np.int64)
+        ci = vi[f[:, 0]], vi[f[:, 1]], vi[f[:, 2]]
+        cj = vj[f[:, 0]], vj[f[:, 1]], vj[f[:, 2]]
+        i_lo = np.maximum(np.ceil(np.minimum(np.minimum(ci[0], ci[1]), ci[2])), 0).astype(np.int64)
+        i_hi = np.minimum(np.floor(np.maximum(np.maximum(ci[0], ci[1]), ci[2])), shape[0] - 1).astype(np.int64)
+        j_lo = np.maximum(np.ceil(np.minimum(np.minimum(cj[0], cj[1]), cj[2])), 0).astype(np.int64)
+        j_hi = np.minimum(np.floor(np.maximum(np.maximum(cj[0], cj[1]), cj[2])), shape[1] - 1).astype(np.int64)
+        ni, nj = np.maximum(i_hi - i_lo + 1, 0), np.maximum(j_hi - j_lo + 1, 0)
+        count = ni * nj
+        has = np.flatnonzero(count)  # most triangles hold no node
+        if len(has) == 0:
+            continue
+        count, ni, nj, i_lo, j_lo, f = count[has], ni[has], nj[has], i_lo[has], j_lo[has], f[has]
+        tri = np.repeat(np.arange(len(has)), count)  # one row per (triangle, lattice node in its box)
+        k = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
+        i = i_lo[tri] + k // nj[tri]
+        j = j_lo[tri] + k % nj[tri]
+        ft = f[tri]
+        a, b, c = (np.column_stack([vi[ft[:, m]], vj[ft[:, m]], V[ft[:, m], 2]]) for m in range(3))
+        d1, d2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+        dq = np.column_stack([i, j]) - a[:, :2]
+        det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+        ok = np.abs(det) > 1e-12  # triangles seen edge-on from above hold no node
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w1 = (dq[:, 0] * d2[:, 1] - dq[:, 1] * d2[:, 0]) / det
+            w2 = (d1[:, 0] * dq[:, 1] - d1[:, 1] * dq[:, 0]) / det
+        eps = 1e-9
+        ok &= (w1 >= -eps) & (w2 >= -eps) & (w1 + w2 <= 1 + eps)
+        z = a[ok, 2] + w1[ok] * (b[ok, 2] - a[ok, 2]) + w2[ok] * (c[ok, 2] - a[ok, 2])
+        np.minimum.at(z_first, (i[ok], j[ok]), z)  # z down: the first surface from above is the least z
+    z = z_first[ij[:, 0], ij[:, 1]]
+    z[~np.isfinite(z)] = np.nan
+    return z
 
 
 def mesh_accuracy(model_vertices: np.ndarray, model_faces: np.ndarray, truth_scene, imaged_pts: np.ndarray,
                   grid_m: float = 0.05) -> dict:
     """Distance of the model to the truth over the imaged area, and the share of the imaged area it covers."""
     out = mesh_error(model_vertices, truth_scene, imaged_pts, grid_m)
-    out["coverage_share"] = mesh_coverage(terrain_scene(_Mesh(model_vertices, model_faces)), imaged_pts)
+    z = lattice_depths(model_vertices, model_faces, imaged_pts[:, 0], imaged_pts[:, 1], grid_m)
+    out["coverage_share"] = covered_share(z, imaged_pts)
     return out
 
 

@@ -113,15 +113,14 @@ def evaluate(ctx) -> dict:
     model = dive.products / "meshing" / "model.ply"
     terrain = truth_dir / "terrain.ply"
     if terrain.exists() and (model.exists() or (dive.products / "ortho" / "bathymetry.tif").exists()):
-        import trimesh
-
+        from meshing.export import read_ply
         from navigation.metrics import match, umeyama_rigid
 
-        tmesh = trimesh.load(terrain, process=False)
-        scene = ev.terrain_scene(tmesh)
-        lo, hi = tmesh.bounds
+        tv, tf, _ = read_ply(terrain)
+        scene = ev.terrain_scene(ev._Mesh(tv, tf))
+        lo, hi = tv.min(axis=0), tv.max(axis=0)
         imaged, left_only = ev.imaged_grids(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
-        del scene, tmesh
+        del scene, tv, tf
         # The alignment of the trajectory that placed the model (the final one that exists).
         truth_T_est = None
         for stem in reversed(TRAJECTORIES):
@@ -132,7 +131,7 @@ def evaluate(ctx) -> dict:
                 figures["model placed by"] = stem
                 break
         frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
-        # The model's figures and the maps' figures are independent: one worker each
+        # The model's figures and the maps' figures are independent: one worker each (about 15 s each on the survey)
         parts = [k for k, p in (("model", model), ("maps", dive.products / "ortho")) if p.exists()]
         for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), imaged,
                             left_only, truth_T_est, frame, float(np.median(imaged[:, 2])) if len(imaged) else 0.0,
@@ -168,26 +167,24 @@ def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, image
     orthomosaic), each against the true terrain."""
     from pathlib import Path
 
-    import trimesh
-
+    from meshing.export import read_ply
     from pipeline import evaluate as ev
 
     products_dir, truth = Path(products), Path(truth_dir)
-    scene = ev.terrain_scene(trimesh.load(terrain, process=False))
     figures: dict = {}
+    scene = ev.terrain_scene(ev._Mesh(*read_ply(terrain)[:2]))
     if kind == "model":
-        m = trimesh.load(products_dir / "meshing" / "model.ply", process=False)
-        v, f = np.asarray(m.vertices), np.asarray(m.faces)
-        del m
+        v, f, _ = read_ply(products_dir / "meshing" / "model.ply")
         figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
         if truth_T_est is not None:
             v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
         figures.update(ev.mesh_error(v, scene, imaged))
-        # one raycasting scene of the model (15 M triangles on the survey preset) for both coverage figures
-        model_scene = ev.terrain_scene(ev._Mesh(v, f))
-        del v, f
-        figures["coverage_share"] = ev.mesh_coverage(model_scene, imaged)
-        figures["coverage_share_of_left_image_area"] = ev.mesh_coverage(model_scene, left_only)
+        # both coverage figures from one rasterisation of the model (15 M triangles on the survey preset) onto
+        # the imaged points' lattice, in place of a raycasting scene that takes 15-30 s to build
+        both = np.concatenate([imaged, left_only])
+        z = ev.lattice_depths(v, f, both[:, 0], both[:, 1], ev.IMAGED_GRID_M)
+        figures["coverage_share"] = ev.covered_share(z[:len(imaged)], imaged)
+        figures["coverage_share_of_left_image_area"] = ev.covered_share(z[len(imaged):], left_only)
         return figures
     bathy = products_dir / "ortho" / "bathymetry.tif"
     if bathy.exists():

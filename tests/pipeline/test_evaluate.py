@@ -41,3 +41,25 @@ def test_mesh_accuracy_of_the_truth_and_a_shifted_truth(truth):
     assert shifted["coverage_share"] > 0.99  # within the 10 cm coverage tolerance
     far = ev.mesh_accuracy(v + [0, 0, 0.3], f, scene, imaged)
     assert far["coverage_share"] < 0.01
+
+
+def test_lattice_depths_agree_with_vertical_rays_and_see_holes(truth):
+    mesh, _, imaged, _ = truth
+    v, f = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
+    # turned and shifted off the terrain's own grid, so that lattice nodes fall inside triangles, and with a hole
+    a = np.deg2rad(17.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    v = (v - v.mean(0)) @ R.T + v.mean(0) + [0.013, -0.007, 0.0]
+    centre = v[f].mean(axis=1)
+    hole_ne = imaged[len(imaged) // 2, :2]
+    f = f[np.hypot(*(centre[:, :2] - hole_ne).T) > 0.3]
+    z_rays = ev.vertical_hits(ev.terrain_scene(ev._Mesh(v, f)), imaged[:, 0], imaged[:, 1])
+    z_lattice = ev.lattice_depths(v, f, imaged[:, 0], imaged[:, 1], ev.IMAGED_GRID_M)
+    hit_r, hit_l = np.isfinite(z_rays), np.isfinite(z_lattice)
+    assert (hit_r == hit_l).mean() > 0.999
+    # the rays start 1000 m up and hit in float32 (a unit in the last place of t is 6e-5 m there)
+    assert np.abs(z_rays - z_lattice)[hit_r & hit_l].max() < 5e-4
+    in_hole = np.hypot(*(imaged[:, :2] - hole_ne).T) < 0.25
+    assert in_hole.sum() > 20 and not hit_l[in_hole].any()
+    with pytest.raises(ValueError, match="lattice"):
+        ev.lattice_depths(v, f, imaged[:, 0] + 0.01 * np.arange(len(imaged)) % 0.03, imaged[:, 1], 0.05)
