@@ -148,13 +148,15 @@ def covered_share(z_model: np.ndarray, imaged_pts: np.ndarray, tol_m: float = 0.
 
 
 def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray, east_m: np.ndarray,
-                   grid_m: float, chunk: int = 2_000_000) -> np.ndarray:
+                   grid_m: float) -> np.ndarray:
     """vertical_hits of a mesh at points on a lattice of spacing grid_m (imaged_grids' points): the depth of its
     first surface from above, NaN where there is none, found by rasterising the triangles onto the lattice.
 
     A raycasting scene of a survey model (15 M triangles) takes 15-30 s to build for a few 100,000 vertical rays;
     the model's triangles (~1 cm) are far smaller than the lattice, so most hold no node and this takes a few
     seconds."""
+    from meshing.raster import barycentric, lattice_candidates
+
     ne = np.column_stack([north_m, east_m]).astype(float)
     if len(ne) == 0:
         return np.zeros(0)
@@ -165,40 +167,17 @@ def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray,
     shape = ij.max(axis=0) + 1
     z_first = np.full(shape, np.inf)
     V = np.asarray(vertices, float)
-    # lattice coordinates of the vertices, so that a node is an integer point
-    vi, vj = (V[:, 0] - origin[0]) / grid_m, (V[:, 1] - origin[1]) / grid_m
-    faces = np.asarray(faces)
-    for c0 in range(0, len(faces), chunk):
-        f = faces[c0:c0 + chunk].astype(np.int64)
-        ci = vi[f[:, 0]], vi[f[:, 1]], vi[f[:, 2]]
-        cj = vj[f[:, 0]], vj[f[:, 1]], vj[f[:, 2]]
-        i_lo = np.maximum(np.ceil(np.minimum(np.minimum(ci[0], ci[1]), ci[2])), 0).astype(np.int64)
-        i_hi = np.minimum(np.floor(np.maximum(np.maximum(ci[0], ci[1]), ci[2])), shape[0] - 1).astype(np.int64)
-        j_lo = np.maximum(np.ceil(np.minimum(np.minimum(cj[0], cj[1]), cj[2])), 0).astype(np.int64)
-        j_hi = np.minimum(np.floor(np.maximum(np.maximum(cj[0], cj[1]), cj[2])), shape[1] - 1).astype(np.int64)
-        ni, nj = np.maximum(i_hi - i_lo + 1, 0), np.maximum(j_hi - j_lo + 1, 0)
-        count = ni * nj
-        has = np.flatnonzero(count)  # most triangles hold no node
-        if len(has) == 0:
-            continue
-        count, ni, nj, i_lo, j_lo, f = count[has], ni[has], nj[has], i_lo[has], j_lo[has], f[has]
-        tri = np.repeat(np.arange(len(has)), count)  # one row per (triangle, lattice node in its box)
-        k = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
-        i = i_lo[tri] + k // nj[tri]
-        j = j_lo[tri] + k % nj[tri]
-        ft = f[tri]
-        a, b, c = (np.column_stack([vi[ft[:, m]], vj[ft[:, m]], V[ft[:, m], 2]]) for m in range(3))
-        d1, d2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
-        dq = np.column_stack([i, j]) - a[:, :2]
-        det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
-        ok = np.abs(det) > 1e-12  # triangles seen edge-on from above hold no node
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w1 = (dq[:, 0] * d2[:, 1] - dq[:, 1] * d2[:, 0]) / det
-            w2 = (d1[:, 0] * dq[:, 1] - d1[:, 1] * dq[:, 0]) / det
-        eps = 1e-9
-        ok &= (w1 >= -eps) & (w2 >= -eps) & (w1 + w2 <= 1 + eps)
-        z = a[ok, 2] + w1[ok] * (b[ok, 2] - a[ok, 2]) + w2[ok] * (c[ok, 2] - a[ok, 2])
-        np.minimum.at(z_first, (i[ok], j[ok]), z)  # z down: the first surface from above is the least z
+    va, vb = (V[:, 0] - origin[0]) / grid_m, (V[:, 1] - origin[1]) / grid_m  # lattice units: nodes are integers
+    for c0 in range(0, len(faces), 2_000_000):  # bounds the corner arrays (a survey model has 15 M triangles)
+        f = np.asarray(faces[c0:c0 + 2_000_000], np.int64).T
+        ca, cb = va[f], vb[f]
+        for t, i, j in lattice_candidates(ca, cb, tuple(shape)):
+            w1, w2 = barycentric(ca[:, t], cb[:, t], i, j)
+            eps = 1e-9  # a node on an edge belongs to both triangles (triangles seen edge-on have NaN weights)
+            ok = (w1 >= -eps) & (w2 >= -eps) & (w1 + w2 <= 1 + eps)
+            z = V[f[:, t[ok]], 2]
+            z = z[0] + w1[ok] * (z[1] - z[0]) + w2[ok] * (z[2] - z[0])
+            np.minimum.at(z_first, (i[ok], j[ok]), z)  # z down: the first surface from above is the least z
     z = z_first[ij[:, 0], ij[:, 1]]
     z[~np.isfinite(z)] = np.nan
     return z
