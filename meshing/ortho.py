@@ -56,6 +56,33 @@ class MapGrid:
         e, n = t.transform(x, y)
         return np.asarray(n), np.asarray(e)
 
+    def local_ne_block(self, frame: LocalFrame, rows: slice, cols: slice,
+                       step_px: int = 32) -> tuple[np.ndarray, np.ndarray]:
+        """local_ne of the block np.mgrid[rows, cols], (h, w) each: exact on every step_px-th row and column (and
+        the last), bilinear in between. pyproj on every pixel of a 1024 px tile took a fifth of the ortho stage;
+        over step_px * 5 mm the CRS-to-local map is linear to far below a micrometre."""
+        r = np.arange(rows.start, rows.stop)
+        c = np.arange(cols.start, cols.stop)
+        rn = np.unique(np.r_[r[::step_px], r[-1:]])
+        cn = np.unique(np.r_[c[::step_px], c[-1:]])
+        nn, en = self.local_ne(frame, *np.meshgrid(rn, cn, indexing="ij"))
+
+        def weights(x: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            k = np.clip(np.searchsorted(nodes, x, side="right") - 1, 0, max(len(nodes) - 2, 0))
+            span = np.diff(nodes)[k] if len(nodes) > 1 else np.ones(len(x))
+            return k, (x - nodes[k]) / span
+
+        i, fr = weights(r, rn)
+        j, fc = weights(c, cn)
+        i1, j1 = np.minimum(i + 1, len(rn) - 1), np.minimum(j + 1, len(cn) - 1)
+        fr, fc = fr[:, None], fc[None, :]
+
+        def bilinear(v: np.ndarray) -> np.ndarray:
+            return ((1 - fr) * ((1 - fc) * v[i][:, j] + fc * v[i][:, j1])
+                    + fr * ((1 - fc) * v[i1][:, j] + fc * v[i1][:, j1]))
+
+        return bilinear(nn), bilinear(en)
+
 
 def make_grid(bounds_ne: tuple[float, float, float, float], resolution_m: float, frame: LocalFrame,
               epsg: int | None = None) -> MapGrid:
@@ -81,8 +108,7 @@ def surface_points(scene, north: np.ndarray, east: np.ndarray, z_top_m: float) -
 def ortho_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, scene, z_top_m: float,
                views: list[View], cfg: MeshConfig, blend_levels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """RGB (h, w, 3) float32 and valid mask of one tile of the orthomosaic."""
-    rr, cc = np.mgrid[rows, cols]
-    north, east = grid.local_ne(frame, rr, cc)
+    north, east = grid.local_ne_block(frame, rows, cols)
     pts, normals = surface_points(scene, north, east, z_top_m)
     rgb, valid, _ = colour_surface(pts, normals, views, cfg, scene, blend_levels)
     return rgb, valid
@@ -141,8 +167,7 @@ def ortho_tile_from_atlases(grid: MapGrid, frame: LocalFrame, rows: slice, cols:
     ortho and agrees with the model's texture. Pixels that their own cell missed (ground imaged mostly by pairs of
     a neighbouring cell) are then looked up in the neighbours' margins.
     """
-    rr, cc = np.mgrid[rows, cols]
-    north, east = grid.local_ne(frame, rr, cc)
+    north, east = grid.local_ne_block(frame, rows, cols)
     north, east = north.ravel(), east.ravel()
     rgb = np.zeros((len(north), 3), np.float32)
     valid = np.zeros(len(north), bool)
@@ -163,7 +188,8 @@ def ortho_tile_from_atlases(grid: MapGrid, frame: LocalFrame, rows: slice, cols:
             where = idx[hit]
             rgb[where] = col
             valid[where] = seen
-    return rgb.reshape(rr.shape + (3,)), valid.reshape(rr.shape)
+    shape = (rows.stop - rows.start, cols.stop - cols.start)
+    return rgb.reshape(shape + (3,)), valid.reshape(shape)
 
 
 def tiles(grid: MapGrid, tile_px: int, margin_px: int = 0):
@@ -184,8 +210,7 @@ def bathymetry_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, 
     (north_min, east_min, north_max, east_max)) to cast only the pixels over that box) about the fused one; the count
     is the number of pair surfaces over the pixel.
     """
-    rr, cc = np.mgrid[rows, cols]
-    north, east = grid.local_ne(frame, rr, cc)
+    north, east = grid.local_ne_block(frame, rows, cols)
     z, _ = cast_down(scene, north, east, z_top_m)
     sq = np.zeros_like(z)
     count = np.zeros(z.shape, np.int32)

@@ -313,3 +313,19 @@ def test_best_views_chosen_on_a_coarser_grid_agree_with_the_per_point_choice(fus
     assert np.mean((coarse >= 0) == (fine >= 0)) > 0.99 and (fine[has] >= 0).mean() > 0.95
     assert (coarse[has] == fine[has]).mean() > 0.9
     assert valid[has].mean() > 0.95
+
+
+def test_block_coordinates_match_pyproj_on_every_pixel():
+    from meshing.ortho import make_grid
+
+    # a survey-sized map in UTM, and a tile whose size is no multiple of the node step
+    grid = make_grid((-40.0, -35.0, 40.0, 45.0), 0.005, FRAME)
+    rows, cols = slice(3000, 4024), slice(5000, 5999)
+    n, e = grid.local_ne_block(FRAME, rows, cols)
+    rr, cc = np.mgrid[rows, cols]
+    n_exact, e_exact = grid.local_ne(FRAME, rr, cc)
+    assert n.shape == (1024, 999)
+    assert np.abs(n - n_exact).max() < 1e-6 and np.abs(e - e_exact).max() < 1e-6
+    n1, e1 = grid.local_ne_block(FRAME, slice(7, 8), slice(9, 10))  # a single pixel
+    assert np.allclose([n1[0, 0], e1[0, 0]], [v[0] for v in grid.local_ne(FRAME, np.array([7]), np.array([9]))],
+                       atol=1e-9)
