@@ -71,16 +71,18 @@ def ply_bytes(vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray |
     return _ply_header(n, m, colours is not None) + v.tobytes() + f.tobytes()
 
 
-def _ply_records(colours: bool) -> tuple[np.dtype, np.dtype]:
-    """The vertex and face records of our own PLY layout: float64 x y z (+ uint8 r g b), then uchar 3 + 3 int32."""
-    v = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")] + ([("r", "u1"), ("g", "u1"), ("b", "u1")] if colours else [])
+def _ply_records(colours: bool, coord: str = "double") -> tuple[np.dtype, np.dtype]:
+    """The vertex and face records of our own PLY layout: float64 x y z (float32 with coord="float", as the
+    simulator's terrain.ply) (+ uint8 r g b), then uchar 3 + 3 int32."""
+    f = "<f8" if coord == "double" else "<f4"
+    v = [("x", f), ("y", f), ("z", f)] + ([("r", "u1"), ("g", "u1"), ("b", "u1")] if colours else [])
     return np.dtype(v), np.dtype([("n", "u1"), ("i", "<i4", (3,))])
 
 
-def _ply_header(n_vertices: int, n_faces: int, colours: bool) -> bytes:
+def _ply_header(n_vertices: int, n_faces: int, colours: bool, coord: str = "double") -> bytes:
     """The header of our own PLY layout (ply_bytes, StreamingPlyWriter; _read_own_ply reads exactly this)."""
-    lines = ["ply", "format binary_little_endian 1.0", f"element vertex {n_vertices}", "property double x",
-             "property double y", "property double z"]
+    lines = ["ply", "format binary_little_endian 1.0", f"element vertex {n_vertices}", f"property {coord} x",
+             f"property {coord} y", f"property {coord} z"]
     if colours:
         lines += ["property uchar red", "property uchar green", "property uchar blue"]
     lines += [f"element face {n_faces}", "property list uchar int vertex_indices", "end_header"]
@@ -88,7 +90,8 @@ def _ply_header(n_vertices: int, n_faces: int, colours: bool) -> bytes:
 
 
 def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
-    """The layout that ply_bytes and StreamingPlyWriter write, read straight into numpy; None for any other PLY.
+    """The layout that ply_bytes and StreamingPlyWriter write (and the simulator's terrain.ply: float32, a comment),
+    read straight into numpy; None for any other PLY.
 
     trimesh takes ~10 ms to load even a small PLY (its caches hash every array): the fuse and ortho stages read
     thousands of pair meshes."""
@@ -102,9 +105,11 @@ def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | No
             return None
         n, m = int(counts[1]), int(counts[2])
         colours = b"property uchar red" in head[:end]
-        if head[:end] != _ply_header(n, m, colours):
+        coord = "float" if b"property float x" in head[:end] else "double"
+        own = b"".join(line for line in head[:end].splitlines(keepends=True) if not line.startswith(b"comment "))
+        if own != _ply_header(n, m, colours, coord):
             return None
-        vdt, fdt = _ply_records(colours)
+        vdt, fdt = _ply_records(colours, coord)
         f.seek(end)
         body = f.read()
     if len(body) != n * vdt.itemsize + m * fdt.itemsize:
@@ -113,7 +118,7 @@ def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | No
     faces = np.frombuffer(body, fdt, m, offset=n * vdt.itemsize)
     if m and np.any(faces["n"] != 3):
         return None
-    V = np.stack([v["x"], v["y"], v["z"]], axis=1)
+    V = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64, copy=False)
     C = np.stack([v["r"], v["g"], v["b"]], axis=1) if colours else None
     return V, np.ascontiguousarray(faces["i"], np.int32).reshape(-1, 3), C
 

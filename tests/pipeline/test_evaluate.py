@@ -63,3 +63,16 @@ def test_lattice_depths_agree_with_vertical_rays_and_see_holes(truth):
     assert in_hole.sum() > 20 and not hit_l[in_hole].any()
     with pytest.raises(ValueError, match="lattice"):
         ev.lattice_depths(v, f, imaged[:, 0] + 0.01 * np.arange(len(imaged)) % 0.03, imaged[:, 1], 0.05)
+
+
+def test_the_terrain_is_read_by_our_own_reader_as_trimesh_reads_it(tiny_dive):
+    import trimesh
+
+    from meshing.export import _read_own_ply
+
+    path = tiny_dive / "truth" / "terrain.ply"
+    own = _read_own_ply(path)  # float32 coordinates and a comment line: still our layout
+    assert own is not None
+    mesh = trimesh.load(path, process=False)
+    assert np.array_equal(own[0], np.asarray(mesh.vertices, float)) and np.array_equal(own[1], mesh.faces)
+    assert np.array_equal(own[2], np.asarray(mesh.visual.vertex_colors)[:, :3])
