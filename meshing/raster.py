@@ -11,15 +11,15 @@ from collections.abc import Iterator
 import numpy as np
 
 
-def lattice_candidates(a: np.ndarray, b: np.ndarray, shape: tuple[int, int], margin: float = 0.0,
+def lattice_candidates(a: np.ndarray, b: np.ndarray, shape: tuple[int, int],
                        max_rows: int = 4_000_000) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(triangle, i, j) for every node (i, j) of the lattice [0, shape) that lies in a triangle's bounding box grown
-    by `margin`, in chunks of about max_rows rows.
+    """(triangle, i, j) for every node (i, j) of the lattice [0, shape) that lies in a triangle's bounding box, in
+    chunks of about max_rows rows.
 
     a, b: (3, M) the corners' coordinates along the lattice's first and second axis, in lattice units (node (i, j)
     is at a = i, b = j); corner-major, so that each corner's row is contiguous."""
     def lo_hi(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # row by row: 10x faster than .min(axis=0)
-        return (np.minimum(np.minimum(c[0], c[1]), c[2]) - margin, np.maximum(np.maximum(c[0], c[1]), c[2]) + margin)
+        return np.minimum(np.minimum(c[0], c[1]), c[2]), np.maximum(np.maximum(c[0], c[1]), c[2])
 
     (a0, a1), (b0, b1) = lo_hi(a), lo_hi(b)
     i_lo = np.maximum(np.ceil(a0), 0).astype(np.int64)

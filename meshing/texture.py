@@ -378,7 +378,7 @@ def rasterize_atlas(vertices: np.ndarray, triangles: np.ndarray, uv_px: np.ndarr
     face_id = np.full((size, size), -1, np.int32)
     shift = 4
     pts = np.round((uv_px - 0.5) * (1 << shift)).astype(np.int32)
-    # The polygons gathered once: indexing inside the loop cost ten times the filling (2.2 of 2.5 s a cell)
+    # the polygons gathered in one fancy index rather than one per triangle
     fill = cv2.fillConvexPoly
     for f, poly in enumerate(pts[triangles]):
         fill(face_id, poly, f, cv2.LINE_8, shift)

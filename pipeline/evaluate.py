@@ -135,12 +135,6 @@ def mesh_error(model_vertices: np.ndarray, truth_scene, imaged_pts: np.ndarray, 
             "imaged_area_m2": float(len(imaged_pts) * grid_m**2)}
 
 
-def mesh_coverage(model_scene, imaged_pts: np.ndarray, tol_m: float = 0.10) -> float:
-    """Share of the imaged points under which the model lies within `tol_m` vertically."""
-    z_model = vertical_hits(model_scene, imaged_pts[:, 0], imaged_pts[:, 1])
-    return covered_share(z_model, imaged_pts, tol_m)
-
-
 def covered_share(z_model: np.ndarray, imaged_pts: np.ndarray, tol_m: float = 0.10) -> float:
     """Share of the imaged points whose model depth z_model (NaN: none) is within `tol_m` of their own."""
     covered = np.isfinite(z_model) & (np.abs(z_model - imaged_pts[:, 2]) < tol_m)
@@ -184,7 +178,7 @@ def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray,
 
 
 def mesh_accuracy(model_vertices: np.ndarray, model_faces: np.ndarray, truth_scene, imaged_pts: np.ndarray,
-                  grid_m: float = 0.05) -> dict:
+                  grid_m: float = IMAGED_GRID_M) -> dict:
     """Distance of the model to the truth over the imaged area, and the share of the imaged area it covers."""
     out = mesh_error(model_vertices, truth_scene, imaged_pts, grid_m)
     z = lattice_depths(model_vertices, model_faces, imaged_pts[:, 0], imaged_pts[:, 1], grid_m)

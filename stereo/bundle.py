@@ -1,7 +1,8 @@
 """Stereo bundle adjustment in GTSAM over SIFT feature tracks, initialised by the SLAM and kept georeferenced.
 
 * Tracks: the inlier correspondences of every verified relative pose (loop closures and neighbouring pairs) are
-  joined by union-find into tracks of (pair, feature) observations; a track seen twice in one pair is split off.
+  joined into tracks of (pair, feature) observations (connected components, scipy.sparse.csgraph); a track seen
+  twice in one pair is dropped.
 * Factors: one GenericStereoFactor3D per observation, StereoPoint2(u_left, u_right, v) in RECTIFIED coordinates at
   feature scale, Cal3_S2Stereo of the rectified rig, and body_P_sensor = cam_T_rect, so that the pose variables stay
   world_T_cam of the original left camera. Huber-robust.

@@ -273,7 +273,7 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
     # refine on the RANSAC inliers, then re-select inliers on all matches with the Mahalanobis test, refine again
     for _ in range(2):
         R, t, _, _, _ = _refine(P_i[inl], C_i[inl], P_j[inl], C_j[inl], R, t, cfg)
-        _, _, m2_all, _, _ = _refine(P_i, C_i, P_j, C_j, R, t, RelativePoseConfig(refine_iterations=0))
+        m2_all = _residuals(P_i, C_i, P_j, C_j, R, t)[3]
         inl = m2_all < cfg.ransac_threshold_sigma ** 2
         if inl.sum() < cfg.min_inliers:
             break
@@ -283,7 +283,7 @@ def relative_pose(sp_i: StereoPoints, sp_j: StereoPoints, cfg: RelativePoseConfi
         return reject(f"too few inliers after refinement ({k} of {n})", n_matches=n, n_inliers=k)
     if k < cfg.min_inlier_ratio * n:
         return reject(f"inlier ratio {k / n:.2f} < {cfg.min_inlier_ratio}", n_matches=n, n_inliers=k)
-    R, t, m2, J, W = _refine(P_i[inl], C_i[inl], P_j[inl], C_j[inl], R, t, RelativePoseConfig(refine_iterations=0))
+    _, W, _, m2, J = _residuals(P_i[inl], C_i[inl], P_j[inl], C_j[inl], R, t)
     H = np.tensordot(J, W @ J, axes=([0, 1], [0, 1]))
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
