@@ -134,19 +134,31 @@ def clean_pair_points(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConf
     return pts, uv
 
 
-def build_pair_mesh(points_cam_m: np.ndarray, uv_px: np.ndarray, world_T_cam: np.ndarray, cfg: MeshConfig,
-                    stamp_s: float = 0.0) -> PairMesh:
-    """Clean a pair's points (outliers, optional smoothing), triangulate them and place them in the world frame
-    (unused vertices removed)."""
+def pair_surface(points_cam_m: np.ndarray, uv_px: np.ndarray, cfg: MeshConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A pair's surface in its own camera frame: the cleaned points that its triangles use (N, 3) m and the
+    triangles (M, 3) int32. It does not depend on the pose, so it can be made before the trajectory is final."""
     points_cam_m, uv_px, faces = clean_pair_points(points_cam_m, uv_px, cfg, return_faces=True)
     if faces is None:
         faces = triangulate_pair(points_cam_m, uv_px, cfg)
     used = np.unique(faces)
     remap = np.full(len(points_cam_m), -1, np.int64)
     remap[used] = np.arange(len(used))
-    pts = np.asarray(points_cam_m, dtype=float)[used]
-    world = pts @ world_T_cam[:3, :3].T + world_T_cam[:3, 3]
-    return PairMesh(world, remap[faces].astype(np.int32), np.asarray(world_T_cam, dtype=float), float(stamp_s))
+    return np.asarray(points_cam_m, dtype=float)[used], remap[faces].astype(np.int32)
+
+
+def place_pair_mesh(points_cam_m: np.ndarray, triangles: np.ndarray, world_T_cam: np.ndarray,
+                    stamp_s: float = 0.0) -> PairMesh:
+    """A pair surface (pair_surface) moved into the world frame by the left camera's pose."""
+    world_T_cam = np.asarray(world_T_cam, dtype=float)
+    world = np.asarray(points_cam_m, dtype=float) @ world_T_cam[:3, :3].T + world_T_cam[:3, 3]
+    return PairMesh(world, np.asarray(triangles, np.int32), world_T_cam, float(stamp_s))
+
+
+def build_pair_mesh(points_cam_m: np.ndarray, uv_px: np.ndarray, world_T_cam: np.ndarray, cfg: MeshConfig,
+                    stamp_s: float = 0.0) -> PairMesh:
+    """Clean a pair's points (outliers, optional smoothing), triangulate them and place them in the world frame
+    (unused vertices removed)."""
+    return place_pair_mesh(*pair_surface(points_cam_m, uv_px, cfg), world_T_cam, stamp_s)
 
 
 def dense_points_sgbm(left: np.ndarray, right: np.ndarray, calib: StereoCalibration,

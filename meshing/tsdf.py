@@ -14,7 +14,7 @@ import numpy as np
 from meshing.cells import Cell, crop_to_core
 from meshing.config import MeshConfig
 from meshing.pair_mesh import PairMesh
-from meshing.raycast import make_scene, raycast_pixels
+from meshing.raycast import make_scene
 
 logger = logging.getLogger(__name__)
 
@@ -37,10 +37,26 @@ def fusion_camera(calib, scale: float) -> tuple[np.ndarray, tuple[int, int]]:
     return K, (W, H)
 
 
+def camera_rays(K: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """(h, w, 6) float32 rays of every pixel of a pinhole camera in its own frame: origin 0, direction with unit z
+    (so a ray's hit distance is the depth)."""
+    w, h = image_size
+    rays = np.zeros((h, w, 6), np.float32)
+    rays[..., 3] = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :]
+    rays[..., 4] = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None]
+    rays[..., 5] = 1.0
+    return rays
+
+
 def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int],
-                      bounds_xy: tuple[float, float, float, float] | None = None) -> np.ndarray:
+                      bounds_xy: tuple[float, float, float, float] | None = None,
+                      rays: np.ndarray | None = None) -> np.ndarray:
     """Depth image (h, w) float32 in m of a placed pair mesh seen from its own camera; 0 where empty or outside
-    `bounds_xy` (x_min, y_min, x_max, y_max)."""
+    `bounds_xy` (x_min, y_min, x_max, y_max). `rays`: camera_rays(K, image_size), when the caller renders many.
+
+    The mesh is cast in its camera's frame: its coordinates there are metres, not the hundreds of metres of the
+    dive frame, which float32 (the ray caster's type) holds to 0.1 um instead of 30 um; and the pixels' rays are
+    the same for every pair."""
     w, h = image_size
     depth = np.zeros((h, w), np.float32)
     if len(mesh.triangles) == 0:
@@ -49,15 +65,21 @@ def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int]
     if window is None:
         return depth
     r0, r1, c0, c1 = window
-    u, v = np.meshgrid(np.arange(c0, c1, dtype=float), np.arange(r0, r1, dtype=float))
-    scene = make_scene(mesh.vertices_world, mesh.triangles)
-    t_hit, hit = raycast_pixels(scene, mesh.world_T_cam, K, w, h, np.stack([u.ravel(), v.ravel()], axis=1))
-    d = np.where(np.isfinite(t_hit), t_hit, 0.0)
+    if rays is None:
+        rays = camera_rays(K, image_size)
+    R, t = mesh.world_T_cam[:3, :3], mesh.world_T_cam[:3, 3]
+    scene = make_scene((mesh.vertices_world - t) @ R, mesh.triangles)
+    ray_block = np.ascontiguousarray(rays[r0:r1, c0:c1]).reshape(-1, 6)
+    import open3d as o3d
+
+    t_hit = scene.cast_rays(o3d.core.Tensor(ray_block))["t_hit"].numpy()
+    hit = np.isfinite(t_hit)
+    d = np.where(hit, t_hit, np.float32(0.0))
     if bounds_xy is not None:
         x0, y0, x1, y1 = bounds_xy
-        with np.errstate(invalid="ignore"):
-            inside = (hit[..., 0] >= x0) & (hit[..., 0] <= x1) & (hit[..., 1] >= y0) & (hit[..., 1] <= y1)
-        d[~inside] = 0.0
+        xy = (ray_block[hit, 3:] * t_hit[hit, None].astype(float)) @ R[:2].T + t[:2]
+        inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+        d[np.flatnonzero(hit)[~inside]] = 0.0
     depth[r0:r1, c0:c1] = d.reshape(r1 - r0, c1 - c0)
     return depth
 
@@ -109,15 +131,19 @@ def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, in
     device = o3c.Device(cfg.device)
     area = 1.0 if bounds_xy is None else max(1.0, (bounds_xy[2] - bounds_xy[0]) * (bounds_xy[3] - bounds_xy[1]))
     block_m = cfg.voxel_size_m * cfg.block_resolution
-    block_count = int(min(2_000_000, max(4000, 6 * area / block_m**2)))
+    # The initial capacity only: Open3D's hash map grows when more blocks are touched (checked: the same meshes from
+    # 100 blocks). A survey cell touches about 0.9 blocks per block_m^2 of area; allocating 6 per block_m^2 cost
+    # 0.12 s a cell in zeroing 280 MB it never used.
+    block_count = int(min(2_000_000, max(1000, 1.5 * area / block_m**2)))
     vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32),
                                         attr_channels=((1), (1)), voxel_size=cfg.voxel_size_m,
                                         block_resolution=cfg.block_resolution, block_count=block_count, device=device)
     intrinsic = o3c.Tensor(np.asarray(K, dtype=np.float64))
     trunc_mult = cfg.sdf_trunc_m / cfg.voxel_size_m
     n_integrated = 0
+    rays = camera_rays(K, image_size)
     for mesh in meshes:
-        depth_np = render_pair_depth(mesh, K, image_size, bounds_xy)
+        depth_np = render_pair_depth(mesh, K, image_size, bounds_xy, rays)
         if not np.any(depth_np > 0):
             continue
         depth = o3d.t.geometry.Image(o3c.Tensor(depth_np[..., None])).to(device)

@@ -27,6 +27,8 @@ from pipeline.errors import ConfigError, StageError
 logger = logging.getLogger(__name__)
 
 VERSION = "0.1.0"
+PREPARE_PRIORITY = -10
+"""Dask priority of prepare steps: below every stage's own tasks (priority 0), so they only take idle cores."""
 
 # Modules that contribute stages. Each defines STAGES = [(name, fn, inputs, outputs, section)].
 STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
@@ -48,6 +50,12 @@ class Stage:
     """Config section whose values enter the fingerprint."""
     always: bool = False
     """Run every time (the report, which summarises the latest run)."""
+    prepare: Callable[["Context"], list] | None = None
+    """Work of this stage that needs only `prepare_inputs`: on a cluster, the runner calls it as soon as the stages
+    that make those inputs are done, and it returns futures (Context.submit_map) that run at low priority on the
+    cores that the stages in between leave idle. The stage itself waits for them (Context.wait_prepared) and must
+    not depend on them: it redoes whatever they did not finish."""
+    prepare_inputs: Sequence[str] = ()
 
 
 @dataclass
@@ -58,6 +66,30 @@ class Context:
     client: Any = None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("seafloor.stage"))
     stage: str = ""
+    prepared: list | None = None
+    """The futures of this stage's prepare step, None when it had none (serial runs)."""
+
+    def submit_map(self, fn: Callable, items: Sequence, *args: Any, priority: int = PREPARE_PRIORITY) -> list:
+        """Futures of fn(item, *args) on the cluster, not waited for (a stage's prepare step); [] when serial."""
+        if self.client is None or not items:
+            return []
+        shared = [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
+        return self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False, priority=priority)
+
+    def wait_prepared(self) -> int:
+        """Wait for the prepare step's futures; returns how many finished without error (a failed one is only
+        logged: the stage does that item's work itself)."""
+        if not self.prepared:
+            return 0
+        from dask.distributed import wait
+
+        wait(self.prepared)
+        failed = [f for f in self.prepared if f.status != "finished"]
+        for f in failed[:3]:
+            self.log.warning("%s: a prepared item failed (%s); the stage redoes it", self.stage, f.exception())
+        n_ok = len(self.prepared) - len(failed)
+        self.prepared = []
+        return n_ok
 
     def map(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item") -> list:
         """[fn(item, *args) for item in items], on the Dask cluster when there is one, with a progress bar."""
@@ -244,18 +276,46 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     """Run `stages` in order, skipping fresh ones; returns one summary dict per stage."""
     cache = HashCache(dive.products / ".cache" / "hashes.json")
     summaries = []
+    made_by = {o: s.name for s in stages for o in s.outputs}
+    to_prepare = {s.name: s for s in stages if s.prepare is not None and client is not None}
+    prepared: dict[str, list] = {}
+    finished: set[str] = set()
+
+    def start_prepares() -> None:
+        for name, s in list(to_prepare.items()):
+            if name in finished:
+                del to_prepare[name]
+                continue
+            # its inputs are made: by a stage of this run that is done, or before this run
+            if all(made_by.get(r) in finished | {None} for r in s.prepare_inputs) \
+                    and all((dive.products / r).exists() for r in s.prepare_inputs):
+                del to_prepare[name]
+                pctx = Context(dive=dive, cfg=cfg, force=force, client=client,
+                               log=logging.getLogger(f"seafloor.{name}"), stage=name)
+                try:
+                    prepared[name] = s.prepare(pctx)
+                except Exception as e:  # an optimisation only: the stage does the work itself
+                    logger.warning("%s: could not start its work ahead (%s)", name, e)
+                    continue
+                logger.debug("%s: %d items started ahead", name, len(prepared[name]))
+
+    start_prepares()
     for stage in stages:
         fp = fingerprint(dive, stage, cfg, cache)
         if not force and not stage.always and is_fresh(dive, stage, fp):
             logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
             summaries.append({"stage": stage.name, "skipped": True})
+            prepared.pop(stage.name, None)
+            finished.add(stage.name)
+            start_prepares()
             continue
         for rel in stage.inputs:
             if not rel.startswith("raw:") and not (dive.products / rel).exists():
                 raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
                                  f"(run the stage that makes it first, or drop --from)")
         ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
-                      log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name)
+                      log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
+                      prepared=prepared.pop(stage.name, None))
         logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
         t0 = time.perf_counter()
         cpu0 = time.process_time()
@@ -284,5 +344,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
         summary = result.get("summary") if isinstance(result, dict) else None
         logger.info("%s: %s in %.1f s", stage.name, summary or "done", wall)
         summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
+        finished.add(stage.name)
+        start_prepares()
     cache.save()
     return summaries

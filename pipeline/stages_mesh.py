@@ -20,7 +20,7 @@ import numpy as np
 
 from pipeline.atomic import atomic_open, atomic_path, atomic_write_text
 from pipeline.errors import StageError
-from pipeline.stages import _peak_rss_mb
+from pipeline.stages import Stage, _peak_rss_mb
 
 logger = logging.getLogger(__name__)
 
@@ -92,19 +92,44 @@ def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
 
 # --- pair_meshes ----------------------------------------------------------------------------------------------
 
-def _pair_mesh_item(item: dict, cfg, calib) -> dict:
-    from meshing.export import ply_bytes, read_ply
-    from meshing.pair_mesh import PairMesh, build_pair_mesh, dense_points_sgbm
+SURFACES_DIR = "meshing/surfaces"
+"""Per pair, its pose-independent surface (cleaned camera-frame points and triangles), `<stem>.npz`: made ahead of
+pair_meshes on idle workers (its prepare step), and kept so that a new trajectory only re-places the meshes."""
 
-    out = Path(item["out"])
-    T = np.asarray(item["world_T_cam"])
+
+def _surface_items(dive, cfg) -> list[dict]:
+    """One item per pair product: what its surface depends on (and where it goes), none of it the pose."""
+    npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
+    b = dive.spec.images.bayer
+    bayer = None if b == "none" else b.lower()
+    items = []
+    for p in npzs:
+        left = _find_image(dive.image_dir, p.stem)
+        item = {"npz": str(p), "stem": p.stem, "surface": str(dive.product(f"{SURFACES_DIR}/{p.stem}.npz")),
+                "left": str(left) if left else None}
+        if cfg.dense:
+            right = _find_image(dive.image_dir, _right_name(p.stem))
+            item.update(right=str(right) if right else None, bayer=bayer)
+        items.append(item)
+    return items
+
+
+_SURFACE_KEYS = ("npz", "stem", "surface", "left", "right", "bayer")
+
+
+def _surface(item: dict, cfg, calib) -> tuple[np.ndarray, np.ndarray, int, bool]:
+    """(points_cam_m, triangles, n_dense, made): a pair's surface, read from meshing/surfaces when it is fresh."""
+    from meshing.pair_mesh import dense_points_sgbm, pair_surface
+
+    out = Path(item["surface"])
     images = [item[k] for k in ("left", "right") if cfg.dense and item.get(k)]
-    key = _item_key(item, cfg, inputs=[item["npz"]] + images)
+    key = _item_key({k: item.get(k) for k in _SURFACE_KEYS}, cfg, inputs=[item["npz"]] + images)
     if _done([out], key):
-        V, F, _ = read_ply(out)
-        pm = PairMesh(V, F, T, item["stamp_s"])
-        return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
-                "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm)}
+        try:
+            with np.load(out) as z:
+                return z["points_cam_m"], z["triangles"], int(z["n_dense"]), False
+        except (OSError, KeyError, ValueError):
+            pass  # unreadable (not ours): make it again
     with np.load(item["npz"]) as z:
         pts = np.asarray(z["points_cam_m"], float)
         uv = np.asarray(z["uv_left_px"], float)
@@ -117,7 +142,42 @@ def _pair_mesh_item(item: dict, cfg, calib) -> dict:
         dp, duv = dense_points_sgbm(left, right, calib, cfg)
         n_dense = len(dp)
         pts, uv = np.concatenate([pts, dp]), np.concatenate([uv, duv])
-    pm = build_pair_mesh(pts, uv, T, cfg, item["stamp_s"])
+    pts_cam, tri = pair_surface(pts, uv, cfg)
+    with atomic_open(out, "wb") as f:
+        np.savez(f, points_cam_m=pts_cam, triangles=tri, n_dense=n_dense)
+    _mark([out], key)
+    return pts_cam, tri, n_dense, True
+
+
+def _surface_item(item: dict, cfg, calib) -> bool:
+    """pair_meshes' prepare task: make one pair's surface if it is not fresh; True when it was made."""
+    return _surface(item, cfg, calib)[3]
+
+
+def prepare_pair_meshes(ctx) -> list:
+    """Start every pair's surface on the cluster at low priority: they need the pair products only, so they fill
+    the cores that loop_closures and bundle_adjust leave idle (bundle_adjust's optimisation is serial)."""
+    cfg = ctx.cfg.mesh
+    items = _surface_items(ctx.dive, cfg)
+    _forget(ctx, [it["surface"] for it in items])
+    return ctx.submit_map(_surface_item, items, cfg, ctx.dive.calibration if cfg.dense else None)
+
+
+def _pair_mesh_item(item: dict, cfg, calib) -> dict:
+    from meshing.export import ply_bytes, read_ply
+    from meshing.pair_mesh import PairMesh, place_pair_mesh
+
+    out = Path(item["out"])
+    T = np.asarray(item["world_T_cam"])
+    images = [item[k] for k in ("left", "right") if cfg.dense and item.get(k)]
+    key = _item_key(item, cfg, inputs=[item["npz"]] + images)
+    if _done([out], key):
+        V, F, _ = read_ply(out)
+        pm = PairMesh(V, F, T, item["stamp_s"])
+        return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
+                "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm)}
+    pts_cam, tri, n_dense, _ = _surface(item, cfg, calib)
+    pm = place_pair_mesh(pts_cam, tri, T, item["stamp_s"])
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(pm.vertices_world, pm.triangles))
     _mark([out], key)
@@ -155,40 +215,35 @@ def pair_meshes(ctx) -> dict:
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     traj = read_tum(dive.require(TRAJECTORY))
-    npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
-    if not npzs:
+    base = _surface_items(dive, cfg)
+    if not base:
         raise StageError(f"{dive.products / PAIRS_DIR}: no per-pair stereo points (run stereo_pairs first)")
     stamps = []
-    for p in npzs:
-        with np.load(p) as z:
+    for it in base:
+        with np.load(it["npz"]) as z:
             if "stamp_s" not in z:
-                raise StageError(f"{p}: no stamp_s key (expected the stereo_pairs npz layout)")
+                raise StageError(f"{it['npz']}: no stamp_s key (expected the stereo_pairs npz layout)")
             stamps.append(float(z["stamp_s"]))
     rows = _match_poses(np.asarray(stamps), traj)
     calib = dive.calibration if cfg.dense else None
-    b = dive.spec.images.bayer
-    bayer = None if b == "none" else b.lower()
     from pipeline.stages_stereo import _altitudes_at
 
     # The colour model's attenuation is fitted on DVL altitudes: each view is corrected at its own
     altitudes = _altitudes_at(dive.nav, np.asarray(stamps))
     items, unmatched = [], 0
-    for p, t, r, alt in zip(npzs, stamps, rows, altitudes):
+    for it, t, r, alt in zip(base, stamps, rows, altitudes):
         if r < 0:
             unmatched += 1
             continue
-        left = _find_image(dive.image_dir, p.stem)
-        item = {"npz": str(p), "stem": p.stem, "stamp_s": t, "world_T_cam": traj.world_T_x[r].tolist(),
-                "out": str(dive.product(f"meshing/pairs/{p.stem}.ply")),
-                "left": str(left) if left else None,
-                "altitude_m": float(alt) if np.isfinite(alt) else None}
-        if cfg.dense:
-            right = _find_image(dive.image_dir, _right_name(p.stem))
-            item.update(right=str(right) if right else None, bayer=bayer)
-        items.append(item)
+        items.append({**it, "stamp_s": t, "world_T_cam": traj.world_T_x[r].tolist(),
+                      "out": str(dive.product(f"meshing/pairs/{it['stem']}.ply")),
+                      "altitude_m": float(alt) if np.isfinite(alt) else None})
     if unmatched:
         ctx.log.warning("pair_meshes: %d of %d pairs have no pose in %s within %.2f s; skipped", unmatched,
-                        len(npzs), TRAJECTORY, STAMP_TOL_S)
+                        len(base), TRAJECTORY, STAMP_TOL_S)
+    n_ahead = ctx.wait_prepared()
+    if ctx.prepared is None:  # nothing made ahead (serial run): --force redoes the surfaces here
+        _forget(ctx, [it["surface"] for it in items])
     t0 = time.perf_counter()
     _forget(ctx, [it["out"] for it in items])
     results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
@@ -205,7 +260,7 @@ def pair_meshes(ctx) -> dict:
             "n_triangles": n_tri,
             "n_skipped_existing": int(sum(r["skipped"] for r in results)),
             "n_empty": int(sum(r["n_triangles"] == 0 for r in results)),
-            "s_per_pair": wall / max(1, len(items))}
+            "n_surfaces_made_ahead": n_ahead, "s_per_pair": wall / max(1, len(items))}
 
 
 # --- fuse -----------------------------------------------------------------------------------------------------
@@ -726,8 +781,9 @@ def ortho(ctx) -> dict:
 
 
 STAGES = [
-    ("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL], ["meshing/pairs", "meshing/pairs_index.json"],
-     "mesh"),
+    Stage("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL],
+          ["meshing/pairs", "meshing/pairs_index.json", SURFACES_DIR], "mesh",
+          prepare=prepare_pair_meshes, prepare_inputs=[PAIRS_DIR]),
     ("fuse", fuse, ["meshing/pairs_index.json", "meshing/pairs"], ["meshing/fused.ply"], "mesh"),
     ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
      ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),

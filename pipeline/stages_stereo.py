@@ -372,7 +372,7 @@ def loop_closures(ctx) -> dict:
 
 # --- bundle_adjust --------------------------------------------------------------------------------------------
 
-def _bundle_nav(ctx, n_pairs: int):
+def _bundle_nav(dive, cfg, n_pairs: int):
     """(NavFactors, camera trajectory, description): the navigation graph's factors with its loop-closure solution
     as the starting point, or (None, None, why) when the navigation graph cannot be used."""
     try:
@@ -382,9 +382,9 @@ def _bundle_nav(ctx, n_pairs: int):
         from navigation.graph import NavGraph
         from stereo.bundle import NavFactors
 
-        closures = [r.constraint for r in read_loop_closures_csv(ctx.dive.require("stereo/loop_closures.csv"))
+        closures = [r.constraint for r in read_loop_closures_csv(dive.require("stereo/loop_closures.csv"))
                     if r.accepted]
-        g = NavGraph(ctx.dive.nav, ctx.dive.body_T_sensors, ctx.cfg.nav)
+        g = NavGraph(dive.nav, dive.body_T_sensors, cfg.nav)
         sol = g.solve(closures)
         cam = _as_cam_trajectory(sol)
         if len(cam) != n_pairs:
@@ -402,13 +402,75 @@ def _bundle_nav(ctx, n_pairs: int):
         return None, None, f"navigation.graph failed: {str(e).strip().splitlines()[0][:200]}"
 
 
-def bundle_adjust(ctx) -> dict:
-    """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
-    from navigation.trajectory import Trajectory, read_tum
+def _pack_links(links) -> dict:
+    """Links as a few flat arrays (one pickle of four arrays, not thousands of small objects)."""
+    counts = np.array([len(ln.idx_i) for ln in links], np.int64)
+    cat = (lambda xs: np.concatenate(xs).astype(np.int64)) if links else (lambda xs: np.zeros(0, np.int64))
+    return {"ij": np.array([(ln.i, ln.j) for ln in links], np.int64).reshape(-1, 2), "counts": counts,
+            "idx_i": cat([ln.idx_i for ln in links]), "idx_j": cat([ln.idx_j for ln in links])}
+
+
+def _unpack_links(packed: dict) -> list:
+    from stereo.bundle import Link
+
+    off = np.concatenate([[0], np.cumsum(packed["counts"])])
+    return [Link(int(i), int(j), packed["idx_i"][off[k]:off[k + 1]], packed["idx_j"][off[k]:off[k + 1]])
+            for k, (i, j) in enumerate(packed["ij"])]
+
+
+def _bundle_solve(root: str, products: str, cfg, pg, packed_links: dict, pair_files: list[str], n_closures: int):
+    """bundle_adjust's serial part (a task: it opens the dive itself): tracks, the factor graph with the
+    navigation's factors, GTSAM's optimisation and the closures' registration errors.
+
+    Returns (BundleResult, registration errors, how the navigation entered, a warning or None, the starting
+    trajectory)."""
+    from navigation.trajectory import Trajectory
+    from pipeline.dive import Dive
     from pipeline.errors import StageError
-    from stereo.bundle import Link, bundle_adjust as run_bundle
+    from stereo.bundle import bundle_adjust as run_bundle
     from stereo.loops import registration_errors
     from stereo.pair import feature_rectification
+
+    dive = Dive(root, products)
+    links = _unpack_links(packed_links)
+    _, rect = feature_rectification(dive.calibration, cfg.stereo)
+    cache: dict = {}
+
+    def load(k: int):
+        if k not in cache:
+            cache[k] = read_pair_product(pair_files[k], geometry_only=True)
+        return cache[k]
+
+    # closures name features by index: pair products remade since (stereo_pairs alone, then --from bundle_adjust)
+    # would be read at the wrong points, or past their end
+    for ln in links[:n_closures]:
+        for k, idx in ((ln.i, ln.idx_i), (ln.j, ln.idx_j)):
+            if len(idx) and int(idx.max()) >= len(load(k)):
+                raise StageError(f"stereo/pose_graph.npz: closure {ln.i}-{ln.j} uses feature {int(idx.max())} of "
+                                 f"{pair_files[k]}, which has {len(load(k))} points: the loop closures were made "
+                                 "from other pair products; run again from loop_closures")
+    nav, cam, nav_how = _bundle_nav(dive, cfg, len(pg))
+    warning = None
+    if nav is None:
+        warning = nav_how
+        nav_how = f"pose-graph SLAM priors ({nav_how})"
+    else:
+        pg = Trajectory(pg.stamp_s, cam.world_T_x, cam.covariance, pg.ids, pg.meta)
+    res = run_bundle(pg, load, links, rect, cfg.stereo.bundle, nav)
+
+    class _R:  # registration_errors wants accepted results with inlier indices
+        def __init__(self, ln):
+            self.i, self.j, self.inliers_i, self.inliers_j, self.accepted = ln.i, ln.j, ln.idx_i, ln.idx_j, True
+
+    pts = lambda k: load(k).points_cam_m  # noqa: E731
+    reg = registration_errors(res.trajectory, [_R(ln) for ln in links[:n_closures]], pts)
+    return res, reg, nav_how, warning, pg
+
+
+def bundle_adjust(ctx) -> dict:
+    """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
+    from navigation.trajectory import read_tum
+    from stereo.bundle import Link
 
     dive, cfg = ctx.dive, ctx.cfg.stereo
     pairs = _pairs(dive)
@@ -433,40 +495,22 @@ def bundle_adjust(ctx) -> dict:
     vo = ctx.map(_vo_task, neighbours, pair_files, cfg.relative_pose, desc="bundle tracks", unit="pair")
     links += [Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]
     t_links = time.perf_counter() - t_links
-    _, rect = feature_rectification(dive.calibration, cfg)
-    cache: dict = {}
-
-    def load(k: int):
-        if k not in cache:
-            cache[k] = read_pair_product(pair_files[k], geometry_only=True)
-        return cache[k]
-
-    # closures name features by index: pair products remade since (stereo_pairs alone, then --from bundle_adjust)
-    # would be read at the wrong points, or past their end
-    for ln in links[: len(ij)]:
-        for k, idx in ((ln.i, ln.idx_i), (ln.j, ln.idx_j)):
-            if len(idx) and int(idx.max()) >= len(load(k)):
-                raise StageError(f"stereo/pose_graph.npz: closure {ln.i}-{ln.j} uses feature {int(idx.max())} of "
-                                 f"{pair_files[k]}, which has {len(load(k))} points: the loop closures were made "
-                                 "from other pair products; run again from loop_closures")
-    nav, cam, nav_how = _bundle_nav(ctx, n)
-    if nav is None:
-        ctx.log.warning("bundle_adjust: %s; keeping the navigation as priors from the pose-graph SLAM", nav_how)
-        nav_how = f"pose-graph SLAM priors ({nav_how})"
+    # The rest is serial (GTSAM holds the GIL all along): on a cluster it runs in a worker, which leaves the
+    # driver's scheduler free to hand the idle core the work that later stages start ahead (pair surfaces).
+    args = (str(dive.root), str(dive.products), ctx.cfg, pg, _pack_links(links), pair_files, len(ij))
+    if ctx.client is None:
+        res, reg, nav_how, warning, pg = _bundle_solve(*args)
     else:
-        pg = Trajectory(pg.stamp_s, cam.world_T_x, cam.covariance, pg.ids, pg.meta)
-    res = run_bundle(pg, load, links, rect, cfg.bundle, nav)
+        # the big arguments travel straight to a worker, not inside the task's graph
+        big = {k: ctx.client.scatter([args[k]])[0] for k in (3, 4)}
+        fut = ctx.client.submit(_bundle_solve, *[big.get(k, a) for k, a in enumerate(args)], pure=False,
+                                priority=10)
+        res, reg, nav_how, warning, pg = fut.result()
+    if warning:
+        ctx.log.warning("bundle_adjust: %s; keeping the navigation as priors from the pose-graph SLAM", warning)
     written = _write_nav(ctx, "slam", res.trajectory)
-    acc_links = links[: len(ij)]
-
-    class _R:  # registration_errors wants accepted results with inlier indices
-        def __init__(self, ln):
-            self.i, self.j, self.inliers_i, self.inliers_j, self.accepted = ln.i, ln.j, ln.idx_i, ln.idx_j, True
-
-    closures = [_R(ln) for ln in acc_links]
-    pts = lambda k: load(k).points_cam_m  # noqa: E731
-    reg = registration_errors(res.trajectory, closures, pts)
-    out = {"outputs": written, "navigation": nav_how, "n_tracks": res.n_tracks, "n_observations": res.n_observations, "n_links": len(links),
+    out = {"outputs": written, "navigation": nav_how, "n_tracks": res.n_tracks, "n_observations": res.n_observations,
+           "n_links": len(links),
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None,
            "timings_s": {"neighbour_links": t_links, **res.timings_s}}

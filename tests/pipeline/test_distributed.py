@@ -96,3 +96,33 @@ def test_local_cluster_workers_are_prepared():
 
     with dask_client(load_config("default"), workers=2) as client:
         assert set(client.run(_worker_settings).values()) == {(True, "1", 1)}
+
+
+def test_process_on_loopback_cluster_matches_serial(tiny_dive, tmp_path, loopback_cluster):
+    """Up to pair_meshes on two workers of a separate scheduler: the bundle adjustment runs in a worker, the pair
+    surfaces are started ahead while it runs, and every product is the serial run's."""
+    import json
+
+    from pipeline.runner import process_dive
+
+    serial, cluster = tmp_path / "serial", tmp_path / "cluster"
+    process_dive(str(tiny_dive), out=str(serial), stop="pair_meshes", workers=1)
+    address = json.loads(loopback_cluster.read_text())["address"]
+    process_dive(str(tiny_dive), out=str(cluster), stop="pair_meshes", scheduler=address)
+
+    def result(products, stage):
+        return json.loads((products / "reports" / f"{stage}.json").read_text())["result"]
+
+    n_pairs = result(serial, "pair_meshes")["n_pairs"]
+    assert n_pairs > 20
+    assert result(serial, "pair_meshes")["n_surfaces_made_ahead"] == 0
+    assert result(cluster, "pair_meshes")["n_surfaces_made_ahead"] == n_pairs
+    assert (cluster / "nav/slam.tum").read_bytes() == (serial / "nav/slam.tum").read_bytes()
+    plys = sorted(p.name for p in (serial / "meshing/pairs").glob("*.ply"))
+    assert len(plys) == n_pairs
+    for name in plys:
+        assert (cluster / "meshing/pairs" / name).read_bytes() == (serial / "meshing/pairs" / name).read_bytes()
+    for p in sorted((serial / "meshing/surfaces").glob("*.npz")):
+        with np.load(p) as a, np.load(cluster / "meshing/surfaces" / p.name) as b:
+            for k in ("points_cam_m", "triangles"):
+                np.testing.assert_array_equal(a[k], b[k])

@@ -97,3 +97,34 @@ def test_context_map_serial_and_on_dask(dive):
             Client(cluster) as client:
         ctx.client = client
         assert ctx.map(_square, range(20), 1) == expected
+
+
+def _prepare_c(ctx):
+    CALLS.append("prepare c")
+    assert ctx.dive.require("a/out.txt").read_text().startswith("a")  # started only once its input is made
+    return ctx.submit_map(_square, range(5), 0)
+
+
+def _make_c(ctx):
+    CALLS.append(f"c {ctx.wait_prepared()}")
+    atomic_write_text(ctx.dive.product("c.txt"), "c")
+    return {}
+
+
+PREPARED = STAGES + [Stage("c", _make_c, ["b.txt"], ["c.txt"], prepare=_prepare_c, prepare_inputs=["a/out.txt"])]
+
+
+def test_prepare_steps_start_after_their_inputs_and_only_on_a_cluster(dive):
+    from dask.distributed import Client, LocalCluster
+
+    cfg = load_config("default")
+    run_stages(dive, cfg, PREPARED)  # serial: no prepare step, the stage does it all
+    assert CALLS == ["a", "b", "c 0"]
+    CALLS.clear()
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        run_stages(dive, cfg, PREPARED, force=True, client=client)
+        assert CALLS == ["a", "prepare c", "b", "c 5"]
+        CALLS.clear()
+        run_stages(dive, cfg, PREPARED, client=client)  # all fresh: the prepare step is started, then dropped
+        assert CALLS == ["prepare c"]
