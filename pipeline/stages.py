@@ -56,6 +56,9 @@ class Stage:
     cores that the stages in between leave idle. The stage itself waits for them (Context.wait_prepared) and must
     not depend on them: it redoes whatever they did not finish."""
     prepare_inputs: Sequence[str] = ()
+    prepare_after: str | None = None
+    """A stage of the run that the prepare step waits for besides its inputs' makers: one whose serial work in the
+    driver it would slow down by taking the cores that stage leaves idle only now and then."""
 
 
 @dataclass
@@ -280,6 +283,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     to_prepare = {s.name: s for s in stages if s.prepare is not None and client is not None}
     prepared: dict[str, list] = {}
     finished: set[str] = set()
+    names = {s.name for s in stages}
 
     def start_prepares() -> None:
         for name, s in list(to_prepare.items()):
@@ -288,7 +292,8 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 continue
             # its inputs are made: by a stage of this run that is done, or before this run
             if all(made_by.get(r) in finished | {None} for r in s.prepare_inputs) \
-                    and all((dive.products / r).exists() for r in s.prepare_inputs):
+                    and all((dive.products / r).exists() for r in s.prepare_inputs) \
+                    and (s.prepare_after in finished or s.prepare_after not in names):
                 del to_prepare[name]
                 pctx = Context(dive=dive, cfg=cfg, force=force, client=client,
                                log=logging.getLogger(f"seafloor.{name}"), stage=name)

@@ -156,7 +156,8 @@ def _surface_item(item: dict, cfg, calib) -> bool:
 
 def prepare_pair_meshes(ctx) -> list:
     """Start every pair's surface on the cluster at low priority: they need the pair products only, so they fill
-    the cores that loop_closures and bundle_adjust leave idle (bundle_adjust's optimisation is serial)."""
+    the core that bundle_adjust's serial optimisation leaves idle. They wait for loop_closures: its serial work in
+    the driver between rounds would lose half a core to them."""
     cfg = ctx.cfg.mesh
     items = _surface_items(ctx.dive, cfg)
     _forget(ctx, [it["surface"] for it in items])
@@ -783,7 +784,7 @@ def ortho(ctx) -> dict:
 STAGES = [
     Stage("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL],
           ["meshing/pairs", "meshing/pairs_index.json", SURFACES_DIR], "mesh",
-          prepare=prepare_pair_meshes, prepare_inputs=[PAIRS_DIR]),
+          prepare=prepare_pair_meshes, prepare_inputs=[PAIRS_DIR], prepare_after="loop_closures"),
     ("fuse", fuse, ["meshing/pairs_index.json", "meshing/pairs"], ["meshing/fused.ply"], "mesh"),
     ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
      ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),
