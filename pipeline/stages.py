@@ -128,6 +128,9 @@ class Context:
 def _is_big(a: Any) -> bool:
     import sys
 
+    if isinstance(a, dict):
+        return any(_is_big(v) for v in a.values())
+
     try:
         import numpy as np
 

@@ -10,6 +10,7 @@ import logging
 import numpy as np
 
 from pipeline.atomic import atomic_write_text
+from pipeline.stages import Stage
 
 logger = logging.getLogger(__name__)
 
@@ -113,14 +114,22 @@ def evaluate(ctx) -> dict:
     model = dive.products / "meshing" / "model.ply"
     terrain = truth_dir / "terrain.ply"
     if terrain.exists() and (model.exists() or (dive.products / "ortho" / "bathymetry.tif").exists()):
-        from meshing.export import read_ply
         from navigation.metrics import match, umeyama_rigid
 
-        tv, tf, _ = read_ply(terrain)
-        scene = ev.terrain_scene(ev._Mesh(tv, tf))
-        lo, hi = tv.min(axis=0), tv.max(axis=0)
-        imaged, left_only = ev.imaged_grids(truth, dive.calibration, scene, (lo[0], hi[0], lo[1], hi[1]))
-        del scene, tv, tf
+        # the truth's imaged grids were started ahead on a cluster (they need the truth alone): the parts take
+        # them there, from the worker that holds them
+        grids = None
+        if ctx.prepared:
+            from dask.distributed import wait
+
+            wait(ctx.prepared)
+            if ctx.prepared[0].status == "finished":
+                grids = ctx.prepared[0]
+            else:
+                ctx.log.warning("evaluate: the imaged grids failed ahead (%s); making them again",
+                                ctx.prepared[0].exception())
+        if grids is None:
+            grids = _imaged_task(str(dive.root), str(dive.products))
         # The alignment of the trajectory that placed the model (the final one that exists).
         truth_T_est = None
         for stem in reversed(TRAJECTORIES):
@@ -131,12 +140,13 @@ def evaluate(ctx) -> dict:
                 figures["model placed by"] = stem
                 break
         frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
-        # The model's figures and the maps' figures are independent: one worker each (about 15 s each on the survey)
-        parts = [k for k, p in (("model", model), ("maps", dive.products / "ortho")) if p.exists()]
-        for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), imaged,
-                            left_only, truth_T_est, frame, float(np.median(imaged[:, 2])) if len(imaged) else 0.0,
-                            desc="evaluate", unit="part"):
+        # Independent parts, one task each (about 16, 16 and 3 s on the survey): two workers finish them together
+        parts = [k for k, p in (("model", model), ("ortho", dive.products / "ortho" / "orthomosaic.tif"),
+                                ("bathymetry", dive.products / "ortho" / "bathymetry.tif")) if p.exists()]
+        for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), grids,
+                            truth_T_est, frame, desc="evaluate", unit="part"):
             figures.update(part)
+        ctx.prepared = None  # release the grids on the cluster
 
     atomic_write_text(dive.product("evaluation/truth.json"),
                       json.dumps({"figures": figures, "navigation": nav_table, "acceptance": _targets_table(figures)[1]},
@@ -161,17 +171,56 @@ def evaluate(ctx) -> dict:
                          if v == "FAIL"]}
 
 
-def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, imaged: np.ndarray,
-                   left_only: np.ndarray, truth_T_est: np.ndarray | None, frame, seafloor_depth_m: float) -> dict:
-    """The figures of the model ("model": error against the terrain, coverage) or of the maps ("maps": bathymetry,
-    orthomosaic), each against the true terrain."""
+def _imaged_task(root: str, products: str) -> dict:
+    """The true terrain points on the 5 cm lattice that a true stereo pair sees ("imaged") or a true left image
+    sees ("left_only"), and their median depth: the truth alone decides them."""
+    from meshing.export import read_ply
+    from navigation.trajectory import read_tum
+    from pipeline import evaluate as ev
+    from pipeline.dive import Dive
+
+    dive = Dive(root, products)
+    truth_dir = dive.truth_dir
+    tv, tf, _ = read_ply(truth_dir / "terrain.ply")
+    scene = ev.terrain_scene(ev._Mesh(tv, tf))
+    lo, hi = tv.min(axis=0), tv.max(axis=0)
+    imaged, left_only = ev.imaged_grids(read_tum(truth_dir / "camera_poses.tum"), dive.calibration, scene,
+                                        (lo[0], hi[0], lo[1], hi[1]))
+    return {"imaged": imaged, "left_only": left_only,
+            "seafloor_depth_m": float(np.median(imaged[:, 2])) if len(imaged) else 0.0}
+
+
+def prepare_evaluate(ctx) -> list:
+    """On a simulated dive, start the imaged grids (about 10 s of one core on the survey) while the maps are
+    made: the ortho stage leaves a quarter of the cores idle."""
+    truth_dir = ctx.dive.truth_dir
+    if ctx.client is None or truth_dir is None or not (truth_dir / "terrain.ply").exists() \
+            or not (truth_dir / "camera_poses.tum").exists():
+        return []
+    from pipeline.stages import PREPARE_PRIORITY
+
+    return [ctx.client.submit(_imaged_task, str(ctx.dive.root), str(ctx.dive.products), pure=False,
+                              priority=PREPARE_PRIORITY)]
+
+
+def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, grids: dict,
+                   truth_T_est: np.ndarray | None, frame) -> dict:
+    """The figures of the model ("model": error against the terrain, coverage), of the bathymetry or of the
+    orthomosaic, each against the true terrain (grids: _imaged_task's)."""
     from pathlib import Path
 
     from meshing.export import read_ply
     from pipeline import evaluate as ev
 
     products_dir, truth = Path(products), Path(truth_dir)
+    imaged, left_only = grids["imaged"], grids["left_only"]
     figures: dict = {}
+    if kind == "ortho":
+        if (truth / "texture_ortho.tif").exists():
+            figures.update(ev.ortho_geometric_error(products_dir / "ortho" / "orthomosaic.tif",
+                                                   truth / "texture_ortho.tif", frame, truth_T_est,
+                                                   grids["seafloor_depth_m"]))
+        return figures
     scene = ev.terrain_scene(ev._Mesh(*read_ply(terrain)[:2]))
     if kind == "model":
         v, f, _ = read_ply(products_dir / "meshing" / "model.ply")
@@ -186,14 +235,10 @@ def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, image
         figures["coverage_share"] = ev.covered_share(z[:len(imaged)], imaged)
         figures["coverage_share_of_left_image_area"] = ev.covered_share(z[len(imaged):], left_only)
         return figures
-    bathy = products_dir / "ortho" / "bathymetry.tif"
-    if bathy.exists():
-        figures.update(ev.bathymetry_error(bathy, frame, scene, imaged, truth_T_est=truth_T_est))
-    ortho = products_dir / "ortho" / "orthomosaic.tif"
-    if ortho.exists() and (truth / "texture_ortho.tif").exists():
-        figures.update(ev.ortho_geometric_error(ortho, truth / "texture_ortho.tif", frame, truth_T_est,
-                                               seafloor_depth_m))
+    figures.update(ev.bathymetry_error(products_dir / "ortho" / "bathymetry.tif", frame, scene, imaged,
+                                       truth_T_est=truth_T_est))
     return figures
 
 
-STAGES = [("evaluate", evaluate, [], ["evaluation/truth.json"], None, True)]
+STAGES = [Stage("evaluate", evaluate, [], ["evaluation/truth.json"], None, True, prepare=prepare_evaluate,
+               prepare_after="texture")]
