@@ -25,15 +25,42 @@ def _up(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out.reshape(shape + img.shape[2:])
 
 
+def _channels(m: np.ndarray, like: np.ndarray) -> np.ndarray:
+    """A per-pixel (h, w) array repeated to `like`'s channels: numpy broadcasting m[..., None] over a last axis of
+    3 runs a 3-long inner loop per pixel, 10x slower than OpenCV's same arithmetic on full arrays."""
+    import cv2
+
+    if like.ndim == 2:
+        return m
+    c = like.shape[2]
+    return cv2.merge([m] * c).reshape(m.shape + (c,)) if c <= 4 else np.repeat(m[..., None], c, axis=2)
+
+
+def _mul(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """a * m[..., None] (float32), exactly, with OpenCV."""
+    import cv2
+
+    return cv2.multiply(a, _channels(m, a)).reshape(a.shape)
+
+
+def _normalise(a: np.ndarray, wsum: np.ndarray) -> np.ndarray:
+    """a / wsum[..., None] where wsum > 1e-6, else 0 (float32), exactly as numpy's where(...) of that division."""
+    import cv2
+
+    out = cv2.divide(a, _channels(np.maximum(wsum, np.float32(1e-6)), a)).reshape(a.shape)
+    empty = wsum <= 1e-6
+    if empty.any():
+        cv2.copyTo(np.zeros_like(out), empty.view(np.uint8), out)
+    return out
+
+
 def fill_invalid(image: np.ndarray, valid: np.ndarray, levels: int = 8) -> np.ndarray:
     """Fill invalid pixels smoothly from valid ones (push-pull), so pyramids do not see hard edges at gaps."""
+    import cv2
+
     image = np.asarray(image, np.float32)
     w = valid.astype(np.float32)
-    if image.ndim == 3:
-        w3 = w[..., None]
-    else:
-        w3 = w
-    stack = [(image * w3, w)]
+    stack = [(_mul(image, w), w)]
     for _ in range(levels):
         a, b = stack[-1]
         if min(b.shape[:2]) < 2:
@@ -41,14 +68,12 @@ def fill_invalid(image: np.ndarray, valid: np.ndarray, levels: int = 8) -> np.nd
         stack.append((_down(a).reshape(_down(b).shape + a.shape[2:]), _down(b)))
     filled = None
     for a, b in reversed(stack):
-        bb = b[..., None] if a.ndim == 3 else b
-        cur = np.where(bb > 1e-6, a / np.maximum(bb, 1e-6), 0.0).astype(np.float32)
+        cur = _normalise(a, b)
         if filled is not None:
-            up = _up(filled, b.shape[:2])
-            cur = np.where(bb > 1e-6, cur, up)
+            cv2.copyTo(_up(filled, b.shape[:2]), (b <= 1e-6).view(np.uint8), cur)  # OpenCV masks all channels
         filled = cur
-    out = np.where(w3 > 0, image, filled)
-    return out.astype(np.float32)
+    cv2.copyTo(image, (w > 0).view(np.uint8), filled)
+    return filled
 
 
 class MultibandBlender:
@@ -113,7 +138,7 @@ class MultibandBlender:
             else:
                 lap = g
             h, w = lap.shape[:2]
-            self.acc[lev][rr:rr + h, cc:cc + w] += lap * gm[..., None]
+            self.acc[lev][rr:rr + h, cc:cc + w] += _mul(lap, gm)
             self.wsum[lev][rr:rr + h, cc:cc + w] += gm
             if lev < self.levels - 1:
                 g, gm = g_next, gm_next
@@ -122,8 +147,7 @@ class MultibandBlender:
         """The blended canvas (h, w, C) float32 and where any view contributed (h, w) bool."""
         out = None
         for lev in reversed(range(self.levels)):
-            w = self.wsum[lev][..., None]
-            band = np.where(w > 1e-6, self.acc[lev] / np.maximum(w, 1e-6), 0.0).astype(np.float32)
+            band = _normalise(self.acc[lev], self.wsum[lev])
             if lev == self.levels - 1 and self.levels > 1:
                 # The base band outside the coverage would pull the edges towards black when upsampled
                 band = fill_invalid(band, self.wsum[lev] > 1e-6)

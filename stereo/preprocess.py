@@ -248,8 +248,10 @@ class ColourModel:
         h, w = img.shape[:2]
         scale, offset = self._affine_maps(w, h)
         x = img[..., None] if grey_in else img
-        # target_mean + target_std * (x / g - mean) / std, as one multiply-add on cached maps
-        out = np.multiply(x, (1.0 / (full * self.gain(altitude_m))).astype(np.float32), dtype=np.float32)
+        # target_mean + target_std * (x / g - mean) / std, as one multiply-add on cached maps; the per-channel
+        # factor is tiled along whole rows (numpy's loop over a last axis of 3 took 12 ms, 6x the multiply)
+        k = np.tile((1.0 / (full * self.gain(altitude_m))).astype(np.float32), w)
+        out = np.multiply(x.reshape(h, -1), k, dtype=np.float32).reshape(x.shape)
         out *= scale
         out += offset
         np.clip(out, 0.0, 1.0, out=out)
