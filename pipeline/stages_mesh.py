@@ -734,12 +734,13 @@ def ortho(ctx) -> dict:
     _forget(ctx, [it["out"] for it in items])
     results = ctx.map(_ortho_tile_item, items, grid, frame, cfg, desc="ortho tiles", unit="tile")
     wall = time.perf_counter() - t0
-    # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs
+    # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs. The assembly files are temporary
+    # and left uncompressed; the COG copy compresses on every core (the same bytes as one thread, 4.5 s less of
+    # serial work on the survey preset)
     from rasterio.crs import CRS
     from rasterio.windows import Window
 
-    prof = dict(driver="GTiff", crs=CRS.from_epsg(grid.epsg), tiled=True, blockxsize=256, blockysize=256,
-                compress="deflate")
+    prof = dict(driver="GTiff", crs=CRS.from_epsg(grid.epsg), tiled=True, blockxsize=256, blockysize=256)
     tmp_rgb = dive.product("ortho/.orthomosaic.assembly.tif")
     tmp_bat = dive.product("ortho/.bathymetry.assembly.tif")
     n_valid = 0
@@ -767,9 +768,11 @@ def ortho(ctx) -> dict:
     from rasterio.shutil import copy as rio_copy
 
     with atomic_path(dive.product("ortho/orthomosaic.tif")) as tmp:
-        rio_copy(str(tmp_rgb), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average")
+        rio_copy(str(tmp_rgb), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
+                 num_threads="ALL_CPUS")
     with atomic_path(dive.product("ortho/bathymetry.tif")) as tmp:
-        rio_copy(str(tmp_bat), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average")
+        rio_copy(str(tmp_bat), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
+                 num_threads="ALL_CPUS")
     tmp_rgb.unlink()
     tmp_bat.unlink()
     ctx.log.info("ortho: %dx%d px at %.3f m (EPSG:%d), %d tiles in %.1f s", grid.width, grid.height,

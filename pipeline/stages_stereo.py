@@ -292,7 +292,7 @@ def loop_closures(ctx) -> dict:
     pair_files = [str(dive.products / PAIRS_DIR / f"{s}.npz") for s in _pair_stems(pairs)]
     alt = np.full(n, np.nan)
     for k, f in enumerate(pair_files):
-        sp = read_pair_product(f)
+        sp = read_pair_product(f, geometry_only=True)  # the descriptors are five sixths of the bytes
         if len(sp) >= 10:
             alt[k] = float(np.median(sp.points_cam_m[:, 2]))
     half = _footprints(alt, dive.calibration)
@@ -329,7 +329,7 @@ def loop_closures(ctx) -> dict:
 
     def pts(k: int) -> np.ndarray:
         if k not in cache:
-            cache[k] = read_pair_product(pair_files[k]).points_cam_m
+            cache[k] = read_pair_product(pair_files[k], geometry_only=True).points_cam_m
         return cache[k]
 
     trajs = {"slam_initial": initial, "slam_pose_graph": traj}
