@@ -16,6 +16,7 @@ import resource
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -51,10 +52,11 @@ class Stage:
     always: bool = False
     """Run every time (the report, which summarises the latest run)."""
     prepare: Callable[["Context"], list] | None = None
-    """Work of this stage that needs only `prepare_inputs`: on a cluster, the runner calls it as soon as the stages
-    that make those inputs are done, and it returns futures (Context.submit_map) that run at low priority on the
-    cores that the stages in between leave idle. The stage itself waits for them (Context.wait_prepared) and must
-    not depend on them: it redoes whatever they did not finish."""
+    """Work of this stage that needs only `prepare_inputs`: on a cluster, once the stages that make those inputs
+    are done, the runner calls it as the next stage queues its own tasks, and it returns futures
+    (Context.submit_map) that run at low priority on the cores that the stages in between leave idle. The stage
+    itself waits for them (Context.wait_prepared) and must not depend on them: it redoes whatever they did not
+    finish."""
     prepare_inputs: Sequence[str] = ()
     prepare_after: str | None = None
     """A stage of the run that the prepare step waits for besides its inputs' makers: one whose serial work in the
@@ -71,6 +73,13 @@ class Context:
     stage: str = ""
     prepared: list | None = None
     """The futures of this stage's prepare step, None when it had none (serial runs)."""
+    deferred: list = field(default_factory=list)
+    """Later stages' prepare steps to start once this stage has queued its own tasks (its first map), so that
+    theirs wait behind this stage's at their lower priority instead of taking the cores that are idle at its start."""
+
+    def start_deferred(self) -> None:
+        while self.deferred:
+            self.deferred.pop(0)()
 
     def submit_map(self, fn: Callable, items: Sequence, *args: Any, priority: int = PREPARE_PRIORITY) -> list:
         """Futures of fn(item, *args) on the cluster, not waited for (a stage's prepare step); [] when serial."""
@@ -115,6 +124,7 @@ class Context:
             # Scatter shared arguments once instead of pickling them into every task.
             shared = [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
             futures = self.client.map(fn, items, *[[a] * len(items) for a in shared], pure=False)
+            self.start_deferred()
             index = {f.key: k for k, f in enumerate(futures)}
             results: list[Any] = [None] * len(items)
             for fut in as_completed(futures):
@@ -288,7 +298,8 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     finished: set[str] = set()
     names = {s.name for s in stages}
 
-    def start_prepares() -> None:
+    def ready_prepares() -> list[Stage]:
+        out = []
         for name, s in list(to_prepare.items()):
             if name in finished:
                 del to_prepare[name]
@@ -298,36 +309,48 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                     and all((dive.products / r).exists() for r in s.prepare_inputs) \
                     and (s.prepare_after in finished or s.prepare_after not in names):
                 del to_prepare[name]
-                pctx = Context(dive=dive, cfg=cfg, force=force, client=client,
-                               log=logging.getLogger(f"seafloor.{name}"), stage=name)
-                try:
-                    prepared[name] = s.prepare(pctx)
-                except Exception as e:  # an optimisation only: the stage does the work itself
-                    logger.warning("%s: could not start its work ahead (%s)", name, e)
-                    continue
-                logger.debug("%s: %d items started ahead", name, len(prepared[name]))
+                out.append(s)
+        return out
 
-    start_prepares()
+    def launch(s: Stage) -> None:
+        pctx = Context(dive=dive, cfg=cfg, force=force, client=client, log=logging.getLogger(f"seafloor.{s.name}"),
+                       stage=s.name)
+        try:
+            prepared[s.name] = s.prepare(pctx)
+        except Exception as e:  # an optimisation only: the stage does the work itself
+            logger.warning("%s: could not start its work ahead (%s)", s.name, e)
+            return
+        logger.debug("%s: %d items started ahead", s.name, len(prepared[s.name]))
+
+    # Ready prepare steps start with the next stage that runs, after it queued its own tasks (Context.deferred);
+    # one for that stage itself starts before it. Those of stages that turn out fresh are never started.
+    deferred = ready_prepares()
     for stage in stages:
         fp = fingerprint(dive, stage, cfg, cache)
         if not force and not stage.always and is_fresh(dive, stage, fp):
             logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
             summaries.append({"stage": stage.name, "skipped": True})
             prepared.pop(stage.name, None)
+            deferred = [s for s in deferred if s.name != stage.name]
             finished.add(stage.name)
-            start_prepares()
+            deferred += ready_prepares()
             continue
+        for s in [s for s in deferred if s.name == stage.name]:
+            launch(s)
+        deferred = [s for s in deferred if s.name != stage.name]
         for rel in stage.inputs:
             if not rel.startswith("raw:") and not (dive.products / rel).exists():
                 raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
                                  f"(run the stage that makes it first, or drop --from)")
         ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
                       log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
-                      prepared=prepared.pop(stage.name, None))
+                      prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
+        deferred = []
         logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
         t0 = time.perf_counter()
         cpu0 = time.process_time()
         result = stage.fn(ctx) or {}
+        ctx.start_deferred()  # the stage queued no tasks of its own
         wall = time.perf_counter() - t0
         del ctx
         rss_after = _release_memory()
@@ -353,6 +376,6 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
         logger.info("%s: %s in %.1f s", stage.name, summary or "done", wall)
         summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
         finished.add(stage.name)
-        start_prepares()
+        deferred += ready_prepares()
     cache.save()
     return summaries

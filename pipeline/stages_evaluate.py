@@ -191,8 +191,9 @@ def _imaged_task(root: str, products: str) -> dict:
 
 
 def prepare_evaluate(ctx) -> list:
-    """On a simulated dive, start the imaged grids (about 10 s of one core on the survey) while the maps are
-    made: the ortho stage leaves a quarter of the cores idle."""
+    """On a simulated dive, start the imaged grids (about 10 s of one core on the survey) behind the ortho stage's
+    tiles: they then take the cores that its serial assembly of the GeoTIFFs leaves idle. (Started after texture,
+    this one long task halved lod's cores: a running task is not preempted by the higher priority of lod's.)"""
     truth_dir = ctx.dive.truth_dir
     if ctx.client is None or truth_dir is None or not (truth_dir / "terrain.ply").exists() \
             or not (truth_dir / "camera_poses.tum").exists():
@@ -241,4 +242,4 @@ def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, grids
 
 
 STAGES = [Stage("evaluate", evaluate, [], ["evaluation/truth.json"], None, True, prepare=prepare_evaluate,
-               prepare_after="texture")]
+               prepare_after="lod")]

@@ -123,8 +123,13 @@ def test_prepare_steps_start_after_their_inputs_and_only_on_a_cluster(dive):
     CALLS.clear()
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
             Client(cluster) as client:
+        # started once a is done, with the next stage to run: after it queued its own tasks (b queues none)
         run_stages(dive, cfg, PREPARED, force=True, client=client)
-        assert CALLS == ["a", "prepare c", "b", "c 5"]
+        assert CALLS == ["a", "b", "prepare c", "c 5"]
         CALLS.clear()
-        run_stages(dive, cfg, PREPARED, client=client)  # all fresh: the prepare step is started, then dropped
-        assert CALLS == ["prepare c"]
+        run_stages(dive, cfg, PREPARED, client=client)  # all fresh: never started
+        assert CALLS == []
+        CALLS.clear()
+        (dive.products / "c.txt").unlink()  # c alone to redo: its prepare step starts before it
+        run_stages(dive, cfg, PREPARED, client=client)
+        assert CALLS == ["prepare c", "c 5"]
