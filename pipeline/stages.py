@@ -140,7 +140,6 @@ def _is_big(a: Any) -> bool:
 
     if isinstance(a, dict):
         return any(_is_big(v) for v in a.values())
-
     try:
         import numpy as np
 
