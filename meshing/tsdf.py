@@ -57,6 +57,8 @@ def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int]
     The mesh is cast in its camera's frame: its coordinates there are metres, not the hundreds of metres of the
     dive frame, which float32 (the ray caster's type) holds to 0.1 um instead of 30 um; and the pixels' rays are
     the same for every pair."""
+    import open3d as o3d
+
     w, h = image_size
     depth = np.zeros((h, w), np.float32)
     if len(mesh.triangles) == 0:
@@ -70,8 +72,6 @@ def render_pair_depth(mesh: PairMesh, K: np.ndarray, image_size: tuple[int, int]
     R, t = mesh.world_T_cam[:3, :3], mesh.world_T_cam[:3, 3]
     scene = make_scene((mesh.vertices_world - t) @ R, mesh.triangles)
     ray_block = np.ascontiguousarray(rays[r0:r1, c0:c1]).reshape(-1, 6)
-    import open3d as o3d
-
     t_hit = scene.cast_rays(o3d.core.Tensor(ray_block))["t_hit"].numpy()
     hit = np.isfinite(t_hit)
     d = np.where(hit, t_hit, np.float32(0.0))

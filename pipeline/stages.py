@@ -81,27 +81,30 @@ class Context:
         while self.deferred:
             self.deferred.pop(0)()
 
+    def _shared(self, args: Sequence) -> list:
+        """Shared arguments, the big ones scattered to every worker once instead of pickled into every task."""
+        return [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
+
     def submit_map(self, fn: Callable, items: Sequence, *args: Any, priority: int = PREPARE_PRIORITY) -> list:
         """Futures of fn(item, *args) on the cluster, not waited for (a stage's prepare step); [] when serial."""
         if self.client is None or not items:
             return []
-        shared = [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
+        shared = self._shared(args)
         return self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False, priority=priority)
 
-    def wait_prepared(self) -> int:
-        """Wait for the prepare step's futures; returns how many finished without error (a failed one is only
+    def wait_prepared(self) -> list:
+        """Wait for the prepare step's futures; returns those that finished without error (a failed one is only
         logged: the stage does that item's work itself)."""
         if not self.prepared:
-            return 0
+            return []
         from dask.distributed import wait
 
         wait(self.prepared)
-        failed = [f for f in self.prepared if f.status != "finished"]
-        for f in failed[:3]:
+        done = [f for f in self.prepared if f.status == "finished"]
+        for f in [f for f in self.prepared if f.status != "finished"][:3]:
             self.log.warning("%s: a prepared item failed (%s); the stage redoes it", self.stage, f.exception())
-        n_ok = len(self.prepared) - len(failed)
         self.prepared = []
-        return n_ok
+        return done
 
     def map(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item") -> list:
         """[fn(item, *args) for item in items], on the Dask cluster when there is one, with a progress bar."""
@@ -121,8 +124,7 @@ class Context:
                 return out
             from dask.distributed import as_completed
 
-            # Scatter shared arguments once instead of pickling them into every task.
-            shared = [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
+            shared = self._shared(args)
             futures = self.client.map(fn, items, *[[a] * len(items) for a in shared], pure=False)
             self.start_deferred()
             index = {f.key: k for k, f in enumerate(futures)}

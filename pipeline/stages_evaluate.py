@@ -118,18 +118,8 @@ def evaluate(ctx) -> dict:
 
         # the truth's imaged grids were started ahead on a cluster (they need the truth alone): the parts take
         # them there, from the worker that holds them
-        grids = None
-        if ctx.prepared:
-            from dask.distributed import wait
-
-            wait(ctx.prepared)
-            if ctx.prepared[0].status == "finished":
-                grids = ctx.prepared[0]
-            else:
-                ctx.log.warning("evaluate: the imaged grids failed ahead (%s); making them again",
-                                ctx.prepared[0].exception())
-        if grids is None:
-            grids = _imaged_task(str(dive.root), str(dive.products))
+        made_ahead = ctx.wait_prepared()
+        grids = made_ahead[0] if made_ahead else _imaged_task(str(dive.root), str(dive.products))
         # The alignment of the trajectory that placed the model (the final one that exists).
         truth_T_est = None
         for stem in reversed(TRAJECTORIES):
@@ -146,7 +136,6 @@ def evaluate(ctx) -> dict:
         for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), grids,
                             truth_T_est, frame, desc="evaluate", unit="part"):
             figures.update(part)
-        ctx.prepared = None  # release the grids on the cluster
 
     atomic_write_text(dive.product("evaluation/truth.json"),
                       json.dumps({"figures": figures, "navigation": nav_table, "acceptance": _targets_table(figures)[1]},
@@ -195,13 +184,9 @@ def prepare_evaluate(ctx) -> list:
     tiles: they then take the cores that its serial assembly of the GeoTIFFs leaves idle. (Started after texture,
     this one long task halved lod's cores: a running task is not preempted by the higher priority of lod's.)"""
     truth_dir = ctx.dive.truth_dir
-    if ctx.client is None or truth_dir is None or not (truth_dir / "terrain.ply").exists() \
-            or not (truth_dir / "camera_poses.tum").exists():
+    if truth_dir is None or not (truth_dir / "terrain.ply").exists() or not (truth_dir / "camera_poses.tum").exists():
         return []
-    from pipeline.stages import PREPARE_PRIORITY
-
-    return [ctx.client.submit(_imaged_task, str(ctx.dive.root), str(ctx.dive.products), pure=False,
-                              priority=PREPARE_PRIORITY)]
+    return ctx.submit_map(_imaged_task, [str(ctx.dive.root)], str(ctx.dive.products))
 
 
 def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, grids: dict,

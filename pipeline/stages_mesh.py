@@ -242,7 +242,7 @@ def pair_meshes(ctx) -> dict:
     if unmatched:
         ctx.log.warning("pair_meshes: %d of %d pairs have no pose in %s within %.2f s; skipped", unmatched,
                         len(base), TRAJECTORY, STAMP_TOL_S)
-    n_ahead = ctx.wait_prepared()
+    n_ahead = len(ctx.wait_prepared())
     if ctx.prepared is None:  # nothing made ahead (serial run): --force redoes the surfaces here
         _forget(ctx, [it["surface"] for it in items])
     t0 = time.perf_counter()

@@ -106,7 +106,7 @@ def _prepare_c(ctx):
 
 
 def _make_c(ctx):
-    CALLS.append(f"c {ctx.wait_prepared()}")
+    CALLS.append(f"c {len(ctx.wait_prepared())}")
     atomic_write_text(ctx.dive.product("c.txt"), "c")
     return {}
 
