@@ -87,27 +87,41 @@ def _altitudes_at(nav, stamps: np.ndarray) -> np.ndarray:
 
 # --- colour_model ---------------------------------------------------------------------------------------------
 
-def colour_model(ctx) -> dict:
-    """Learn the left camera's colour / lighting model over images sampled evenly through the dive."""
+def _colour_grids_task(paths: list[str], bayer: str | None) -> tuple[list[np.ndarray], tuple[int, int]]:
+    """The colour model's statistics grids of some images, and the (H, W) they were made at."""
     import cv2
 
     from stereo.preprocess import ColourModel, load_raw_image
+
+    grids, shape = [], (0, 0)
+    for path in paths:
+        img = load_raw_image(path, bayer)
+        # statistics live on a 64 px grid: a quarter-size image is plenty and 16x cheaper to carry
+        h, w = img.shape[:2]
+        small = cv2.resize(img, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
+        shape = small.shape[:2]
+        grids.append(ColourModel.statistics_grid(small))
+    return grids, shape
+
+
+def colour_model(ctx) -> dict:
+    """Learn the left camera's colour / lighting model over images sampled evenly through the dive."""
+    from pipeline.errors import StageError
+    from stereo.preprocess import ColourModel
 
     dive, cfg = ctx.dive, ctx.cfg.stereo
     pairs = _pairs(dive)
     n = min(max(cfg.colour_model_images, 1), len(pairs))
     idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
     alts = _altitudes_at(dive.nav, pairs.stamp_s[idx])
-    bayer = _bayer(dive)
-
-    def images():
-        for k in idx:
-            img = load_raw_image(dive.image_path(pairs.left[k]), bayer)
-            # statistics live on a 64 px grid: a quarter-size image is plenty and 16x cheaper to carry
-            h, w = img.shape[:2]
-            yield cv2.resize(img, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
-
-    model = ColourModel.fit(images(), alts)
+    paths = [str(dive.image_path(pairs.left[k])) for k in idx]
+    # reading the images is the work (6 s serially for 200): chunks of them on the cluster, the fit here
+    chunks = [paths[k:k + 20] for k in range(0, len(paths), 20)]
+    done = ctx.map(_colour_grids_task, chunks, _bayer(dive), desc="colour model", unit="chunk")
+    shapes = {shape for _, shape in done}
+    if len(shapes) != 1:
+        raise StageError(f"colour_model: the sampled left images differ in size ({sorted(shapes)})")
+    model = ColourModel.fit_grids([g for grids, _ in done for g in grids], shapes.pop(), alts)
     model.save(dive.product("stereo/colour_model.npz"))
     return {"n_images": len(idx), "atten_per_m": model.atten_per_m.tolist(),
             "ref_altitude_m": model.ref_altitude_m,

@@ -89,15 +89,42 @@ def detect(img: np.ndarray, cfg: FeatureConfig, scale: float) -> Features:
     """SIFT features of a detector image (to_detector_image) made at `scale`."""
     import cv2
 
-    if cfg.bucket_px > 0 and cfg.n_features > 0:
-        # OpenCV keeps the n strongest responses of the whole image, which leaves darker or blander parts (the edge
-        # of the light cone) nearly empty and the mesh full of holes there; detect all, keep n spread evenly.
-        sift = cv2.SIFT_create(nfeatures=0, contrastThreshold=cfg.contrast_threshold)
-        kps = spread_keypoints(sift.detect(img, None), cfg.n_features, cfg.bucket_px)
-        kps, desc = sift.compute(img, kps) if kps else ((), None)
-    else:
-        sift = cv2.SIFT_create(nfeatures=cfg.n_features, contrastThreshold=cfg.contrast_threshold)
-        kps, desc = sift.detectAndCompute(img, None)
+    kps = detect_keypoints(img, cfg)
+    if kps is not None:
+        return describe(img, kps, cfg, scale)
+    sift = cv2.SIFT_create(nfeatures=cfg.n_features, contrastThreshold=cfg.contrast_threshold)
+    kps, desc = sift.detectAndCompute(img, None)
+    return _features(kps, desc, scale)
+
+
+def detect_keypoints(img: np.ndarray, cfg: FeatureConfig) -> list | None:
+    """The SIFT keypoints of a detector image, spread over buckets (cfg.bucket_px), without descriptors: those cost
+    a third of a pair's time, and `describe` can then be given only the keypoints that are kept. None where the
+    config keeps OpenCV's own n strongest (no buckets): `detect` does that in one pass."""
+    import cv2
+
+    if not (cfg.bucket_px > 0 and cfg.n_features > 0):
+        return None
+    # OpenCV keeps the n strongest responses of the whole image, which leaves darker or blander parts (the edge
+    # of the light cone) nearly empty and the mesh full of holes there; detect all, keep n spread evenly.
+    sift = cv2.SIFT_create(nfeatures=0, contrastThreshold=cfg.contrast_threshold)
+    return spread_keypoints(sift.detect(img, None), cfg.n_features, cfg.bucket_px)
+
+
+def describe(img: np.ndarray, kps: list, cfg: FeatureConfig, scale: float) -> Features:
+    """SIFT descriptors of given keypoints (from `detect_keypoints` on the same image). A keypoint's descriptor
+    does not depend on which others are passed with it: OpenCV builds the scale space down to the finest octave
+    and up to the coarsest among them, and samples each keypoint at its own octave and layer."""
+    import cv2
+
+    sift = cv2.SIFT_create(nfeatures=0, contrastThreshold=cfg.contrast_threshold)
+    kps, desc = sift.compute(img, list(kps)) if len(kps) else ((), None)
+    return _features(kps, desc, scale)
+
+
+def _features(kps, desc, scale: float) -> Features:
+    import cv2
+
     if desc is None or len(kps) == 0:
         return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), scale, np.zeros(0))
     uv = cv2.KeyPoint_convert(kps).astype(np.float64)

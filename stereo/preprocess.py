@@ -17,7 +17,7 @@ altitude-dependent darkening are removed together.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -149,6 +149,19 @@ class ColourModel:
     def n_channels(self) -> int:
         return int(self.mean.shape[2])
 
+    @staticmethod
+    def statistics_grid(image: np.ndarray, grid_width_px: int = 64) -> np.ndarray:
+        """One image's statistics grid (gh, gw, C) float64: the image area-averaged to grid_width_px columns (the
+        rows follow its aspect ratio). What `fit` learns from; it may be made where the image is read."""
+        import cv2
+
+        img = np.asarray(image, dtype=np.float32)
+        h, w = img.shape[:2]
+        gw = min(grid_width_px, w)
+        gh = max(1, round(gw * h / w))
+        s = cv2.resize(img, (gw, gh), interpolation=cv2.INTER_AREA)
+        return (s[..., None] if s.ndim == 2 else s).astype(np.float64)
+
     @classmethod
     def fit(cls, images_iter: Iterable[np.ndarray], altitudes: Iterable[float | None] | None = None,
             grid_width_px: int = 64, target_mean: float = 0.45, target_std: float = 0.15,
@@ -161,30 +174,34 @@ class ColourModel:
             grid_width_px: width of the statistics grid; the height follows the aspect ratio.
             min_altitude_range_m: fit the attenuation only when the altitudes span at least this much.
         """
-        import cv2
-
-        alts_iter = iter(altitudes) if altitudes is not None else None
-        small: list[np.ndarray] = []
-        alts: list[float] = []
+        grids: list[np.ndarray] = []
         shape: tuple[int, int] | None = None
         for img in images_iter:
-            img = np.asarray(img, dtype=np.float32)
             if shape is None:
-                shape = img.shape[:2]
-            elif img.shape[:2] != shape:
-                raise ValueError(f"ColourModel.fit: image of shape {img.shape[:2]}, expected {shape} like the first")
-            h, w = shape
-            gw = min(grid_width_px, w)
-            gh = max(1, round(gw * h / w))
-            s = cv2.resize(img, (gw, gh), interpolation=cv2.INTER_AREA)
-            if s.ndim == 2:
-                s = s[..., None]
-            small.append(s.astype(np.float64))
+                shape = np.shape(img)[:2]
+            elif np.shape(img)[:2] != shape:
+                raise ValueError(f"ColourModel.fit: image of shape {np.shape(img)[:2]}, expected {shape} like the "
+                                 "first")
+            grids.append(cls.statistics_grid(img, grid_width_px))
+        if shape is None:
+            raise ValueError("ColourModel.fit: no images")
+        return cls.fit_grids(grids, shape, altitudes, target_mean, target_std, min_std, min_altitude_range_m)
+
+    @classmethod
+    def fit_grids(cls, grids: Sequence[np.ndarray], image_shape: tuple[int, int],
+                  altitudes: Iterable[float | None] | None = None, target_mean: float = 0.45,
+                  target_std: float = 0.15, min_std: float = 1e-3,
+                  min_altitude_range_m: float = 0.5) -> "ColourModel":
+        """`fit` from the images' statistics grids (`statistics_grid`, all of one shape) and the (H, W) of the
+        images they were made from."""
+        if len(grids) == 0:
+            raise ValueError("ColourModel.fit: no images")
+        alts_iter = iter(altitudes) if altitudes is not None else None
+        alts: list[float] = []
+        for _ in grids:
             a = next(alts_iter, None) if alts_iter is not None else None
             alts.append(np.nan if a is None else float(a))
-        if not small:
-            raise ValueError("ColourModel.fit: no images")
-        stack = np.stack(small)  # (N, gh, gw, C), tiny
+        stack = np.stack(grids)  # (N, gh, gw, C), tiny
         alt = np.asarray(alts, dtype=float)
         C = stack.shape[3]
         means = np.maximum(stack.mean(axis=(1, 2)), 1e-6)  # (N, C)
@@ -205,8 +222,8 @@ class ColourModel:
             std = np.full_like(mean, max(float(norm.std()), min_std))
         logger.debug("ColourModel.fit: %d images, altitude attenuation per channel %s /m", len(stack), atten)
         return cls(mean.astype(np.float32), std.astype(np.float32), np.asarray(log_gain, float),
-                   np.asarray(atten, float), ref_alt, (int(shape[0]), int(shape[1])), target_mean, target_std,
-                   len(stack))
+                   np.asarray(atten, float), ref_alt, (int(image_shape[0]), int(image_shape[1])), target_mean,
+                   target_std, len(stack))
 
     def gain(self, altitude_m: float | None) -> np.ndarray:
         """(C,) expected mean intensity of each channel at this altitude."""

@@ -113,6 +113,24 @@ def test_banded_matching_equals_masked_matching():
     assert set(zip(a.tolist(), b.tolist())) == set(zip(c.tolist(), d.tolist()))
 
 
+def test_descriptors_of_some_keypoints_are_those_they_have_among_all(stereo_data):
+    """process_pair describes only the keypoints that became points: each descriptor must be the one that the
+    keypoint gets when all are described (OpenCV's scale space and sampling do not depend on the others)."""
+    from stereo.config import FeatureConfig
+    from stereo.features import describe, detect, detect_keypoints, to_detector_image
+
+    left, *_ = _middlebury(stereo_data)
+    cfg = FeatureConfig()
+    img = to_detector_image(left, 1.0, cfg)
+    kps = detect_keypoints(img, cfg)
+    every = detect(img, cfg, 1.0)
+    assert len(kps) == len(every) > 1000
+    some = np.sort(np.random.default_rng(0).choice(len(kps), len(kps) // 3, replace=False))
+    part = describe(img, [kps[k] for k in some], cfg, 1.0)
+    assert np.array_equal(part.descriptors, every.descriptors[some])
+    assert np.array_equal(part.uv_px, every.uv_px[some])
+
+
 def test_keypoints_spread_over_the_image_not_only_where_texture_is_strong():
     """A dim half (the edge of the light cone) keeps its share of the keypoints, so the pair mesh has no holes there;
     OpenCV's own n-strongest selection leaves it nearly empty (the reason for FeatureConfig.bucket_px)."""

@@ -112,6 +112,20 @@ def test_colour_model_recovers_attenuation_and_balances_channels(tmp_path):
     assert model.apply(np.repeat(np.repeat(imgs[0], 2, 0), 2, 1), alts[0]).shape == (96, 128, 3)
 
 
+def test_colour_model_from_grids_made_apart_equals_the_streamed_fit():
+    """The colour_model stage makes each image's statistics grid where it reads the image (on a worker) and fits
+    from the grids: the model must be the streamed fit's, bit for bit, and the image size it records the images'."""
+    imgs, alts, _ = _underwater_images(6)
+    streamed = ColourModel.fit(imgs, alts)
+    apart = ColourModel.fit_grids([ColourModel.statistics_grid(im) for im in imgs], imgs[0].shape[:2], alts)
+    for name in ("mean", "std", "log_gain", "atten_per_m"):
+        assert np.array_equal(getattr(streamed, name), getattr(apart, name)), name
+    assert apart.image_shape == streamed.image_shape == imgs[0].shape[:2]
+    assert apart.n_images == 6
+    with pytest.raises(ValueError, match="no images"):
+        ColourModel.fit_grids([], (48, 64))
+
+
 def test_colour_model_grey_and_no_altitude():
     imgs, _, _ = _underwater_images(5)
     greys = [im.mean(axis=2) for im in imgs]
