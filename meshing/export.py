@@ -180,6 +180,9 @@ def sidecar_json(georef: Georef, frame: LocalFrame) -> str:
     return json.dumps(georef.sidecar(frame), indent=2)
 
 
+_KEY = np.dtype([("x", "<i8"), ("y", "<i8"), ("z", "<i8")])  # a welding key, compared as a row
+
+
 class StreamingPlyWriter:
     """Write a welded binary PLY of many cell meshes one cell at a time (memory: one cell plus the border vertices).
 
@@ -197,7 +200,8 @@ class StreamingPlyWriter:
         self.colours = colours
         self.border_m = border_m
         self.tol = weld_tol_m
-        self.keys: dict[tuple[int, int, int], int] = {}
+        # per cell added: its core bounds, its border vertices' keys (sorted) and their vertex indices
+        self._borders: list[tuple[tuple[float, float, float, float], np.ndarray, np.ndarray]] = []
         self.n_vertices = 0
         self.n_faces = 0
         self._v = tempfile.TemporaryFile(dir=os.path.dirname(self.path) or ".")
@@ -230,18 +234,24 @@ class StreamingPlyWriter:
         border = (np.abs(x - x0) < b) | (np.abs(x - x1) < b) | (np.abs(y - y0) < b) | (np.abs(y - y1) < b)
         index = np.empty(len(vertices), np.int64)
         new = np.ones(len(vertices), bool)
-        keys = np.round(vertices[border] / self.tol).astype(np.int64)
+        keys = np.ascontiguousarray(np.round(vertices[border] / self.tol).astype(np.int64)).view(_KEY).ravel()
         bidx = np.flatnonzero(border)
-        for k, key in zip(bidx, map(tuple, keys)):
-            j = self.keys.get(key)
-            if j is not None:
-                index[k] = j
-                new[k] = False
+        # A shared vertex lies in both cells' meshes, each within a triangle of its core: only the border keys of
+        # cells whose cores come that close can match (exact keys, sorted, searched; no dict of every key)
+        reach = 2 * b + 1e-9
+        for (c0, c1, c2, c3), skeys, sidx in self._borders:
+            if c0 > x1 + reach or c2 < x0 - reach or c1 > y1 + reach or c3 < y0 - reach or not len(skeys):
+                continue
+            look = np.flatnonzero(new[bidx])
+            pos = np.minimum(np.searchsorted(skeys, keys[look]), len(skeys) - 1)
+            hit = skeys[pos] == keys[look]
+            index[bidx[look[hit]]] = sidx[pos[hit]]
+            new[bidx[look[hit]]] = False
         n_new = int(new.sum())
         index[new] = self.n_vertices + np.arange(n_new)
-        for k, key in zip(bidx, map(tuple, keys)):
-            if new[k]:
-                self.keys[key] = int(index[k])
+        mine = new[bidx]
+        order = np.argsort(keys[mine], kind="stable")
+        self._borders.append((tuple(core_bounds), keys[mine][order], index[bidx[mine]][order]))
         rec = np.empty(n_new, self._vdt)
         vn = vertices[new]
         rec["x"], rec["y"], rec["z"] = vn[:, 0], vn[:, 1], vn[:, 2]
@@ -267,6 +277,15 @@ class StreamingPlyWriter:
                 tmp.seek(0)
                 shutil.copyfileobj(tmp, out, 1 << 22)
                 tmp.close()
+
+
+def _write_rows(out, fmt: str, rows: np.ndarray, chunk: int = 65536) -> None:
+    """The text of np.savetxt(out, rows, fmt) (fmt % row, one line per row), formatted a block of rows at a time
+    by one % operation: savetxt's Python loop per row took three quarters of the survey model's OBJ export."""
+    rows = np.asarray(rows)
+    for k in range(0, len(rows), chunk):
+        block = rows[k:k + chunk]
+        out.write((fmt + "\n") * len(block) % tuple(block.ravel().tolist()))
 
 
 class StreamingObjWriter:
@@ -298,10 +317,10 @@ class StreamingObjWriter:
         png = f"{self.stem}_{p.name}.png"
         self._mtl.append(f"newmtl {p.name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {png}\n")
         self._out.write(f"o {p.name}\nusemtl {p.name}\n")
-        np.savetxt(self._out, p.vertices_file, fmt="v %.4f %.4f %.4f")
-        np.savetxt(self._out, p.uv, fmt="vt %.6f %.6f")
+        _write_rows(self._out, "v %.4f %.4f %.4f", p.vertices_file)
+        _write_rows(self._out, "vt %.6f %.6f", p.uv)
         f = p.triangles.astype(np.int64) + self._base
-        np.savetxt(self._out, np.repeat(f, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+        _write_rows(self._out, "f %d/%d %d/%d %d/%d", np.repeat(f, 2, axis=1))
         self._base += len(p.vertices_file)
         return png
 

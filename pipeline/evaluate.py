@@ -229,6 +229,32 @@ def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, gri
             "bathymetry_pixels_compared": int(len(err))}
 
 
+def _hat_weights(n: int, knots: np.ndarray) -> np.ndarray:
+    """(n, len(knots)) linear-interpolation weights of the positions 0..n-1 between increasing knots."""
+    x = np.arange(n, dtype=float)
+    k = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, len(knots) - 2)
+    t = (x - knots[k]) / (knots[k + 1] - knots[k])
+    W = np.zeros((n, len(knots)))
+    W[np.arange(n), k] = 1.0 - t
+    W[np.arange(n), k + 1] = t
+    return W
+
+
+def lattice_map(fn, height: int, width: int, step: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth map (rows, cols) -> (a, b) of every pixel of a height x width grid, row-major (h*w,) each:
+    `fn` evaluated exactly on a lattice every `step` pixels (and on the last row and column), bilinear between."""
+    kr = np.unique(np.r_[np.arange(0, height, step), height - 1]).astype(float)
+    kc = np.unique(np.r_[np.arange(0, width, step), width - 1]).astype(float)
+    if len(kr) < 2 or len(kc) < 2:  # a single row or column: exactly
+        rows, cols = np.mgrid[0:height, 0:width]
+        a, b = fn(rows.ravel(), cols.ravel())
+        return np.asarray(a, float), np.asarray(b, float)
+    R, C = np.meshgrid(kr, kc, indexing="ij")
+    a, b = fn(R.ravel(), C.ravel())
+    Wr, Wc = _hat_weights(height, kr), _hat_weights(width, kc)
+    return tuple((Wr @ np.asarray(v, float).reshape(R.shape) @ Wc.T).ravel() for v in (a, b))
+
+
 def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
                           truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0,
                           window_px: int = 1024, max_windows: int = 16) -> dict:
@@ -267,17 +293,24 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
         for win in wins:
             ortho = o.read([1, 2, 3], window=win).astype(np.float32)
             alpha = o.read(4, window=win) if o.count >= 4 else None
-            rows, cols = np.mgrid[0:int(win.height), 0:int(win.width)]
-            xs, ys = rasterio.transform.xy(o.window_transform(win), rows.ravel(), cols.ravel(), offset="center")
-            east, north = to_local.transform(np.asarray(xs), np.asarray(ys))
-            if truth_T_est is not None:
-                # Map points lie on the seafloor: move them at its depth (a small tilt of the alignment times the
-                # depth of the frame's origin would otherwise look like a shift).
-                ne = np.column_stack([north, east, np.full_like(north, seafloor_depth_m)]) @ truth_T_est[:3, :3].T \
-                    + truth_T_est[:3, 3]
-                north, east = ne[:, 0], ne[:, 1]
-            x, y = to_tex.transform(east, north)
-            col, row = ~t.transform * (np.asarray(x), np.asarray(y))
+            wt = o.window_transform(win)
+
+            def texture_px(rows, cols):
+                """True-texture (col, row) of orthomosaic pixel centres of this window."""
+                xs, ys = rasterio.transform.xy(wt, rows, cols, offset="center")
+                east, north = to_local.transform(np.asarray(xs), np.asarray(ys))
+                if truth_T_est is not None:
+                    # Map points lie on the seafloor: move them at its depth (a small tilt of the alignment times
+                    # the depth of the frame's origin would otherwise look like a shift).
+                    ne = np.column_stack([north, east, np.full_like(north, seafloor_depth_m)]) \
+                        @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
+                    north, east = ne[:, 0], ne[:, 1]
+                x, y = to_tex.transform(east, north)
+                return ~t.transform * (np.asarray(x), np.asarray(y))
+
+            # the map is smooth (projections and a rigid motion): exact on a 32 px lattice, bilinear in between
+            # (under a micropixel off), in place of two projections of each of a million pixels
+            col, row = lattice_map(texture_px, int(win.height), int(win.width))
             c_lo, r_lo = int(max(0, np.floor(col.min()) - 2)), int(max(0, np.floor(row.min()) - 2))
             c_hi, r_hi = int(min(t.width, np.ceil(col.max()) + 3)), int(min(t.height, np.ceil(row.max()) + 3))
             if c_hi <= c_lo or r_hi <= r_lo:

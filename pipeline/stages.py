@@ -13,8 +13,9 @@ import importlib
 import json
 import logging
 import resource
+import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -106,33 +107,57 @@ class Context:
         self.prepared = []
         return done
 
-    def map(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item") -> list:
-        """[fn(item, *args) for item in items], on the Dask cluster when there is one, with a progress bar."""
+    def map(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item",
+            costs: Sequence[float] | None = None) -> list:
+        """[fn(item, *args) for item in items], on the Dask cluster when there is one, with a progress bar.
+
+        costs: the items' relative costs, where they differ much: the cluster starts the costliest first (the
+        longest-processing-time rule), so that no long item is left to the end to run on one core while the others
+        idle. Dask otherwise starts them in the order given."""
+        return list(self.imap(fn, items, *args, desc=desc, unit=unit, costs=costs))
+
+    def imap(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item",
+             costs: Sequence[float] | None = None) -> Iterator:
+        """`map` as a generator: each result as soon as it and all those before it are done, so that the driver
+        can consume them (stitch cells into one file, say) while the cluster works on the rest."""
         from tqdm import tqdm
 
         items = list(items)
+        if costs is not None and len(costs) != len(items):
+            raise ValueError(f"map: {len(costs)} costs for {len(items)} items")
         if not items:
-            return []
+            return
         bar = tqdm(total=len(items), desc=desc or self.stage, unit=unit, leave=False, dynamic_ncols=True,
                    disable=None)
         try:
             if self.client is None:
-                out = []
                 for it in items:
-                    out.append(fn(it, *args))
+                    out = fn(it, *args)
                     bar.update(1)
-                return out
+                    yield out
+                return
             from dask.distributed import as_completed
 
             shared = self._shared(args)
-            futures = self.client.map(fn, items, *[[a] * len(items) for a in shared], pure=False)
+            if costs is None:
+                futures = self.client.map(fn, items, *[[a] * len(items) for a in shared], pure=False)
+            else:
+                # submitted costliest first, at priorities len(items)..1 (all above the prepare steps'), so that
+                # neither an idle worker nor the scheduler's queue starts a cheap one before
+                futures = [None] * len(items)
+                by_cost = sorted(range(len(items)), key=lambda k: -float(costs[k]))
+                for r, k in enumerate(by_cost):
+                    futures[k] = self.client.submit(fn, items[k], *shared, pure=False, priority=len(items) - r)
             self.start_deferred()
             index = {f.key: k for k, f in enumerate(futures)}
-            results: list[Any] = [None] * len(items)
+            results: dict[int, Any] = {}
+            nxt = 0
             for fut in as_completed(futures):
                 results[index[fut.key]] = fut.result()
                 bar.update(1)
-            return results
+                while nxt in results:
+                    yield results.pop(nxt)
+                    nxt += 1
         finally:
             bar.close()
 
@@ -260,6 +285,29 @@ def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
     return h.hexdigest()
 
 
+class _Fingerprint(threading.Thread):
+    """fingerprint(...) in a thread; result() joins it and returns the digest (or raises what it raised)."""
+
+    def __init__(self, dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> None:
+        super().__init__(name=f"fingerprint-{stage.name}", daemon=True)
+        self._args = (dive, stage, cfg, cache)
+        self._digest: str | None = None
+        self._error: BaseException | None = None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self._digest = fingerprint(*self._args)
+        except BaseException as e:  # noqa: BLE001 - re-raised in result()
+            self._error = e
+
+    def result(self) -> str:
+        self.join()
+        if self._error is not None:
+            raise self._error
+        return self._digest
+
+
 def is_fresh(dive: Dive, stage: Stage, fp: str) -> bool:
     report = dive.load_report(stage.name)
     if not report or report.get("fingerprint") != fp or report.get("status") != "done":
@@ -327,8 +375,12 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     # one for that stage itself starts before it. Those of stages that turn out fresh are never started.
     deferred = ready_prepares()
     for stage in stages:
-        fp = fingerprint(dive, stage, cfg, cache)
-        if not force and not stage.always and is_fresh(dive, stage, fp):
+        report = dive.load_report(stage.name)
+        runs_anyway = force or stage.always or not report or report.get("status") != "done"
+        fp_thread = None
+        if not runs_anyway:
+            fp = fingerprint(dive, stage, cfg, cache)
+        if not runs_anyway and is_fresh(dive, stage, fp):
             logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
             summaries.append({"stage": stage.name, "skipped": True})
             prepared.pop(stage.name, None)
@@ -343,6 +395,10 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
             if not rel.startswith("raw:") and not (dive.products / rel).exists():
                 raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
                                  f"(run the stage that makes it first, or drop --from)")
+        if runs_anyway:
+            # Its inputs are hashed as it starts, in a thread (hashlib and file reads release the GIL), not before
+            # it: 2.3 s of the driver for the survey's 1,232 pair products
+            fp_thread = _Fingerprint(dive, stage, cfg, cache)
         ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
                       log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
                       prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
@@ -350,7 +406,14 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
         logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
         t0 = time.perf_counter()
         cpu0 = time.process_time()
-        result = stage.fn(ctx) or {}
+        try:
+            result = stage.fn(ctx) or {}
+        except BaseException:
+            if fp_thread is not None:
+                fp_thread.join()  # before anything else touches the hash cache
+            raise
+        if fp_thread is not None:
+            fp = fp_thread.result()
         ctx.start_deferred()  # the stage queued no tasks of its own
         wall = time.perf_counter() - t0
         del ctx

@@ -99,6 +99,31 @@ def test_context_map_serial_and_on_dask(dive):
         assert ctx.map(_square, range(20), 1) == expected
 
 
+def _record(x):
+    CALLS.append(str(x))
+    return -x
+
+
+def test_context_map_starts_the_costliest_items_first(dive):
+    """With costs, one worker runs the items costliest first (the longest-processing-time rule) and the results
+    still come back in the items' order."""
+    from dask.distributed import Client, LocalCluster
+
+    items = [3, 11, 0, 7, 5, 9, 1, 10, 2, 8, 4, 6]
+    costs = [float(x) for x in items]
+    ctx = Context(dive, load_config("default"))
+    assert ctx.map(_record, items, costs=costs) == [-x for x in items]
+    assert CALLS == [str(x) for x in items]  # serial: in order
+    CALLS.clear()
+    with pytest.raises(ValueError, match="2 costs for 12 items"):
+        ctx.map(_record, items, costs=[1.0, 2.0])
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        ctx.client = client
+        assert ctx.map(_record, items, costs=costs) == [-x for x in items]
+        assert CALLS == [str(x) for x in sorted(items, reverse=True)]
+
+
 def _prepare_c(ctx):
     CALLS.append("prepare c")
     assert ctx.dive.require("a/out.txt").read_text().startswith("a")  # started only once its input is made
