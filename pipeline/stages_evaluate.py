@@ -130,7 +130,7 @@ def evaluate(ctx) -> dict:
                 figures["model placed by"] = stem
                 break
         frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
-        # Independent parts, one task each (about 16, 16 and 3 s on the survey): two workers finish them together
+        # Independent parts, one task each (about 15, 8 and 5 s on the survey): two workers finish them together
         parts = [k for k, p in (("model", model), ("ortho", dive.products / "ortho" / "orthomosaic.tif"),
                                 ("bathymetry", dive.products / "ortho" / "bathymetry.tif")) if p.exists()]
         for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), grids,
