@@ -13,9 +13,9 @@ import importlib
 import json
 import logging
 import resource
-import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -285,29 +285,6 @@ def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
     return h.hexdigest()
 
 
-class _Fingerprint(threading.Thread):
-    """fingerprint(...) in a thread; result() joins it and returns the digest (or raises what it raised)."""
-
-    def __init__(self, dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> None:
-        super().__init__(name=f"fingerprint-{stage.name}", daemon=True)
-        self._args = (dive, stage, cfg, cache)
-        self._digest: str | None = None
-        self._error: BaseException | None = None
-        self.start()
-
-    def run(self) -> None:
-        try:
-            self._digest = fingerprint(*self._args)
-        except BaseException as e:  # noqa: BLE001 - re-raised in result()
-            self._error = e
-
-    def result(self) -> str:
-        self.join()
-        if self._error is not None:
-            raise self._error
-        return self._digest
-
-
 def is_fresh(dive: Dive, stage: Stage, fp: str) -> bool:
     report = dive.load_report(stage.name)
     if not report or report.get("fingerprint") != fp or report.get("status") != "done":
@@ -374,72 +351,66 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     # Ready prepare steps start with the next stage that runs, after it queued its own tasks (Context.deferred);
     # one for that stage itself starts before it. Those of stages that turn out fresh are never started.
     deferred = ready_prepares()
-    for stage in stages:
-        report = dive.load_report(stage.name)
-        runs_anyway = force or stage.always or not report or report.get("status") != "done"
-        fp_thread = None
-        if not runs_anyway:
-            fp = fingerprint(dive, stage, cfg, cache)
-        if not runs_anyway and is_fresh(dive, stage, fp):
-            logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
-            summaries.append({"stage": stage.name, "skipped": True})
-            prepared.pop(stage.name, None)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="fingerprint") as hasher:
+        for stage in stages:
+            report = dive.load_report(stage.name)
+            runs_anyway = force or stage.always or not report or report.get("status") != "done"
+            fp = None if runs_anyway else fingerprint(dive, stage, cfg, cache)
+            if fp is not None and is_fresh(dive, stage, fp):
+                logger.info("%s: up to date, skipping (use --force to redo)", stage.name)
+                summaries.append({"stage": stage.name, "skipped": True})
+                prepared.pop(stage.name, None)
+                deferred = [s for s in deferred if s.name != stage.name]
+                finished.add(stage.name)
+                deferred += ready_prepares()
+                continue
+            for s in [s for s in deferred if s.name == stage.name]:
+                launch(s)
             deferred = [s for s in deferred if s.name != stage.name]
+            for rel in stage.inputs:
+                if not rel.startswith("raw:") and not (dive.products / rel).exists():
+                    raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
+                                     f"(run the stage that makes it first, or drop --from)")
+            # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release
+            # the GIL), not before it: 2.3 s of the driver for the survey's 1,232 pair products
+            fp_future = hasher.submit(fingerprint, dive, stage, cfg, cache) if fp is None else None
+            ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
+                          log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
+                          prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
+            deferred = []
+            logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
+            t0 = time.perf_counter()
+            cpu0 = time.process_time()
+            # (a stage that raises leaves through the executor, which waits for the hashing first)
+            result = stage.fn(ctx) or {}
+            if fp_future is not None:
+                fp = fp_future.result()
+            ctx.start_deferred()  # the stage queued no tasks of its own
+            wall = time.perf_counter() - t0
+            del ctx
+            rss_after = _release_memory()
+            report = {
+                "stage": stage.name,
+                "status": "done",
+                "version": VERSION,
+                "fingerprint": fp,
+                "wall_time_s": round(wall, 3),
+                "cpu_time_s": round(time.process_time() - cpu0, 3),
+                "peak_rss_mb": round(_peak_rss_mb(), 1),
+                "rss_after_mb": round(rss_after, 1),
+                "config": section_dict(cfg, stage.section),
+                "result": result,
+                "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            }
+            missing = [o for o in stage.outputs if not (dive.products / o).exists()]
+            if missing:
+                raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
+            dive.save_report(stage.name, report)
+            cache.save()
+            summary = result.get("summary") if isinstance(result, dict) else None
+            logger.info("%s: %s in %.1f s", stage.name, summary or "done", wall)
+            summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
             finished.add(stage.name)
             deferred += ready_prepares()
-            continue
-        for s in [s for s in deferred if s.name == stage.name]:
-            launch(s)
-        deferred = [s for s in deferred if s.name != stage.name]
-        for rel in stage.inputs:
-            if not rel.startswith("raw:") and not (dive.products / rel).exists():
-                raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
-                                 f"(run the stage that makes it first, or drop --from)")
-        if runs_anyway:
-            # Its inputs are hashed as it starts, in a thread (hashlib and file reads release the GIL), not before
-            # it: 2.3 s of the driver for the survey's 1,232 pair products
-            fp_thread = _Fingerprint(dive, stage, cfg, cache)
-        ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
-                      log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
-                      prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
-        deferred = []
-        logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
-        t0 = time.perf_counter()
-        cpu0 = time.process_time()
-        try:
-            result = stage.fn(ctx) or {}
-        except BaseException:
-            if fp_thread is not None:
-                fp_thread.join()  # before anything else touches the hash cache
-            raise
-        if fp_thread is not None:
-            fp = fp_thread.result()
-        ctx.start_deferred()  # the stage queued no tasks of its own
-        wall = time.perf_counter() - t0
-        del ctx
-        rss_after = _release_memory()
-        report = {
-            "stage": stage.name,
-            "status": "done",
-            "version": VERSION,
-            "fingerprint": fp,
-            "wall_time_s": round(wall, 3),
-            "cpu_time_s": round(time.process_time() - cpu0, 3),
-            "peak_rss_mb": round(_peak_rss_mb(), 1),
-            "rss_after_mb": round(rss_after, 1),
-            "config": section_dict(cfg, stage.section),
-            "result": result,
-            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        }
-        missing = [o for o in stage.outputs if not (dive.products / o).exists()]
-        if missing:
-            raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
-        dive.save_report(stage.name, report)
-        cache.save()
-        summary = result.get("summary") if isinstance(result, dict) else None
-        logger.info("%s: %s in %.1f s", stage.name, summary or "done", wall)
-        summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
-        finished.add(stage.name)
-        deferred += ready_prepares()
     cache.save()
     return summaries

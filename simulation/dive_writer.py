@@ -223,7 +223,6 @@ def write_rasters(truth: Path, terrain, proj4: str) -> None:
 # ------------------------------------------------------------------------------------------------------- images
 
 _WORKER: dict = {}
-TIFF_UNCOMPRESSED = 1  # libtiff's COMPRESSION_NONE
 
 
 def _init_worker(terrain, calib, render_cfg, altitude_m, bits, seed) -> None:
@@ -243,7 +242,7 @@ def _render_and_write(job: tuple) -> int:
             # Uncompressed, as a camera logger writes raw frames. OpenCV's default (LZW) shrinks noisy 16-bit
             # sensor data by 1 % and costs 16 ms to decode a 1360x1024 image, against 2 ms: about a minute of CPU
             # time on the survey preset, which reads 4,400 images
-            if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_TIFF_COMPRESSION, TIFF_UNCOMPRESSED]):
+            if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_TIFF_COMPRESSION, cv2.IMWRITE_TIFF_COMPRESSION_NONE]):
                 raise OSError(f"{path}: cv2.imwrite failed")
     return index
 

@@ -60,13 +60,6 @@ def feature_rectification(calib: StereoCalibration, cfg: StereoConfig) -> tuple[
     return s, rectify(calib.scaled(s) if s != 1.0 else calib, cfg.calibration.rectify_alpha)
 
 
-def _triangulate(rl: np.ndarray, rr: np.ndarray, rect: Rectification, cfg: StereoConfig):
-    """Points (N, 3), covariances (N, 3, 3) and which lie within the configured depth range (N,) bool."""
-    pts, cov = triangulate_rectified(rl, rr, rect, cfg.matching.sigma_px)
-    z = pts[:, 2] if len(pts) else np.zeros(0)
-    return pts, cov, np.isfinite(z) & (z >= cfg.matching.min_depth_m) & (z <= cfg.matching.max_depth_m)
-
-
 def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, cfg: StereoConfig = StereoConfig(),
                  stamp_s: float = 0.0, rect: Rectification | None = None) -> StereoPoints:
     """Features, stereo matches and triangulated points of one pair of original (unrectified) images."""
@@ -84,30 +77,28 @@ def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, 
         kps = detect_keypoints(img_l, cfg.features)
         fl = detect(img_l, cfg.features, s) if kps is None else None
         uv = fl.uv_px if fl is not None else cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)
+        n_left = len(uv)
         rect_l, rect_r = rect.rectify_images(img_l, to_detector_image(right, s, cfg.features))
         rl_all = rect.rectify_points(uv, "left") if len(uv) else np.zeros((0, 2))
         il, rr = track_stereo(rect_l, rect_r, rl_all, cfg.matching)
         rl, n_right = rl_all[il], len(il)
-        pts, cov, ok = _triangulate(rl, rr, rect, cfg)
-        il = il[ok]
-        if fl is None:
-            # descriptors only for the keypoints that became points (93 % of them); each is the one it would be
-            # among all the keypoints
-            d = describe(img_l, [kps[k] for k in il], cfg.features, s)
-            if len(d) != len(il):
-                raise RuntimeError(f"SIFT described {len(d)} of {len(il)} keypoints")
-            return StereoPoints(pts[ok], cov[ok], (uv[il] + 0.5) / s - 0.5, d.descriptors, float(stamp_s), s,
-                                rl[ok], rr[ok], len(kps), n_right)
-        return StereoPoints(pts[ok], cov[ok], fl.uv_full_px()[il], fl.descriptors[il], float(stamp_s), s, rl[ok],
-                            rr[ok], len(fl), n_right)
     elif cfg.matching.method == "sift":
         fl = extract(left, cfg.features, s)
         fr = extract(right, cfg.features, s)
         il, ir, rl, rr = match_stereo(fl.uv_px, fl.descriptors, fr.uv_px, fr.descriptors, rect, cfg.matching)
-        n_right = len(fr)
+        n_left, n_right = len(fl), len(fr)
     else:
         raise ValueError(f"stereo.matching.method = {cfg.matching.method!r}: expected 'lk' or 'sift'")
-    pts, cov, ok = _triangulate(rl, rr, rect, cfg)
+    pts, cov = triangulate_rectified(rl, rr, rect, cfg.matching.sigma_px)
+    z = pts[:, 2] if len(pts) else np.zeros(0)
+    ok = np.isfinite(z) & (z >= cfg.matching.min_depth_m) & (z <= cfg.matching.max_depth_m)
     il = il[ok]
+    if fl is None:
+        # descriptors only for the keypoints that became points (93 % of them); each is the one it would be among
+        # all the keypoints
+        fl = describe(img_l, [kps[k] for k in il], cfg.features, s)
+        if len(fl) != len(il):
+            raise RuntimeError(f"SIFT described {len(fl)} of {len(il)} keypoints")
+        il = np.arange(len(il))
     return StereoPoints(pts[ok], cov[ok], fl.uv_full_px()[il], fl.descriptors[il], float(stamp_s), s, rl[ok], rr[ok],
-                        len(fl), n_right)
+                        n_left, n_right)
