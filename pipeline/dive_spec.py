@@ -54,6 +54,12 @@ class ImageSource:
     """Bayer pattern of the left (colour) camera; none for already demosaiced images."""
     max_pair_dt_s: float = 0.01
     """A left and a right image further apart in time than this are not a pair."""
+    black_level: float = 0.0
+    """Digital number of black (the sensor's offset), in the files' own scale."""
+    white_level: float | None = None
+    """Digital number of full scale in the files' own scale: 4095 for a 12-bit camera writing 16-bit TIFFs, 65535
+    for 16-bit data, 255 for 8-bit. None: the container's maximum (255, 65535, or 1.0 for floats). `seafloor init`
+    measures it from a sample of the dive's images."""
 
 
 @dataclass(frozen=True)
