@@ -176,6 +176,8 @@ class NoiseConfig:
     """White noise on heading."""
     compass_deviation_deg: float = 2.0
     """Amplitude of the heading-dependent compass deviation (hard iron: once per turn, soft iron: twice)."""
+    compass_bias_deg: float = 0.0
+    """Constant heading offset added to the deviation (a misaligned compass); 0 = none, as the defaults had."""
     compass_deviation_drift_s: float = 1800.0
     """Time scale on which the deviation coefficients drift (they wander by about half their size)."""
     usbl_interval_s: float = 6.0

@@ -7,7 +7,8 @@ rates divide (DVL 5 Hz stamps are attitude 10 Hz stamps). What each sensor measu
   depth: depth of the pressure sensor (its lever arm rotated by the attitude), plus white noise.
   attitude: roll and pitch plus white noise; heading plus white noise plus the compass deviation
        dev(h, t) = a(t) sin h + b(t) cos h + c(t) sin 2h + d(t) cos 2h + e(t)  (hard iron, soft iron, bias), whose
-       coefficients drift slowly, so dead reckoning drifts differently on each line direction.
+       coefficients drift slowly, so dead reckoning drifts differently on each line direction; plus an optional
+       constant misalignment (`compass_bias_deg`) that does not drift.
   USBL: the ship (at the surface, drifting around the vehicle) measures slant range and bearing to the transponder,
        with noise along the line of sight and in bearing; a fraction of fixes are gross outliers.
   GPS: fixes of the body origin's north/east while the vehicle is at the surface.
@@ -58,6 +59,7 @@ def compass_deviation(heading_rad: np.ndarray, stamp_s: np.ndarray, cfg: NoiseCo
         f = rng.uniform(0.7, 1.3, 2) / T
         drift = 0.35 * np.sin(2 * np.pi * f[0] * t + p[0]) + 0.2 * np.sin(2 * np.pi * f[1] * t + p[1])
         coeffs[:, i] = b * (1.0 + drift) + 0.15 * A * drift * (1 if i < 4 else 0)
+    coeffs[:, 4] += np.deg2rad(cfg.compass_bias_deg)  # after the drift: a misalignment does not wander
     h = heading_rad
     dev = (coeffs[:, 0] * np.sin(h) + coeffs[:, 1] * np.cos(h) + coeffs[:, 2] * np.sin(2 * h)
            + coeffs[:, 3] * np.cos(2 * h) + coeffs[:, 4])
