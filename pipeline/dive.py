@@ -14,10 +14,32 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.atomic import atomic_write_text
-from pipeline.dive_spec import DiveSpec, load_dive_spec
+from pipeline.dive_spec import DiveSpec, load_dive_spec, locate_dive_spec
 from pipeline.errors import DiveLayoutError, StageError
 
 logger = logging.getLogger(__name__)
+
+
+def read_only_reason(folder: str | os.PathLike) -> str | None:
+    """Why `folder` must be treated as read-only (raw data as on a ship's drive), or None.
+
+    Looks at the mode bits rather than trying a write: root ignores permissions, so a probe write would succeed
+    on a folder its owner marked read-only, and it would have written into the raw data.
+    """
+    try:
+        st = os.stat(folder)
+    except OSError as e:
+        return f"cannot be examined ({e.strerror})"
+    if not st.st_mode & 0o222:
+        return "is read-only (no write permission bits)"
+    try:
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return "is on a read-only file system"
+    except (OSError, AttributeError):
+        pass
+    if not os.access(folder, os.W_OK):
+        return "is not writable by this user"
+    return None
 
 
 class Dive:
@@ -27,6 +49,9 @@ class Dive:
         self.root = Path(root).resolve()
         if not self.root.is_dir():
             raise DiveLayoutError(f"{self.root}: no such dive folder")
+        if out is None and (why := read_only_reason(self.root)):
+            raise DiveLayoutError(f"{self.root}: {why}; pass --out DIR for the products (and `seafloor init DIVE "
+                                  "--out DIR` writes dive.yaml there)")
         self.products = Path(out).resolve() if out else self.root / "products"
 
     def __repr__(self) -> str:
@@ -34,17 +59,26 @@ class Dive:
 
     # --- inputs (read-only) ---
     @cached_property
+    def spec_path(self) -> Path:
+        """The dive.yaml in use: the products folder's when it has one, else the dive's (dive_spec.locate_dive_spec)."""
+        return locate_dive_spec(self.root, self.products)
+
+    @cached_property
     def spec(self) -> DiveSpec:
-        return load_dive_spec(self.root / "dive.yaml")
+        return load_dive_spec(self.spec_path)
 
     def raw(self, rel: str | os.PathLike) -> Path:
         """A raw input path, relative to the dive folder. Raw inputs are never written."""
         return self.root / rel
 
     def raw_inputs(self) -> list[Path]:
-        """Every raw input that dive.yaml names: itself, the nav logs, the image folder and the calibration."""
+        """Every raw input that dive.yaml names: itself (wherever it is), the nav logs, the image folder and the
+        calibration."""
         spec = self.spec
-        paths = [self.root / "dive.yaml", self.image_dir, self.root / spec.calibration.file]
+        # Spelled from the dive folder even when it lies in the products folder: fingerprints name raw inputs
+        # relative to the dive (pipeline/stages.py), and root/../out/dive.yaml is the same file.
+        spec_path = self.root / os.path.relpath(self.spec_path, self.root)
+        paths = [spec_path, self.image_dir, self.root / spec.calibration.file]
         paths += [self.root / f for f in spec.nav.files]
         if (self.root / "config.yaml").exists():
             paths.append(self.root / "config.yaml")

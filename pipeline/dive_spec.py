@@ -104,6 +104,22 @@ class LeverArms:
 
 
 @dataclass(frozen=True)
+class NavLimits:
+    """What the vehicle can do. `seafloor check` counts readings outside these as warnings with file:line examples
+    (the navigation down-weights outliers on its own; these limits change nothing it computes)."""
+
+    max_depth_m: float = 6000.0
+    """Deepest the vehicle can go (its rated depth); a deeper reading is impossible."""
+    min_depth_m: float = -1.0
+    """Shallowest plausible depth: above the surface by more than waves and a pressure offset explain."""
+    max_vertical_speed_mps: float = 2.0
+    """Fastest plausible climb or dive; a depth step faster than this (plus 0.5 m of noise) is a jump."""
+    usbl_max_dr_distance_m: float = 10.0
+    """A USBL fix further than this (or than 5 robust sigmas of the fixes' scatter, whichever is more) from dead
+    reckoning, once dead reckoning's slow drift is removed, is counted as an outlier."""
+
+
+@dataclass(frozen=True)
 class DiveSpec:
     origin: Origin
     """Origin of the dive's local NED frame."""
@@ -123,10 +139,34 @@ class DiveSpec:
     """Clock offsets per sensor."""
     lever_arms: LeverArms = field(default_factory=LeverArms)
     """Sensor positions and mountings in the body frame."""
+    limits: NavLimits = field(default_factory=NavLimits)
+    """Plausibility limits for `seafloor check`."""
     truth: str | None = None
     """Folder of ground truth (simulated dives only), relative to the dive folder."""
     notes: str = ""
     """Free text."""
+
+
+def locate_dive_spec(dive_root: str | os.PathLike, products: str | os.PathLike | None = None) -> Path:
+    """The dive.yaml that describes `dive_root`: `products/dive.yaml` when there is one, else `dive_root/dive.yaml`.
+
+    The products folder's copy wins: it is the one `seafloor init DIVE --out DIR` wrote for those products (a
+    read-only dive cannot hold its own), and products made from it must keep using it even if the dive later
+    gets a dive.yaml of its own. Paths inside it stay relative to the dive folder.
+    """
+    root = Path(dive_root)
+    found = [p for p in ([Path(products) / "dive.yaml"] if products else []) + [root / "dive.yaml"] if p.is_file()]
+    if not found:
+        where = f"{root}" + (f" or {products}" if products else "")
+        raise DiveLayoutError(f"{root / 'dive.yaml'}: no dive.yaml in {where} (run `seafloor init {root}` to write one, "
+                              "or `seafloor init DIVE --out DIR` for a read-only dive and pass the same --out DIR "
+                              "to check and process)")
+    if len(found) == 2:
+        import logging
+
+        logging.getLogger(__name__).info("dive.yaml: using %s (the products folder's) rather than %s", found[0],
+                                         found[1])
+    return found[0]
 
 
 def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
@@ -137,6 +177,8 @@ def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
         raise DiveLayoutError(f"{path}: no dive.yaml (run `seafloor init {path.parent}` to write one)")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as e:
+        raise DiveLayoutError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f":{mark.line + 1}" if mark else ""
@@ -153,7 +195,7 @@ def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
 
 
 def _line_of_key(path: Path, key: str) -> str:
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for i, line in enumerate(path.read_text(encoding="utf-8", errors="replace").split("\n"), 1):
         if line.strip().startswith(f"{key}:"):
             return f":{i}"
     return ""

@@ -1,7 +1,8 @@
 """What a folder of raw dive data holds (`seafloor init`) and whether a dive is usable (`seafloor check`).
 
 Both only read the dive folder; `init` writes the one new file dive.yaml (never over an existing one without
-force), `check` writes nothing.
+force), into the dive or, for a read-only dive, into the products folder (`--out`); `check` writes nothing.
+Neither may fail on what the raw files hold: bad bytes become counted problems, escaped text, or a SeafloorError.
 """
 
 from __future__ import annotations
@@ -40,11 +41,13 @@ class Detection:
     origin_source: str = ""
     attitude_sources: dict[str, int] = field(default_factory=dict)
     labels: dict[str, int] = field(default_factory=dict)
+    vehicle: "VehicleArms | None" = None
+    levels: "ImageLevels | None" = None
     notes: list[str] = field(default_factory=list)
 
 
-def _walk(root: Path, max_depth: int = 3):
-    """Files and folders under root, breadth-first, skipping products/ truth/ and hidden folders."""
+def _walk(root: Path, max_depth: int = 3, skip: tuple[Path, ...] = ()):
+    """Files and folders under root, breadth-first, skipping products/ truth/, hidden folders and `skip`."""
     stack = [(root, 0)]
     while stack:
         d, depth = stack.pop(0)
@@ -54,7 +57,7 @@ def _walk(root: Path, max_depth: int = 3):
             continue
         for p in entries:
             if p.is_dir():
-                if p.name in _SKIP_DIRS or p.name.startswith(".") or depth + 1 > max_depth:
+                if p.name in _SKIP_DIRS or p.name.startswith(".") or depth + 1 > max_depth or p in skip:
                     continue
                 yield p
                 stack.append((p, depth + 1))
@@ -68,38 +71,70 @@ def _rel(p: Path, root: Path) -> str:
 
 def _scan_labels(path: Path) -> dict[str, int]:
     counts: dict[str, int] = {}
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for line in f:
-            head = line.split(None, 1)[0] if line.strip() else ""
-            if head.endswith(":") or ":" in head:
-                lab = head.split(":", 1)[0]
-                counts[lab] = counts.get(lab, 0) + 1
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                head = line.split(None, 1)[0] if line.strip() else ""
+                if ":" in head:
+                    lab = head.split(":", 1)[0]
+                    counts[lab] = counts.get(lab, 0) + 1
+    except OSError as e:
+        logger.warning("%s: cannot be read (%s)", path, e.strerror)
     return counts
+
+
+def _printable(text: str, limit: int = 200) -> str:
+    """`text` with every character YAML (or a terminal) would choke on escaped: safe inside a # comment."""
+    out = "".join(c if c.isprintable() else c.encode("unicode_escape", "backslashreplace").decode("ascii")
+                  for c in str(text)[:limit])
+    return out + ("..." if len(str(text)) > limit else "")
+
+
+def _label_summary(labels: dict[str, int], limit: int = 12) -> str:
+    """`LABEL count` for the labels a reader knows, then the others (a binary log can make thousands)."""
+    from pipeline.formats.acfr_raw import KNOWN_LABELS
+
+    known = sorted((k, v) for k, v in labels.items() if k in KNOWN_LABELS)
+    other = sorted(((k, v) for k, v in labels.items() if k not in KNOWN_LABELS), key=lambda kv: -kv[1])
+    parts = [f"{k} {v}" for k, v in known] + [f"{_printable(k, 20)} {v}" for k, v in other[:limit]]
+    if len(other) > limit:
+        parts.append(f"and {len(other) - limit} other labels ({sum(v for _, v in other[limit:])} lines)")
+    return ", ".join(parts) or "none"
 
 
 def read_mission_cfg(path: Path) -> tuple[float, float] | None:
     """(lat, lon) from an ACFR mission.cfg's MAG_VAR_LAT / MAG_VAR_LNG, or None."""
     vals: dict[str, float] = {}
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    for line in text.splitlines():
         toks = line.replace("=", " ").split()
         if len(toks) >= 2 and toks[0].upper() in ("MAG_VAR_LAT", "MAG_VAR_LNG"):
             try:
                 vals[toks[0].upper()] = float(toks[1].strip('"'))
             except ValueError:
                 pass
-    if "MAG_VAR_LAT" in vals and "MAG_VAR_LNG" in vals:
-        return vals["MAG_VAR_LAT"], vals["MAG_VAR_LNG"]
-    return None
+    lat, lon = vals.get("MAG_VAR_LAT", math.nan), vals.get("MAG_VAR_LNG", math.nan)
+    return (lat, lon) if _valid_latlon(lat, lon) else None
+
+
+def _valid_latlon(lat: float, lon: float) -> bool:
+    return math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180
 
 
 def _first_gps_latlon(paths: list[Path]) -> tuple[float, float] | None:
     for p in paths:
-        with open(p, encoding="utf-8", errors="replace") as f:
-            for line in f:
-                if line.startswith("GPS_FIX"):
-                    kv = dict(re.findall(r"(lat|lon):\s*(-?[\d.]+)", line))
-                    if "lat" in kv and "lon" in kv:
-                        return float(kv["lat"]), float(kv["lon"])
+        try:
+            with open(p, encoding="utf-8", errors="replace") as f:
+                for line in f:
+                    if line.startswith("GPS_FIX"):
+                        kv = dict(re.findall(r"(lat|lon):\s*(-?\d+(?:\.\d*)?)", line))
+                        if "lat" in kv and "lon" in kv and _valid_latlon(float(kv["lat"]), float(kv["lon"])):
+                            return float(kv["lat"]), float(kv["lon"])
+        except OSError:
+            continue
     return None
 
 
@@ -115,18 +150,30 @@ def _native_image_folder(images_csv: Path, dirs: list[Path]) -> Path:
     """The folder holding the first left image that images.csv names (else the csv's own folder)."""
     import csv
 
-    with open(images_csv, encoding="utf-8", errors="replace") as f:
-        rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
-    if len(rows) >= 2 and "left" in rows[0]:
+    try:
+        with open(images_csv, encoding="utf-8", errors="replace", newline="") as f:
+            rows = [r for r in csv.reader(line.replace("\0", "") for line in f)
+                    if r and not r[0].lstrip().startswith("#")]
+    except (OSError, csv.Error):
+        return images_csv.parent
+    if len(rows) >= 2 and "left" in rows[0] and len(rows[1]) > rows[0].index("left"):
         name = rows[1][rows[0].index("left")].strip()
         for d in dirs:
-            if (d / name).is_file():
-                return d
+            try:
+                if name and (d / name).is_file():
+                    return d
+            except (OSError, ValueError):
+                continue
     return images_csv.parent
 
 
-def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> Detection:
-    """Look through a raw dive folder: navigation logs, image folder, calibration, origin."""
+def detect_dive(root: str | Path, origin: tuple[float, float] | None = None, *, out: str | Path | None = None,
+                vehicle: str | Path | None = None) -> Detection:
+    """Look through a raw dive folder: navigation logs, image folder, calibration, origin, vehicle.yaml.
+
+    `out`: a products folder inside the dive, not to be searched. `vehicle`: an oplab vehicle.yaml to use instead
+    of the one in the dive or beside it.
+    """
     from pipeline.formats.acfr_images import is_acfr_image_name
     from pipeline.formats.load import list_image_files
 
@@ -134,7 +181,7 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> 
     if not root.is_dir():
         raise DiveLayoutError(f"{root}: no such folder")
     det = Detection(root)
-    files = list(_walk(root))
+    files = list(_walk(root, skip=(Path(out).resolve(),) if out else ()))
     # Navigation: ACFR logs first, then the native CSV folder.
     raws = [p for p in files if p.is_file() and p.name.endswith(".RAW.auv")]
     combined = [p for p in raws if p.name.lower().startswith("combined")]
@@ -149,8 +196,7 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> 
             for k, v in _scan_labels(p).items():
                 det.labels[k] = det.labels.get(k, 0) + v
         det.attitude_sources = {k: det.labels[k] for k in ("PHINS_COMPASS", "3DM", "RDI") if k in det.labels}
-        det.notes.append(f"nav: {len(raws)} ACFR log(s); lines: "
-                         + ", ".join(f"{k} {v}" for k, v in sorted(det.labels.items())))
+        det.notes.append(f"nav: {len(raws)} ACFR log(s); lines: {_label_summary(det.labels)}")
     else:
         native = [p for p in files if p.is_dir() and all((p / f).exists() for f in ("dvl.csv", "depth.csv",
                                                                                       "attitude.csv"))]
@@ -217,21 +263,224 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None) -> 
             o = _first_gps_latlon(raws)
             if o:
                 det.origin, det.origin_source = o, "first GPS_FIX lat/lon of the log"
+    # Lever arms: an oplab vehicle.yaml in the dive or beside it (shared by a cruise's dives).
+    vpath = Path(vehicle) if vehicle else find_vehicle_yaml(root)
+    if vpath is not None:
+        try:
+            det.vehicle = read_vehicle_yaml(vpath)
+        except SeafloorError as e:
+            if vehicle:  # asked for by name: its problem is the user's to fix
+                raise
+            det.notes.append(f"lever arms: {vpath} not used ({e}); defaults written, REVIEW")
+            logger.warning("init: %s", e)
+        else:
+            det.notes.append(f"lever arms: from {vpath}")
+            det.notes += [f"lever arms: {n}" for n in det.vehicle.notes]
+    else:
+        det.notes.append("lever arms: no vehicle.yaml in the dive or beside it; defaults written, REVIEW")
     return det
 
+
+# ---------------------------------------------------------------------------------------------- vehicle.yaml
+
+# dive.yaml lever arm <- oplab vehicle.yaml entry (camera1 is the left, colour, LC camera on ACFR vehicles).
+VEHICLE_YAML_ENTRIES = {"body_T_dvl": "dvl", "body_T_depth": "depth", "body_T_attitude": "ins",
+                        "body_T_usbl": "usbl", "body_T_cam_left": "camera1"}
+
+
+@dataclass
+class VehicleArms:
+    """Lever arms read from an oplab vehicle.yaml, as dive.yaml's [x, y, z, roll, pitch, yaw] per lever arm."""
+
+    path: Path
+    arms: dict[str, list[float]] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)  # lever arm -> the vehicle.yaml entry it came from
+    notes: list[str] = field(default_factory=list)
+
+
+def find_vehicle_yaml(root: Path) -> Path | None:
+    for p in (root / "vehicle.yaml", root.parent / "vehicle.yaml"):
+        if p.is_file():
+            return p
+    return None
+
+
+def read_vehicle_yaml(path: str | Path) -> VehicleArms:
+    """dive.yaml lever arms from an oplab vehicle.yaml (v0 `x/y/z_offset`, v1+ `surge_m sway_m heave_m roll_deg
+    pitch_deg yaw_deg`).
+
+    oplab's mounting is vehicle_R_sensor = Rz(yaw) Ry(pitch) Rx(roll) in vehicle axes x forward, y starboard,
+    z down: the convention of dive.yaml's body_T_sensor (navigation.frames.lever_arm_pose), so the six numbers
+    carry over in the same order. Positions are taken relative to the file's `origin` entry (oplab's navigation
+    reference), which becomes seafloor's body origin.
+    """
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_bytes().decode("utf-8", errors="replace"))
+    except OSError as e:
+        raise DiveLayoutError(f"{path}: cannot be read ({e.strerror})") from None
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        raise DiveLayoutError(f"{path}{f':{mark.line + 1}' if mark else ''}: not valid YAML "
+                              f"({_printable(getattr(e, 'problem', e), 80)})") from None
+    if not isinstance(data, dict):
+        raise DiveLayoutError(f"{path}: expected a mapping of sensors (origin, ins, dvl, depth, usbl, camera1, ...)")
+    res = VehicleArms(path)
+
+    def number(node: dict, keys: tuple[str, ...], where: str) -> float:
+        for k in keys:
+            if k in node:
+                try:
+                    v = float(node[k])
+                except (TypeError, ValueError):
+                    raise DiveLayoutError(f"{path}: {where}.{k} is {_printable(repr(node[k]), 40)}, "
+                                          "expected a number") from None
+                if not math.isfinite(v):
+                    raise DiveLayoutError(f"{path}: {where}.{k} is {v}, expected a finite number")
+                return v
+        return 0.0
+
+    xyz_keys = (("surge_m", "x_offset"), ("sway_m", "y_offset"), ("heave_m", "z_offset"))
+    rpy_keys = (("roll_deg",), ("pitch_deg",), ("yaw_deg",))
+    origin = data.get("origin") if isinstance(data.get("origin"), dict) else {}
+    o = [number(origin, k, "origin") for k in xyz_keys]
+    if any(number(origin, k, "origin") for k in rpy_keys):
+        res.notes.append("the origin entry has mounting angles, which are not applied (body axes = vehicle axes); "
+                         "REVIEW")
+    for arm, key in VEHICLE_YAML_ENTRIES.items():
+        node = data.get(key)
+        if not isinstance(node, dict):
+            res.notes.append(f"no {key} entry: {arm} left at its default, REVIEW")
+            continue
+        xyz = [round(number(node, k, key) - o[i], 6) for i, k in enumerate(xyz_keys)]
+        res.arms[arm] = xyz + [round(number(node, k, key), 6) for k in rpy_keys]
+        res.sources[arm] = key
+    return res
+
+
+# ------------------------------------------------------------------------------------------------ image levels
+
+_WHITE_LEVELS = (255, 1023, 4095, 16383, 65535)
+
+
+@dataclass
+class ImageLevels:
+    """The range the dive's images really use (a 12-bit camera writes 16-bit TIFFs): what `init` measured."""
+
+    n_images: int
+    n_left: int
+    n_right: int
+    dtype: str
+    max_seen: float
+    min_seen: float
+    white_level: float | None
+    black_level: float
+    white_note: str
+    black_note: str
+
+
+def _read_image(path: Path) -> np.ndarray | None:
+    """An image as stored (any depth), or None. Reads the bytes in Python, so that any file name works."""
+    import cv2
+
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    except (OSError, ValueError, cv2.error):
+        return None
+    return img
+
+
+def measure_image_levels(folder: Path, names: list[str], n: int = 32) -> ImageLevels | None:
+    """White (and black) level from about `n` images spread through the dive, half from each camera.
+
+    White level: the smallest of 255, 1023, 4095, 16383, 65535 (1.0 for float images) that holds the brightest
+    value seen, never more than the container's maximum. Black level: only when every image's darkest pixel
+    sits on a common non-zero floor (a sensor offset does that; scene light, backscatter and vignetting, which
+    also keep the darkest pixels above 0, do not); otherwise 0, and the comment says what was seen.
+    """
+    from pipeline.formats.acfr_images import image_side, is_acfr_image_name
+
+    left = [m for m in names if is_acfr_image_name(m) and image_side(m) == "L"]
+    right = [m for m in names if is_acfr_image_name(m) and image_side(m) == "R"]
+    groups = [left, right] if left or right else [list(names)]
+    picks: list[tuple[str, str]] = []
+    for g, side in zip(groups, ("L", "R") if len(groups) == 2 else ("?",)):
+        k = min(len(g), max(1, n // len(groups)))
+        if k:
+            picks += [(g[i], side) for i in np.unique(np.linspace(0, len(g) - 1, k).round().astype(int))]
+    mins, maxs, dtypes, sides = [], [], [], []
+    for name, side in picks:
+        img = _read_image(folder / name)
+        if img is None or img.size == 0:
+            continue
+        mins.append(float(img.min()))
+        maxs.append(float(img.max()))
+        dtypes.append(img.dtype)
+        sides.append(side)
+    if not maxs:
+        return None
+    kinds = sorted({str(d) for d in dtypes})
+    dtype = np.result_type(*dtypes)
+    mx, mn = max(maxs), min(mins)
+    what = (f"{len(maxs)} images ({sides.count('L')} left, {sides.count('R')} right) spread through the dive: "
+            f"{'/'.join(kinds)} files, brightest value {mx:g}")
+    if np.issubdtype(dtype, np.floating):
+        white = 1.0 if mx <= 1.0 else None
+        wnote = what + (" -> 1.0 (float images in [0, 1])" if white else " -> unknown scale for float images; "
+                        "set white_level by hand")
+    else:
+        cmax = float(np.iinfo(dtype).max)
+        white = float(next((c for c in _WHITE_LEVELS if c >= mx and c <= cmax), cmax))
+        bits = {255: 8, 1023: 10, 4095: 12, 16383: 14, 65535: 16}.get(int(white))
+        wnote = what + f" -> {white:g}" + (f" ({bits}-bit data" + (f" in a {dtype.itemsize * 8}-bit container)"
+                                                                   if bits != dtype.itemsize * 8 else ")")
+                                           if bits else "")
+        if mx < 0.5 * white:
+            wnote += "; the sample is dark, so the camera may have more bits than this"
+    floor = np.percentile(mins, 90) - mn
+    if len(mins) >= 4 and mn > 0 and floor <= max(3.0, 0.05 * mn) and (white is None or mn < 0.1 * white):
+        black = float(np.median(mins))
+        bnote = (f"every image's darkest pixel is at {mn:g}-{np.percentile(mins, 90):g}: a sensor offset, "
+                 f"black level {black:g}")
+    else:
+        black = 0.0
+        bnote = (f"left at 0: the darkest pixel of each image is {mn:g} to {max(mins):g}, which scene light can "
+                 "explain as well as a sensor offset; set the camera's black level if you know it")
+    return ImageLevels(len(maxs), sides.count("L"), sides.count("R"), "/".join(kinds), mx, mn, white, black,
+                       wnote, bnote)
+
+
+# -------------------------------------------------------------------------------------------------- dive.yaml
 
 def _yaml_list(items: list[str]) -> str:
     return "[" + ", ".join(_q(i) for i in items) + "]"
 
 
 def _q(s: str) -> str:
+    """A YAML double-quoted scalar for any string: JSON's escapes (ASCII only) are valid YAML escapes."""
     import json
 
-    return json.dumps(s)
+    return json.dumps(str(s), ensure_ascii=True)
 
 
-def render_dive_yaml(det: Detection, name: str | None = None) -> str:
-    """A commented dive.yaml for the user to review."""
+def _comment(text: str, indent: str = "", width: int = 116) -> list[str]:
+    """`text` as YAML comment lines, escaped and wrapped."""
+    import textwrap
+
+    return [f"{indent}# {ln}" for ln in textwrap.wrap(_printable(text, 1000), width - len(indent) - 2)]
+
+
+def _num(v: float) -> str:
+    return repr(float(v)) if math.isfinite(float(v)) else "0.0"
+
+
+def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | None = None) -> str:
+    """A commented dive.yaml for the user to review. `dive_root`: set when it is written outside the dive."""
+    from pipeline.dive_spec import LeverArms
+
     if det.origin is None:
         raise DiveLayoutError(f"{det.root}: cannot find the dive origin (no mission.cfg with MAG_VAR_LAT/"
                               "MAG_VAR_LNG and no GPS fix with lat/lon); pass --origin=LAT,LON (with '=', so that a "
@@ -245,13 +494,15 @@ def render_dive_yaml(det: Detection, name: str | None = None) -> str:
     lines = [
         "# dive.yaml written by `seafloor init`. REVIEW every value marked REVIEW before processing.",
         "# Schema: pipeline/dive_spec.py; layout: docs/dive-folder.md; formats: docs/formats.md.",
+        *([f"# The dive folder is {_printable(dive_root, 400)}. This file lives in the products folder (`--out`),",
+           "# and every path below is relative to the dive folder."] if dive_root else []),
         "# What init found:",
-        *[f"#   {n}" for n in det.notes],
+        *[f"#   {_printable(n, 400)}" for n in det.notes],
         "version: 1",
         f"name: {_q(name)}",
         "vehicle: \"unknown\"            # REVIEW: e.g. sirius",
-        f"# origin from {det.origin_source}",
-        f"origin: {{latitude_deg: {lat!r}, longitude_deg: {lon!r}}}",
+        f"# origin from {_printable(det.origin_source)}",
+        f"origin: {{latitude_deg: {_num(lat)}, longitude_deg: {_num(lon)}}}",
         "nav:",
         f"  format: {det.nav_format}",
         f"  files: {_yaml_list(det.nav_files)}",
@@ -261,44 +512,96 @@ def render_dive_yaml(det: Detection, name: str | None = None) -> str:
         f"  folder: {_q(det.images_folder or 'images')}",
         "  bayer: RGGB                  # left (colour) camera; none if already demosaiced",
         "  max_pair_dt_s: 0.01          # left/right further apart are not a pair",
+    ]
+    lv = det.levels
+    if lv is None:
+        lines += ["  # REVIEW: no image could be read to measure the levels; null = the container's maximum",
+                  "  white_level: null", "  black_level: 0.0"]
+    else:
+        lines += [*_comment(f"REVIEW white_level: measured by init on {lv.white_note}", "  "),
+                  f"  white_level: {'null' if lv.white_level is None else _num(lv.white_level)}",
+                  *_comment(f"REVIEW black_level: {lv.black_note}", "  "),
+                  f"  black_level: {_num(lv.black_level)}"]
+    lines += [
         "calibration:",
         f"  format: {det.calibration_format or 'acfr_calib'}"
         + ("" if det.calibration_format else "   # REVIEW: no calibration found"),
         f"  file: {_q(det.calibration_file or 'calib/stereo.calib')}",
         "# Seconds added to each sensor's stamps to bring it to UTC. REVIEW if clocks were not synchronised.",
         "time_offsets_s: {dvl: 0.0, depth: 0.0, attitude: 0.0, usbl: 0.0, images: 0.0}",
-        "# body_T_sensor: [x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg], body x forward, y starboard, z down.",
-        "# REVIEW: measure these on the vehicle; the defaults put every sensor at the body origin.",
-        "lever_arms:",
-        "  body_T_dvl: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]       # DVL velocities are rotated by its angles",
-        "  body_T_depth: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
-        "  body_T_attitude: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
-        "  body_T_usbl: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
-        "  body_T_cam_left: [0.0, 0.0, 0.0, 0.0, 0.0, 90.0]  # down-looking, image top to the bow",
+        "# body_T_sensor: [x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg], body x forward, y starboard, z down;",
+        "# body_R_sensor = Rz(yaw) Ry(pitch) Rx(roll).",
+    ]
+    defaults = vars(LeverArms())
+    comments = {"body_T_dvl": "DVL velocities are rotated by its angles", "body_T_depth": "its angles are ignored",
+                "body_T_attitude": "its angles are removed from the readings",
+                "body_T_cam_left": "down-looking, image top to the bow: yaw 90"}
+    veh = det.vehicle
+    if veh is not None and veh.arms:
+        lines += [f"# REVIEW: from {_printable(veh.path, 400)} (oplab surge/sway/heave m and roll/pitch/yaw deg, the "
+                  "same axes, angle order and", "# rotation; positions relative to its origin entry); entries "
+                  "it lacks keep the defaults."]
+    else:
+        lines += ["# REVIEW: measure these on the vehicle (or put an oplab vehicle.yaml beside the dive and run init "
+                  "again);", "# the defaults put every sensor at the body origin."]
+    lines.append("lever_arms:")
+    for arm, default in defaults.items():
+        v = veh.arms.get(arm) if veh else None
+        src = f"vehicle.yaml {veh.sources[arm]}" if v is not None else "default"
+        vals = ", ".join(_num(x) for x in (v if v is not None else default))
+        lines.append(f"  {arm}: [{vals}]".ljust(58) + f"  # {src}; {comments.get(arm, '')}".rstrip("; "))
+    lines += [
+        "# Plausibility limits for `seafloor check` (warnings only). REVIEW max_depth_m: the vehicle's rated depth.",
+        "limits: {max_depth_m: 6000.0, min_depth_m: -1.0, max_vertical_speed_mps: 2.0, usbl_max_dr_distance_m: 10.0}",
         "notes: \"\"",
     ]
     return "\n".join(lines) + "\n"
 
 
 def init_dive(root: str | Path, origin: tuple[float, float] | None = None, force: bool = False,
-              name: str | None = None) -> tuple[Path, Detection]:
-    """Detect what `root` holds and write `root/dive.yaml` (refusing to overwrite unless force)."""
-    from pipeline.atomic import atomic_write_text
+              name: str | None = None, out: str | Path | None = None,
+              vehicle: str | Path | None = None) -> tuple[Path, Detection]:
+    """Detect what `root` holds and write dive.yaml (refusing to overwrite unless force).
+
+    It goes to `root/dive.yaml`, or to `out/dive.yaml` (the products folder) when `out` is given: the way to
+    describe a read-only dive, whose folder is never written. A read-only dive without `out` is an error.
+    """
+    from pipeline.dive import read_only_reason
     from pipeline.dive_spec import load_dive_spec
+    from pipeline.formats.load import list_image_files
 
     root = Path(root).resolve()
-    out = root / "dive.yaml"
-    if out.exists() and not force:
-        raise DiveLayoutError(f"{out}: already exists; review it, or pass --force to write a new one over it")
-    det = detect_dive(root, origin)
-    text = render_dive_yaml(det, name)
+    if not root.is_dir():
+        raise DiveLayoutError(f"{root}: no such folder")
+    products = Path(out).resolve() if out else None
+    if products is None and (why := read_only_reason(root)):
+        raise DiveLayoutError(f"{root}: {why}, so dive.yaml cannot be written there; pass --out DIR (the products "
+                              f"folder) to write DIR/dive.yaml, then `seafloor check {root} --out DIR` and "
+                              f"`seafloor process {root} --out DIR`")
+    target = (products or root) / "dive.yaml"
+    if target.exists() and not force:
+        raise DiveLayoutError(f"{target}: already exists; review it, or pass --force to write a new one over it")
+    det = detect_dive(root, origin, out=products, vehicle=vehicle)
+    if products is not None and (root / "dive.yaml").is_file():
+        det.notes.append(f"the dive has its own dive.yaml; this one, in the products folder, takes precedence "
+                         f"for products in {products}")
+    if det.images_folder is not None:
+        det.levels = measure_image_levels(root / det.images_folder, list_image_files(root / det.images_folder))
+    text = render_dive_yaml(det, name, dive_root=root if products is not None and products != root else None)
     import tempfile
 
-    with tempfile.TemporaryDirectory() as tmp:  # validate before it lands in the dive folder
+    with tempfile.TemporaryDirectory() as tmp:  # validate before it lands anywhere
         (Path(tmp) / "dive.yaml").write_text(text, encoding="utf-8")
         load_dive_spec(Path(tmp) / "dive.yaml")
-    atomic_write_text(out, text)
-    return out, det
+    from pipeline.atomic import atomic_write_text
+
+    try:
+        atomic_write_text(target, text)
+    except OSError as e:  # e.g. a read-only mount that the mode bits did not show
+        raise DiveLayoutError(f"{target}: cannot be written ({e.strerror})"
+                              + ("; pass --out DIR to write dive.yaml into a products folder" if products is None
+                                 else "")) from None
+    return target, det
 
 
 # ------------------------------------------------------------------------------------------------------- check

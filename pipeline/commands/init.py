@@ -1,4 +1,4 @@
-"""`seafloor init DIVE`: detect what a folder of raw dive data holds and write a commented dive.yaml."""
+"""`seafloor init DIVE [--out DIR]`: detect what a folder of raw dive data holds and write a commented dive.yaml."""
 
 from __future__ import annotations
 
@@ -7,6 +7,10 @@ import logging
 
 NAME = "init"
 HELP = "detect the raw data of a dive folder and write a commented dive.yaml to review"
+DESCRIPTION = """Detect the navigation logs, images, calibration, origin (mission.cfg) and lever arms (an oplab
+vehicle.yaml in DIVE or beside it) of DIVE, measure the images' white level, and write a commented dive.yaml to
+review: DIVE/dive.yaml, or DIR/dive.yaml with --out DIR (the products folder), which is how a read-only dive is
+described; then pass the same --out DIR to `seafloor check` and `seafloor process`."""
 
 logger = logging.getLogger(__name__)
 
@@ -22,19 +26,28 @@ def _origin(text: str) -> tuple[float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dive", metavar="DIVE", help="the dive folder (raw data; only dive.yaml is written)")
+    parser.add_argument("dive", metavar="DIVE", help="the dive folder (raw data; nothing but dive.yaml is written)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="write DIR/dive.yaml (the products folder) instead of DIVE/dive.yaml; required when "
+                             "DIVE is read-only")
     parser.add_argument("--origin", type=_origin, metavar="LAT,LON",
                         help="origin of the local frame, when there is no mission.cfg or GPS fix with lat/lon")
+    parser.add_argument("--vehicle", metavar="FILE",
+                        help="oplab vehicle.yaml with the lever arms (default: DIVE/vehicle.yaml, else one beside DIVE)")
     parser.add_argument("--name", help="dive name (default: the folder name)")
     parser.add_argument("--force", action="store_true", help="write over an existing dive.yaml")
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.inspect_dive import init_dive
+    from pipeline.inspect_dive import _printable, init_dive
 
-    out, det = init_dive(args.dive, origin=args.origin, force=args.force, name=args.name)
+    out, det = init_dive(args.dive, origin=args.origin, force=args.force, name=args.name, out=args.out,
+                         vehicle=args.vehicle)
     for n in det.notes:
-        logger.info("  %s", n)
-    logger.info("init: wrote %s (origin from %s); review it, then run `seafloor check %s`", out,
-                det.origin_source, args.dive)
+        logger.info("  %s", _printable(n, 400))
+    if det.levels is not None:
+        logger.info("  images: white level %s (REVIEW), black level %g; %s", det.levels.white_level,
+                    det.levels.black_level, _printable(det.levels.white_note, 400))
+    then = f"seafloor check {args.dive}" + (f" --out {args.out}" if args.out else "")
+    logger.info("init: wrote %s (origin from %s); review it, then run `%s`", out, _printable(det.origin_source), then)
     return 0
