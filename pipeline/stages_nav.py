@@ -4,6 +4,10 @@ Products (relative to the dive's products folder), each in every format of pipel
   nav/dead_reckoning.{tum,csv,geojson,_stereo_pose_est.data,_vehicle_pose_est.data}
   nav/slam_initial.{...}          the nav-only SLAM (DVL, depth, attitude, GPS, USBL as nav.usbl_mode says)
   nav/slam_initial_residuals.npz  per-sensor residuals and outlier flags (for `seafloor compare` plots)
+
+Each report carries `consistency` (navigation/consistency.py: per-sensor variance factors of the residuals and
+innovations, windowed USBL innovations) and `suggest`, the nav settings the data say are too optimistic
+({"nav.usbl_range_sigma_m": 9.7}); each finding is also logged as a warning.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ def _usbl_ne(nav):
 
 
 def dead_reckoning(ctx) -> dict:
+    from navigation.consistency import dead_reckoning_consistency
     from navigation.dead_reckoning import dead_reckon
     from pipeline.errors import DiveLayoutError
     from pipeline.nav_export import write_solution
@@ -45,11 +50,14 @@ def dead_reckoning(ctx) -> dict:
         raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs; the trajectory products are per pair")
     t = time.perf_counter()
     dr = dead_reckon(nav, dive.body_T_sensors, cfg)
+    cons = dead_reckoning_consistency(dr, nav, dive.body_T_sensors, cfg)
     paths = write_solution(dive.product("nav"), "dead_reckoning", dr.camera, dr.at_images, _frame(dive),
                            nav.images.left, nav.images.right, _altitudes(nav, dr.camera.stamp_s), _usbl_ne(nav),
                            stats={"solution": "dead_reckoning"})
-    rep = {"n_poses": len(dr.camera), "wall_s": time.perf_counter() - t, **dr.report,
-           "outputs": [str(p.relative_to(dive.products)) for p in paths]}
+    rep = {"n_poses": len(dr.camera), "wall_s": time.perf_counter() - t, **dr.report, "consistency": cons,
+           "suggest": cons["suggest"], "outputs": [str(p.relative_to(dive.products)) for p in paths]}
+    for f in cons["findings"]:
+        ctx.log.warning("dead_reckoning: %s", f)
     ctx.log.info("dead_reckoning: %d poses, %.0f m travelled, %d DVL dropouts (longest gap %.1f s), final 1-sigma "
                  "%.2f m", len(dr.camera), dr.report["travel_m"], dr.report["counts"]["dvl_dropouts"],
                  dr.report["counts"]["dvl_longest_gap_s"], max(dr.report["final_sigma_ne_m"]))
@@ -80,7 +88,8 @@ def save_residuals(path, sol) -> None:
 
 
 def slam_initial(ctx) -> dict:
-    from navigation.graph import solve
+    from navigation.consistency import graph_consistency
+    from navigation.graph import NavGraph
     from pipeline.errors import DiveLayoutError
     from pipeline.nav_export import write_solution
 
@@ -89,17 +98,21 @@ def slam_initial(ctx) -> dict:
     if nav.images is None or len(nav.images) == 0:
         raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs; the trajectory products are per pair")
     t = time.perf_counter()
-    sol = solve(nav, dive.body_T_sensors, cfg, usbl_mode=cfg.usbl_mode)
+    graph = NavGraph(nav, dive.body_T_sensors, cfg, usbl_mode=cfg.usbl_mode)
+    sol = graph.solve()
+    cons = graph_consistency(graph, sol)
     paths = write_solution(dive.product("nav"), "slam_initial", sol.camera, sol.at_images, _frame(dive),
                            nav.images.left, nav.images.right, _altitudes(nav, sol.camera.stamp_s), _usbl_ne(nav),
                            None, stats={"solution": "slam_initial", "usbl_mode": cfg.usbl_mode})
     save_residuals(dive.product("nav/slam_initial_residuals.npz"), sol)
     rep = {"n_poses": len(sol.camera), "wall_s": time.perf_counter() - t, **sol.report,
-           "heading_bias_sigma_deg": sol.heading_bias_sigma_deg,
+           "heading_bias_sigma_deg": sol.heading_bias_sigma_deg, "consistency": cons, "suggest": cons["suggest"],
            "outputs": [str(p.relative_to(dive.products)) for p in paths] + ["nav/slam_initial_residuals.npz"]}
     ctx.log.info("slam_initial: %d poses, USBL %s (%d used, %d outliers), heading bias %.2f deg, in %.1f s",
                  len(sol.camera), cfg.usbl_mode, sol.report["usbl_used"], sol.report["usbl_outliers"],
                  sol.heading_bias_deg, rep["wall_s"])
+    for f in cons["findings"]:
+        ctx.log.warning("slam_initial: %s", f)
     return rep
 
 
