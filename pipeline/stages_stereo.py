@@ -64,6 +64,14 @@ def _bayer(dive) -> str | None:
     return None if b.lower() == "none" else b.lower()
 
 
+def _levels(dive):
+    """The cameras' black and white levels from dive.yaml (stereo.preprocess.Levels)."""
+    from stereo.preprocess import Levels
+
+    im = dive.spec.images
+    return Levels(float(im.black_level), None if im.white_level is None else float(im.white_level))
+
+
 def _pairs(dive):
     pairs = dive.nav.images
     if pairs is None or len(pairs) == 0:
@@ -130,24 +138,57 @@ def colour_model(ctx) -> dict:
 
 # --- stereo_pairs ---------------------------------------------------------------------------------------------
 
-def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None) -> dict:
-    """One pair: load, SIFT, match, triangulate, write. Top-level so that Dask can pickle it."""
-    from stereo.pair import process_pair
+def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None, levels=None) -> dict:
+    """One pair: load, check, SIFT, match, triangulate, write. Top-level so that Dask can pickle it.
+
+    A pair that cannot be used (an image unreadable, the wrong size, blank, over-exposed, too few points) is
+    written as a `StereoPoints.skipped` product with its reason: later stages pass over it, and a rerun does not
+    try it again."""
+    from pipeline.errors import SensorDataError
+    from stereo.features import feature_scale
+    from stereo.pair import StereoPoints, pair_problem, process_pair
     from stereo.preprocess import load_raw_grey
 
     left_path, right_path, out_path, stamp = item
     if os.path.exists(out_path):
-        return {"skipped": True}
+        return {"existing": True, "skip_reason": skipped_pairs([out_path]).get(0, "")}
     t0 = time.perf_counter()
-    # features need grey only: no float colour image of the left camera
-    left = load_raw_grey(left_path, bayer)
-    right = load_raw_grey(right_path, None)
+    scale = feature_scale(calib.image_size[0], cfg.features)
+    sp = None
+    try:
+        # features need grey only: no float colour image of the left camera
+        left = load_raw_grey(left_path, bayer, levels)
+        right = load_raw_grey(right_path, None, levels)
+    except SensorDataError as e:
+        sp = StereoPoints.skipped(f"unreadable image: {e}", stamp, scale)
     t1 = time.perf_counter()
-    sp = process_pair(left, right, calib, cfg, stamp)
+    if sp is None:
+        reason, gains = pair_problem(left, right, calib, cfg)
+        sp = (StereoPoints.skipped(reason, stamp, scale) if reason
+              else process_pair(left, right, calib, cfg, stamp, gains=gains))
     t2 = time.perf_counter()
     write_pair_product(out_path, sp)
-    return {"skipped": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right,
-            "time_s": (t1 - t0, t2 - t1, time.perf_counter() - t2)}
+    return {"existing": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right,
+            "skip_reason": sp.skip_reason, "time_s": (t1 - t0, t2 - t1, time.perf_counter() - t2)}
+
+
+def skipped_pairs(pair_files: list[str]) -> dict[int, str]:
+    """{pair index: reason} of the pair products that `stereo_pairs` skipped (read from the products)."""
+    out = {}
+    for k, f in enumerate(pair_files):
+        with np.load(f) as z:
+            if "skip_reason" in z:
+                out[k] = str(z["skip_reason"])
+    return out
+
+
+def reason_counts(reasons) -> dict[str, int]:
+    """Counts of skip reasons by kind: the text before the first parenthesis or colon's detail."""
+    counts: dict[str, int] = {}
+    for r in reasons:
+        key = r.split(":")[0].split("(")[0].strip()
+        counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def stereo_pairs(ctx) -> dict:
@@ -161,15 +202,28 @@ def stereo_pairs(ctx) -> dict:
             p.unlink()
     items = [(str(dive.image_path(l)), str(dive.image_path(r)), str(out_dir / f"{Path(l).stem}.npz"), float(t))
              for l, r, t in zip(pairs.left, pairs.right, pairs.stamp_s)]
-    results = ctx.map(_pair_task, items, calib, cfg, _bayer(dive), desc="stereo pairs", unit="pair")
-    done = [r for r in results if not r["skipped"]]
-    pts = [r["n_points"] for r in done]
+    results = ctx.map(_pair_task, items, calib, cfg, _bayer(dive), _levels(dive), desc="stereo pairs", unit="pair")
+    done = [r for r in results if not r["existing"]]
+    skipped = {k: r["skip_reason"] for k, r in enumerate(results) if r["skip_reason"]}
+    for k, why in list(skipped.items())[:20]:
+        ctx.log.warning("stereo_pairs: pair %s skipped: %s", Path(items[k][0]).name, why)
+    if len(skipped) > 20:
+        ctx.log.warning("stereo_pairs: ... and %d more pairs skipped (reports/stereo_pairs.json lists them all)",
+                        len(skipped) - 20)
+    if len(skipped) == len(items):
+        from pipeline.errors import StageError
+
+        raise StageError(f"stereo_pairs: none of the {len(items)} pairs could be used "
+                         f"({reason_counts(skipped.values())}); check images.white_level and the calibration")
+    pts = [r["n_points"] for r in done if not r["skip_reason"]]
     busy = np.sum([r["time_s"] for r in done], axis=0) if done else np.zeros(3)
-    return {"n_pairs": len(items), "n_processed": len(done), "n_skipped": len(items) - len(done),
+    return {"n_pairs": len(items), "n_processed": len(done), "n_existing": len(items) - len(done),
+            "n_skipped": len(skipped), "skipped_reasons": reason_counts(skipped.values()),
+            "skipped": [{"pair": Path(items[k][0]).name, "reason": why} for k, why in skipped.items()],
             "worker_time_s": {"load": float(busy[0]), "stereo": float(busy[1]), "write": float(busy[2])},
             "points_per_pair_median": float(np.median(pts)) if pts else None,
             "points_per_pair_min": int(min(pts)) if pts else None,
-            "summary": f"{len(items)} pairs ({len(items) - len(done)} already done), "
+            "summary": f"{len(items)} pairs ({len(items) - len(done)} already done, {len(skipped)} skipped), "
                        f"median {np.median(pts) if pts else float('nan'):.0f} points per pair"}
 
 

@@ -171,9 +171,27 @@ class BundleConfig:
 
 
 @dataclass(frozen=True)
+class FrameConfig:
+    """Which frames are fit for stereo: a pair that fails is skipped with its reason (counted in the reports)."""
+
+    min_contrast: float = 0.02
+    """Blank frames: the spread between the 0.5th and 99.5th intensity percentiles, as a share of full scale, below
+    which nothing can be matched (lens cap, water column, strobe misfire)."""
+    dark_gain_max: float = 16.0
+    """Dark frames (descent, ascent, a weak strobe) are brightened for the detector until their 99.5th percentile
+    reaches a quarter of full scale, by at most this gain (SIFT's contrast threshold is absolute)."""
+    max_saturated_share: float = 0.5
+    """Over-exposed frames: more than this share of pixels at full scale."""
+    min_points: int = 20
+    """A pair with fewer triangulated points than this is skipped (blurred, featureless or mismatched)."""
+
+
+@dataclass(frozen=True)
 class StereoConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     """Chessboard calibration (`seafloor calibrate`)."""
+    frames: FrameConfig = field(default_factory=FrameConfig)
+    """Frame quality checks before and after stereo."""
     features: FeatureConfig = field(default_factory=FeatureConfig)
     """SIFT feature extraction."""
     matching: MatchingConfig = field(default_factory=MatchingConfig)

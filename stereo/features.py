@@ -28,8 +28,9 @@ def feature_scale(width_px: int, cfg: FeatureConfig) -> float:
     return min(1.0, cfg.max_width_px / float(width_px)) if cfg.max_width_px > 0 else 1.0
 
 
-def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig) -> np.ndarray:
-    """Float [0, 1] (grey or RGB) or uint8/uint16 -> the uint8 grey image SIFT sees, resized by `scale`."""
+def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig, gain: float = 1.0) -> np.ndarray:
+    """Float [0, 1] (grey or RGB) or uint8/uint16 -> the uint8 grey image SIFT sees, resized by `scale` and
+    multiplied by `gain` (a dark frame's, stereo.frames.assess)."""
     import cv2
 
     img = np.asarray(image)
@@ -41,16 +42,25 @@ def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig) -> np
     if scale != 1.0:
         h, w = img.shape
         img = cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
-    if img.dtype != np.uint8:
-        if img.dtype == np.uint16:
+    if img.dtype != np.uint8 or gain != 1.0:
+        if img.dtype == np.uint8:
+            full = 255.0
+        elif img.dtype == np.uint16:
             full = 65535.0
         else:
             top = float(img.max()) if img.size else 0.0
             full = 1.0 if top <= 1.5 else (65535.0 if top > 255 else 255.0)  # floats in 0..1, 0..255 or 0..65535
-        img = cv2.convertScaleAbs(img, alpha=255.0 / full)  # rounds and saturates to 0..255
+        img = cv2.convertScaleAbs(img, alpha=255.0 * gain / full)  # rounds and saturates to 0..255
     if cfg.clahe_clip > 0:
         img = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)).apply(img)
     return img
+
+
+def keypoint_positions(kps) -> np.ndarray:
+    """(N, 2) float64 positions of OpenCV keypoints; (0, 2) for none (KeyPoint_convert gives an empty tuple)."""
+    import cv2
+
+    return cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2) if len(kps) else np.zeros((0, 2))
 
 
 def spread_keypoints(kps, n: int, bucket_px: float) -> list:
@@ -58,9 +68,7 @@ def spread_keypoints(kps, n: int, bucket_px: float) -> list:
     bucket's second strongest, and so on (ties by response), so that texture-poor buckets keep what they have."""
     if len(kps) <= n:
         return list(kps)
-    import cv2
-
-    uv = cv2.KeyPoint_convert(kps).astype(np.float64)
+    uv = keypoint_positions(kps)
     response = np.array([k.response for k in kps], dtype=np.float64)
     cell = np.floor(uv / bucket_px).astype(np.int64)
     cell_id = cell[:, 0] * 100003 + cell[:, 1]
@@ -123,11 +131,9 @@ def describe(img: np.ndarray, kps: list, cfg: FeatureConfig, scale: float) -> Fe
 
 
 def _features(kps, desc, scale: float) -> Features:
-    import cv2
-
     if desc is None or len(kps) == 0:
         return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32), scale, np.zeros(0))
-    uv = cv2.KeyPoint_convert(kps).astype(np.float64)
+    uv = keypoint_positions(kps)
     size = np.array([k.size for k in kps], dtype=np.float64)
     # RootSIFT-free plain SIFT: the contract stores OpenCV's descriptors as float32
     return Features(uv, desc.astype(np.float32), scale, size)

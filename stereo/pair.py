@@ -12,7 +12,9 @@ import numpy as np
 
 from stereo.camera import StereoCalibration
 from stereo.config import StereoConfig
-from stereo.features import describe, detect, detect_keypoints, extract, feature_scale, to_detector_image
+from stereo.features import (describe, detect, detect_keypoints, extract, feature_scale, keypoint_positions,
+                             to_detector_image)
+from stereo.frames import assess
 from stereo.matching import match_stereo, track_stereo
 from stereo.rectify import Rectification, rectify
 from stereo.triangulation import triangulate_rectified
@@ -30,15 +32,26 @@ class StereoPoints:
     uv_rect_right_px: np.ndarray | None = None  # (N, 2) rectified right, at feature scale
     n_left: int = 0  # keypoints found in each image
     n_right: int = 0
+    skip_reason: str = ""  # why the pair gave no points ("" for a pair that was used)
 
     def __len__(self) -> int:
         return len(self.points_cam_m)
+
+    @classmethod
+    def skipped(cls, reason: str, stamp_s: float, feature_scale: float, n_left: int = 0,
+                n_right: int = 0) -> "StereoPoints":
+        """A pair that cannot be used: no points, and the reason, so that every later stage passes over it."""
+        z2, z3 = np.zeros((0, 2)), np.zeros((0, 3))
+        return cls(z3, np.zeros((0, 3, 3)), z2, np.zeros((0, 128), np.float32), float(stamp_s), float(feature_scale),
+                   z2.copy(), z2.copy(), int(n_left), int(n_right), reason or "skipped")
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         d = {"points_cam_m": self.points_cam_m, "points_cov_m2": self.points_cov_m2, "uv_left_px": self.uv_left_px,
              "descriptors": self.descriptors, "stamp_s": np.float64(self.stamp_s),
              "feature_scale": np.float64(self.feature_scale), "n_left": np.int64(self.n_left),
              "n_right": np.int64(self.n_right)}
+        if self.skip_reason:
+            d["skip_reason"] = np.str_(self.skip_reason)
         if self.uv_rect_left_px is not None:
             d["uv_rect_left_px"] = self.uv_rect_left_px
             d["uv_rect_right_px"] = self.uv_rect_right_px
@@ -51,7 +64,8 @@ class StereoPoints:
                    float(z["stamp_s"]), float(z["feature_scale"]),
                    np.asarray(z["uv_rect_left_px"], float) if "uv_rect_left_px" in z else None,
                    np.asarray(z["uv_rect_right_px"], float) if "uv_rect_right_px" in z else None,
-                   int(z["n_left"]) if "n_left" in z else 0, int(z["n_right"]) if "n_right" in z else 0)
+                   int(z["n_left"]) if "n_left" in z else 0, int(z["n_right"]) if "n_right" in z else 0,
+                   str(z["skip_reason"]) if "skip_reason" in z else "")
 
 
 def feature_rectification(calib: StereoCalibration, cfg: StereoConfig) -> tuple[float, Rectification]:
@@ -60,9 +74,28 @@ def feature_rectification(calib: StereoCalibration, cfg: StereoConfig) -> tuple[
     return s, rectify(calib.scaled(s) if s != 1.0 else calib, cfg.calibration.rectify_alpha)
 
 
+def pair_problem(left: np.ndarray, right: np.ndarray, calib: StereoCalibration,
+                 cfg: StereoConfig = StereoConfig()) -> tuple[str, tuple[float, float]]:
+    """Why a pair of original images cannot be used ("" when it can), and the detector gains of its two frames
+    (stereo.frames.assess: dark frames are brightened)."""
+    w, h = calib.image_size
+    for name, img in (("left", left), ("right", right)):
+        if img.shape[1] != w or img.shape[0] != h:
+            return f"{name} image is {img.shape[1]}x{img.shape[0]} px, the calibration is for {w}x{h}", (1.0, 1.0)
+    q = [assess(img, cfg.frames) for img in (left, right)]
+    for name, qk in zip(("left", "right"), q):
+        if not qk.ok:
+            return f"{name} {qk.reason}", (1.0, 1.0)
+    return "", (q[0].gain, q[1].gain)
+
+
 def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, cfg: StereoConfig = StereoConfig(),
-                 stamp_s: float = 0.0, rect: Rectification | None = None) -> StereoPoints:
-    """Features, stereo matches and triangulated points of one pair of original (unrectified) images."""
+                 stamp_s: float = 0.0, rect: Rectification | None = None,
+                 gains: tuple[float, float] = (1.0, 1.0)) -> StereoPoints:
+    """Features, stereo matches and triangulated points of one pair of original (unrectified) images.
+
+    gains: the detector gains of the two frames (pair_problem). A pair with fewer than cfg.frames.min_points points
+    comes back `skipped` with its reason."""
     if left.shape[1] != calib.image_size[0] or left.shape[0] != calib.image_size[1]:
         raise ValueError(f"left image is {left.shape[1]}x{left.shape[0]}, the calibration is for "
                          f"{calib.image_size[0]}x{calib.image_size[1]}")
@@ -71,14 +104,12 @@ def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, 
     else:
         s = rect.calib.image_size[0] / calib.image_size[0]
     if cfg.matching.method == "lk":
-        import cv2
-
-        img_l = to_detector_image(left, s, cfg.features)
+        img_l = to_detector_image(left, s, cfg.features, gains[0])
         kps = detect_keypoints(img_l, cfg.features)
         fl = detect(img_l, cfg.features, s) if kps is None else None
-        uv = fl.uv_px if fl is not None else cv2.KeyPoint_convert(kps).astype(np.float64).reshape(-1, 2)
+        uv = fl.uv_px if fl is not None else keypoint_positions(kps)
         n_left = len(uv)
-        rect_l, rect_r = rect.rectify_images(img_l, to_detector_image(right, s, cfg.features))
+        rect_l, rect_r = rect.rectify_images(img_l, to_detector_image(right, s, cfg.features, gains[1]))
         rl_all = rect.rectify_points(uv, "left") if len(uv) else np.zeros((0, 2))
         il, rr = track_stereo(rect_l, rect_r, rl_all, cfg.matching)
         rl, n_right = rl_all[il], len(il)
@@ -92,6 +123,10 @@ def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, 
     pts, cov = triangulate_rectified(rl, rr, rect, cfg.matching.sigma_px)
     z = pts[:, 2] if len(pts) else np.zeros(0)
     ok = np.isfinite(z) & (z >= cfg.matching.min_depth_m) & (z <= cfg.matching.max_depth_m)
+    if ok.sum() < cfg.frames.min_points:
+        return StereoPoints.skipped(f"too few stereo points ({int(ok.sum())} of {n_left} keypoints, fewer than "
+                                    f"stereo.frames.min_points = {cfg.frames.min_points}): featureless, blurred or "
+                                    "mismatched", stamp_s, s, n_left, n_right)
     il = il[ok]
     if fl is None:
         # descriptors only for the keypoints that became points (93 % of them); each is the one it would be among

@@ -17,6 +17,7 @@ altitude-dependent darkening are removed together.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,21 +63,75 @@ def _from_bayer(raw: np.ndarray, bayer: str, to: str) -> np.ndarray:
     return cv2.cvtColor(raw, getattr(cv2, code.replace("2RGB", f"2{to}")))
 
 
-def _imread(path: str | Path, bayer: str | None) -> np.ndarray:
-    """The file as stored (cv2.IMREAD_UNCHANGED); a clear error for a missing file or a mosaic that is not one."""
+@dataclass(frozen=True)
+class Levels:
+    """The camera's black and white levels in the files' own digital numbers. A 12-bit camera writes 0..4095 into
+    16-bit TIFFs: read as if it filled the container, its images are 16 times too dark, and SIFT, whose contrast
+    threshold is absolute, finds nothing in them."""
+
+    black: float = 0.0
+    white: float | None = None
+    """None: the container's full scale (255, 65535, or 1.0 for floats)."""
+
+    def normalise(self, img: np.ndarray) -> np.ndarray:
+        """The image with [black, white] stretched onto the container's full scale (same dtype, saturated), so that
+        everything downstream can take the container's scale as the camera's."""
+        full = full_scale(img.dtype)
+        white = full if self.white is None else float(self.white)
+        if self.black == 0 and white == full:
+            return img
+        if not white > self.black:
+            raise ValueError(f"white level {white} is not above the black level {self.black}")
+        gain = full / (white - self.black)
+        if img.dtype == np.uint8:
+            import cv2
+
+            return cv2.convertScaleAbs(img, alpha=gain, beta=-self.black * gain)  # rounds and saturates
+        x = img.astype(np.float32)
+        x -= self.black
+        x *= gain
+        if img.dtype == np.uint16:
+            return np.clip(x, 0, full, out=x).round().astype(np.uint16)
+        return np.clip(x, 0.0, 1.0, out=x)
+
+
+def full_scale(dtype) -> float:
+    """The container's full scale: 255 (uint8), 65535 (uint16), 1.0 (floats)."""
+    dtype = np.dtype(dtype)
+    if dtype == np.uint8:
+        return 255.0
+    if dtype == np.uint16:
+        return 65535.0
+    return 1.0
+
+
+def _imread(path: str | Path, bayer: str | None, levels: Levels | None = None) -> np.ndarray:
+    """The file as stored (cv2.IMREAD_UNCHANGED), its levels stretched to the container's scale; a clear error for
+    a missing, empty or unreadable file, or a mosaic that is not one."""
     import cv2
 
     from pipeline.errors import SensorDataError
 
+    try:
+        size = os.path.getsize(path)
+    except OSError:
+        raise SensorDataError(f"{path}: cannot read the image: no such file") from None
+    if size == 0:
+        raise SensorDataError(f"{path}: cannot read the image: empty file (0 bytes)")
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise SensorDataError(f"{path}: cannot read the image (missing or not an image file)")
+        raise SensorDataError(f"{path}: cannot read the image (truncated or not an image file)")
     if bayer and img.ndim != 2:
         raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
-    return img
+    if img.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        raise SensorDataError(f"{path}: unsupported pixel type {img.dtype} (expected 8/16-bit integers or floats)")
+    if img.dtype == np.float64:
+        img = img.astype(np.float32)
+    return levels.normalise(img) if levels is not None else img
 
 
-def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True) -> np.ndarray:
+def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True,
+                   levels: Levels | None = None) -> np.ndarray:
     """Read an image file as float32 in [0, 1] (as_float=False: in the file's own type, e.g. uint16).
 
     Args:
@@ -88,7 +143,7 @@ def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True) -
     """
     import cv2
 
-    img = _imread(path, bayer)
+    img = _imread(path, bayer, levels)
     if bayer:
         return demosaic(img, bayer, as_float)
     if img.ndim == 3:
@@ -96,7 +151,7 @@ def load_raw_image(path: str | Path, bayer: str | None, as_float: bool = True) -
     return to_float(img) if as_float else img
 
 
-def load_raw_grey(path: str | Path, bayer: str | None) -> np.ndarray:
+def load_raw_grey(path: str | Path, bayer: str | None, levels: Levels | None = None) -> np.ndarray:
     """Read an image file as one grey channel in its own type (uint8/uint16; what the feature detector takes).
 
     A Bayer mosaic goes straight to grey with OpenCV's Bayer-to-grey conversion (the luminance of the bilinear
@@ -105,7 +160,7 @@ def load_raw_grey(path: str | Path, bayer: str | None) -> np.ndarray:
     """
     import cv2
 
-    img = _imread(path, bayer)
+    img = _imread(path, bayer, levels)
     if bayer:
         return _from_bayer(img, bayer, "GRAY")
     if img.ndim == 3:
