@@ -34,6 +34,15 @@ class TerrainConfig:
     """Range of mound heights above the plain."""
     mound_radius_m: tuple[float, float] = (1.0, 3.5)
     """Range of mound radii (the reef cap; the rubble skirt extends about 1.6 times further)."""
+    mound_profile: Literal["dome", "reef"] = "dome"
+    """Shape of the mounds: "dome" (rounded relict mounds, slopes mostly under 45 deg) or "reef" (bommies: a lobed
+    outline, near-vertical outer walls up to a terrace, a second stepped wall to a low-domed top; a height field has
+    no true overhang, so the walls rise over `mound_wall_m` horizontally, 85-89 deg on a 2-3 cm grid)."""
+    mound_wall_m: float = 0.06
+    """reef: horizontal width over which a wall rises (the smaller, the steeper; about two grid cells or more)."""
+    mound_spacing_m: float = 0.0
+    """reef: mound outlines at least this far apart (rejection sampling), so that bommies stand apart on sand
+    (0: placed independently, may merge)."""
     rubble_height_m: float = 0.05
     """Amplitude of the rubble (cobble-sized bumps) on the mound skirts and rubble patches."""
     ripple_wavelength_m: float = 0.45

@@ -4,6 +4,8 @@ tiny    ~42 pairs at 340x256: one small square loop (2.4 m sides) that overlaps 
         can be tested; no descent (the dive starts and ends at altitude). For tests: seconds to generate.
 demo    a 12 x 12 m grid, 4 lines each way, ~480 pairs at 680x512.
 survey  a 40 x 40 m grid, 3 lines each way, ~1,230 pairs at 1360x1024 (benchmarks).
+reef    an 8 x 8 m grid, 4 lines each way, at 3.5 m over bommies 1-2 m high with near-vertical walls (steep cells:
+        texturing, LOD, ortho), ~300 pairs at 680x512.
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
 """
@@ -38,6 +40,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         "camera": {"width_px": 1360, "height_px": 1024},
         "survey": {"pattern": "lawnmower", "length_m": 40.0, "width_m": 40.0, "lines": 3, "cross_lines": True},
         "terrain": {"cell_m": 0.04, "margin_m": 3.0},
+        "vehicle": {"surface_time_s": 10.0},
+        "render": {"workers": 2},
+    },
+    "reef": {
+        "name": "reef",
+        "camera": {"width_px": 680, "height_px": 512},
+        "survey": {"pattern": "lawnmower", "length_m": 8.0, "width_m": 8.0, "lines": 4, "cross_lines": True,
+                   "altitude_m": 3.5},
+        # Bommies 1-2 m high with near-vertical walls: at the usual 2 m the camera would pass 0-1 m over their tops
+        # (and the footprint would be smaller than a bommie); 3.5 m keeps 1.5 m or more over them
+        "terrain": {"cell_m": 0.02, "margin_m": 3.0, "mound_profile": "reef", "mound_height_m": [1.0, 2.0],
+                    "mound_radius_m": [0.8, 1.6], "mounds_per_100m2": 4.0, "min_mounds": 4, "mound_spacing_m": 0.8,
+                    "mound_wall_m": 0.05},
         "vehicle": {"surface_time_s": 10.0},
         "render": {"workers": 2},
     },

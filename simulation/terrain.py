@@ -45,6 +45,7 @@ class Terrain:
     depth_m: np.ndarray  # (ny, nx) float64, seafloor depth, positive down
     habitat_weights: np.ndarray  # (4, ny, nx) float32, soft class weights summing to 1 (order HABITATS)
     texture: "SeafloorTexture"
+    mounds: np.ndarray | None = None  # (K, 4) north, east, height, radius (m) of each mound, as generated
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -208,6 +209,17 @@ def make_terrain(cfg: TerrainConfig, area_north_m: tuple[float, float], area_eas
     heights = rng.uniform(*cfg.mound_height_m, len(centres))
     radii = rng.uniform(*cfg.mound_radius_m, len(centres))
     edge_noise = _smooth_noise((ny, nx), cell, 1.2, rng)
+    reef = cfg.mound_profile == "reef"
+    if reef:
+        # A stream of its own, so that the dome terrain's draws (and the flat presets' dives) stay as they were
+        rng_reef = np.random.default_rng([seed, 1013])
+        lobes = _smooth_noise((ny, nx), cell, 0.3, rng_reef)
+        terrace = _smooth_noise((ny, nx), cell, 0.8, rng_reef)
+        keep = []
+        for k in range(len(centres)):  # the survey-area mounds come first, so they are kept
+            if all(np.hypot(*(centres[k] - centres[m])) >= radii[k] + radii[m] + cfg.mound_spacing_m for m in keep):
+                keep.append(k)
+        centres, heights, radii = centres[keep], heights[keep], radii[keep]
     reef_w = np.zeros((ny, nx))
     skirt_w = np.zeros((ny, nx))
     mound_h = np.zeros((ny, nx))
@@ -222,10 +234,22 @@ def make_terrain(cfg: TerrainConfig, area_north_m: tuple[float, float], area_eas
         dn, de = N[i0:i1] - mn, E[:, j0:j1] - me
         a = (dn * np.cos(rot) + de * np.sin(rot)) / aspect
         b = -dn * np.sin(rot) + de * np.cos(rot)
-        rho = np.sqrt(a * a + b * b) / r * (1.0 + 0.15 * edge_noise[i0:i1, j0:j1])
-        mound_h[i0:i1, j0:j1] = np.maximum(mound_h[i0:i1, j0:j1], h * _smoothstep(1.7, 0.35, rho) ** 1.5)
-        reef_w[i0:i1, j0:j1] = np.maximum(reef_w[i0:i1, j0:j1], _smoothstep(1.05, 0.9, rho))
-        skirt_w[i0:i1, j0:j1] = np.maximum(skirt_w[i0:i1, j0:j1], _smoothstep(1.75, 1.5, rho))
+        if not reef:
+            rho = np.sqrt(a * a + b * b) / r * (1.0 + 0.15 * edge_noise[i0:i1, j0:j1])
+            mound_h[i0:i1, j0:j1] = np.maximum(mound_h[i0:i1, j0:j1], h * _smoothstep(1.7, 0.35, rho) ** 1.5)
+            reef_w[i0:i1, j0:j1] = np.maximum(reef_w[i0:i1, j0:j1], _smoothstep(1.05, 0.9, rho))
+            skirt_w[i0:i1, j0:j1] = np.maximum(skirt_w[i0:i1, j0:j1], _smoothstep(1.75, 1.5, rho))
+            continue
+        # Bommie: a lobed outline (rho = 1), an outer wall to a terrace, a stepped inner wall, a low dome on top
+        rho = np.sqrt(a * a + b * b) / r * (1.0 + 0.15 * edge_noise[i0:i1, j0:j1] + 0.07 * lobes[i0:i1, j0:j1])
+        rho_t = 0.6 + 0.08 * terrace[i0:i1, j0:j1]
+        wall = cfg.mound_wall_m
+        outer = _smoothstep(0.0, wall, (1.0 - rho) * r)
+        inner = _smoothstep(0.0, wall, (rho_t - rho) * r)
+        dome = np.clip(1.0 - (rho / rho_t) ** 2, 0.0, 1.0)
+        mound_h[i0:i1, j0:j1] = np.maximum(mound_h[i0:i1, j0:j1], h * (0.62 * outer + 0.26 * inner + 0.12 * inner * dome))
+        reef_w[i0:i1, j0:j1] = np.maximum(reef_w[i0:i1, j0:j1], _smoothstep(1.05, 0.97, rho))
+        skirt_w[i0:i1, j0:j1] = np.maximum(skirt_w[i0:i1, j0:j1], _smoothstep(1.6, 1.3, rho))
 
     # Rubble and rock patches on the plain.
     f_rub = _smooth_noise((ny, nx), cell, 2.5, rng)
@@ -251,7 +275,8 @@ def make_terrain(cfg: TerrainConfig, area_north_m: tuple[float, float], area_eas
 
     logger.debug("terrain: %d x %d cells of %.3f m, %d mounds, depth %.2f..%.2f m", ny, nx, cell, len(centres),
                  depth.min(), depth.max())
-    return Terrain(n0, e0, cell, depth, weights, SeafloorTexture(seed))
+    mounds = np.column_stack([centres, heights, radii]) if len(centres) else np.zeros((0, 4))
+    return Terrain(n0, e0, cell, depth, weights, SeafloorTexture(seed), mounds)
 
 
 def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
