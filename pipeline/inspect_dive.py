@@ -659,6 +659,10 @@ class CheckResult:
     n_unpaired: int = 0
     calibration: dict = field(default_factory=dict)
     skipped: dict = field(default_factory=dict)  # ReadReport.to_dict()
+    skipped_labels: dict[str, int] = field(default_factory=dict)  # sensors the pipeline does not use: lines
+    images: dict = field(default_factory=dict)  # check_inputs.ImageScan.to_dict()
+    navigation: dict = field(default_factory=dict)  # plausibility counts: kind -> {count, examples}
+    spec_path: str = ""
     problems: list[Problem] = field(default_factory=list)
 
     @property
@@ -671,10 +675,21 @@ class CheckResult:
     def to_dict(self) -> dict:
         from dataclasses import asdict
 
-        return {"root": str(self.root), "ok": self.ok,
+        return {"root": str(self.root), "ok": self.ok, "dive_yaml": self.spec_path,
                 "streams": [asdict(s) | {"span_s": s.span_s} for s in self.streams], "n_pairs": self.n_pairs,
-                "unpaired": list(self.unpaired), "n_unpaired": self.n_unpaired, "calibration": self.calibration, "skipped": self.skipped,
-                "problems": [asdict(p) for p in self.problems]}
+                "unpaired": list(self.unpaired), "n_unpaired": self.n_unpaired, "calibration": self.calibration,
+                "skipped": self.skipped, "skipped_labels": dict(self.skipped_labels), "images": self.images,
+                "navigation": self.navigation, "problems": [asdict(p) for p in self.problems]}
+
+    def findings(self, f, fatal: bool = False) -> None:
+        """One problem per kind of a check_inputs.Findings: the first example's place, the count, its detail and
+        the next examples' places (as the readers' file:line reports are shown)."""
+        for kind, n in f.counts.items():
+            ex = f.examples.get(kind, [])
+            where, detail = ex[0] if ex else ("", "")
+            also = [w for w, _ in ex[1:3]]
+            self.problem(fatal, where, f"{kind}: {n}" + (f" ({detail}" if detail else "")
+                         + (f"; also {', '.join(also)}" if also else "") + (")" if detail else ""))
 
 
 def calibration_summary(calib) -> dict:
@@ -793,18 +808,40 @@ def _load_pairs_for_check(folder: Path, images, bayer: str, n: int) -> list[tupl
     return out
 
 
-def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
-    """Validate a dive folder: dive.yaml, every navigation stream, image pairs, calibration. Reads only."""
-    from pipeline.dive_spec import load_dive_spec
-    from pipeline.formats.load import list_image_files, load_calibration, load_nav
+_LABEL_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+def _split_where(msg: str, root: Path) -> tuple[str, str]:
+    """A reader's "path[:line]: what" message as (place relative to the dive, what)."""
+    m = re.match(r"^(/[^:]*(?::\d+)?): (.*)$", msg, re.S)
+    if not m:
+        return "", msg
+    where = m.group(1)
+    try:
+        where = Path(where.split(":")[0]).relative_to(root).as_posix() + (
+            where[len(where.split(":")[0]):])
+    except ValueError:
+        pass
+    return where, m.group(2)
+
+
+def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None = None) -> CheckResult:
+    """Validate a dive folder: dive.yaml, every navigation stream, image pairs, calibration. Reads only.
+
+    `out`: the products folder, whose dive.yaml (written by `seafloor init DIVE --out DIR`) wins over the dive's.
+    """
+    from pipeline.dive_spec import load_dive_spec, locate_dive_spec
+    from pipeline.formats.load import list_image_files, load_nav
 
     root = Path(root).resolve()
     res = CheckResult(root)
     try:
-        spec = load_dive_spec(root / "dive.yaml")
+        spec_path = locate_dive_spec(root, Path(out).resolve() if out else None)
+        res.spec_path = str(spec_path)
+        spec = load_dive_spec(spec_path)
     except SeafloorError as e:
         msg = str(e)
-        where, _, what = msg.partition(": ") if msg.startswith(str(root)) else ("dive.yaml", "", msg)
+        where, _, what = msg.partition(": ") if msg.startswith("/") else ("dive.yaml", "", msg)
         res.problem(True, where, what)
         return res
     try:
@@ -812,6 +849,7 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
     except SeafloorError as e:
         res.problem(True, "navigation", str(e))
         nav = None
+    scan = None
     if nav is not None:
         d = nav.dvl
         nvalid = int(d.valid.sum())
@@ -846,8 +884,13 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
             ex = nav.report.examples.get(reason, [])
             if reason.startswith("unpaired image"):
                 continue
+            label = reason.removeprefix("unknown label ")
+            if label != reason and _LABEL_NAME.match(label):
+                res.skipped_labels[label] = n  # a sensor seafloor does not use (OAS, YSI, ...): not a problem
+                continue
             res.problem(False, ex[0] if ex else "navigation", f"{reason}: {n}"
                         + (f" (also {', '.join(ex[1:3])})" if len(ex) > 1 else ""))
+        _check_nav_plausibility(res, root, spec, nav)
         if nav.images is not None:
             res.n_pairs = len(nav.images)
             res.streams.append(stream_stats("image pairs", nav.images.stamp_s, min_gap_s=5.0))
@@ -866,9 +909,12 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
                 res.problem(False, str(folder), f"image folder not found: {len(missing)} of {len(names)} paired images "
                                                 f"are not on disk (navigation only: the stereo and meshing stages "
                                                 f"cannot run)")
-            elif missing:
-                res.problem(len(missing) == len(names), str(folder), f"{len(missing)} of {len(names)} paired images "
-                                                                     f"are not on disk, e.g. {missing[0]}")
+            else:
+                if missing:
+                    res.problem(len(missing) == len(names), str(folder), f"{len(missing)} of {len(names)} paired "
+                                                                         f"images are not on disk, e.g. {missing[0]}")
+                if len(missing) < len(names):
+                    scan = _scan_images(folder, nav.images)
             vis = _vis_names(root, spec) if spec.nav.format == "acfr_raw" else set()
             if vis and spec.images.format == "acfr":
                 from pipeline.formats.acfr_images import is_acfr_image_name, parse_acfr_image_name
@@ -887,34 +933,137 @@ def check_dive(root: str | Path, n_image_pairs: int = 3) -> CheckResult:
         if res.n_pairs == 0:
             res.problem(True, "images", f"no stereo image pairs (folder {spec.images.folder})")
         _check_time_overlap(res, nav)
-    try:
-        calib = load_calibration(root, spec)
-        res.calibration = calibration_summary(calib)
-        res.calibration["file"] = spec.calibration.file
-        c = res.calibration
-        if c["rect_vertical_error_px"] > 0.5:
-            res.problem(False, spec.calibration.file, f"rectification vertical error {c['rect_vertical_error_px']:.2f}"
-                        " px (expected < 0.5)")
-        if min(c["rect_roi_fraction"]) < 0.3:
-            res.problem(False, spec.calibration.file, f"rectified valid area only {min(c['rect_roi_fraction']):.0%} "
-                        "of the image; check the extrinsics")
-        if _check_image_size(res, root, spec, calib) and n_image_pairs > 0:
-            try:
-                pairs = _load_pairs_for_check(root / spec.images.folder, nav.images if nav else None,
-                                              spec.images.bayer, n_image_pairs)
-            except SeafloorError as e:  # an unreadable image is the images' problem, not the calibration's
-                res.problem(False, "images", str(e))
-                pairs = []
-            if pairs:
-                fe = feature_rectification_error(calib, pairs)
-                c["features"] = fe
-                if fe["n_matches"] >= 20 and fe["dy_median_px"] > 1.0:
-                    res.problem(False, spec.calibration.file,
-                                f"rectified SIFT matches have a median vertical disparity of {fe['dy_median_px']:.2f} px "
-                                f"over {fe['n_pairs']} pairs (expected < 1 px): the calibration does not fit the images")
-    except SeafloorError as e:
-        res.problem(True, spec.calibration.file, str(e))
+    calib = _check_calibration(res, root, spec, scan)
+    if scan is not None:
+        _finish_image_scan(res, root, spec, nav, scan, calib)
+    if calib is not None and scan is not None and scan[1].usable_pairs and n_image_pairs > 0:
+        usable = [i for i in range(len(nav.images)) if i not in set(scan[1].bad_pairs)]
+        from navigation.measurements import ImagePairs
+
+        good = ImagePairs(nav.images.stamp_s[usable], [nav.images.left[i] for i in usable],
+                          [nav.images.right[i] for i in usable])
+        try:
+            pairs = _load_pairs_for_check(root / spec.images.folder, good, spec.images.bayer, n_image_pairs)
+        except SeafloorError as e:  # an unreadable image is the images' problem, not the calibration's
+            res.problem(False, "images", str(e))
+            pairs = []
+        if pairs:
+            fe = feature_rectification_error(calib, pairs)
+            res.calibration["features"] = fe
+            if fe["n_matches"] >= 20 and fe["dy_median_px"] > 1.0:
+                res.problem(False, spec.calibration.file,
+                            f"rectified SIFT matches have a median vertical disparity of {fe['dy_median_px']:.2f} px "
+                            f"over {fe['n_pairs']} pairs (expected < 1 px): the calibration does not fit the images")
     return res
+
+
+def _scan_images(folder: Path, images):
+    """Every paired image's header, read once (check_inputs.scan_image_headers), and a first classification by
+    the images' own most common sizes (refined against the calibration in _finish_image_scan)."""
+    from pipeline.check_inputs import classify_images, scan_image_headers
+
+    headers = scan_image_headers(folder, list(images.left), list(images.right))
+    return headers, classify_images(headers, list(images.left), list(images.right), folder.name, None, None, "")
+
+
+def _finish_image_scan(res: CheckResult, root: Path, spec, nav, scan, calib) -> None:
+    from pipeline.check_inputs import classify_images, majority
+
+    headers, first = scan
+    left, right = list(nav.images.left), list(nav.images.right)
+    size_r = majority(headers, right, lambda h: (h.width, h.height))
+    size_l, from_ = first.size, "the other images are"
+    if calib is not None and first.size == tuple(calib.image_size):  # a mismatch is the calibration's error
+        size_l, from_ = tuple(calib.image_size), "the calibration is for"
+        size_r = tuple(calib.image_size_right or calib.image_size)
+    folder_rel = Path(spec.images.folder).as_posix()
+    sc = classify_images(headers, left, right, folder_rel, size_l, size_r, from_)
+    res.images = sc.to_dict()
+    res.findings(sc.findings)
+    if sc.n_pairs and sc.usable_pairs == 0:
+        res.problem(True, folder_rel, f"no usable image pair: every one of the {sc.n_pairs} pairs has a missing or "
+                                      "bad image (see the warnings above)")
+    first_ok = next((n for n in left if not isinstance(headers.get(n), Exception) and headers.get(n)), None)
+    if first_ok:
+        h = headers[first_ok]
+        res.calibration["first_image"] = {"name": first_ok, "size": [h.width, h.height], "dtype": h.dtype}
+
+
+def _check_calibration(res: CheckResult, root: Path, spec, scan):
+    """Load the calibration and check its numbers and its image size against the images; every error names the
+    file and, where there is one, the line. Returns the calibration, or None when it is unusable."""
+    from pipeline.check_inputs import acfr_calib_numbers, calibration_object_numbers, calibration_size_where
+    from pipeline.formats.load import load_calibration
+
+    rel = spec.calibration.file
+    path = root / rel
+    fmt = spec.calibration.format
+    bad = acfr_calib_numbers(path, rel) if fmt == "acfr_calib" else []
+    if not bad:
+        try:
+            calib = load_calibration(root, spec)
+        except SeafloorError as e:
+            where, what = _split_where(str(e), root)
+            res.problem(True, where or rel, what)
+            return None
+        except (ValueError, np.linalg.LinAlgError) as e:  # numbers a reader let through
+            res.problem(True, rel, f"cannot be used: {e}")
+            return None
+        bad = calibration_object_numbers(calib, path, rel, fmt)
+    for where, what in bad:
+        res.problem(True, where, what)
+    if bad:
+        return None
+    if scan is not None and scan[1].size is not None and tuple(scan[1].size) != tuple(calib.image_size):
+        w, h = scan[1].size
+        n_same = sum(1 for x in scan[0].values() if not isinstance(x, Exception) and x is not None
+                     and (x.width, x.height) == (w, h))
+        res.problem(True, calibration_size_where(path, rel, fmt),
+                    f"the calibration is for {calib.image_size[0]}x{calib.image_size[1]} px images but the images are "
+                    f"{w}x{h} px ({n_same} of {scan[1].n_checked})")
+    try:
+        res.calibration = calibration_summary(calib) | res.calibration
+    except Exception as e:  # noqa: BLE001 - OpenCV on odd but valid numbers; the check goes on
+        res.problem(True, rel, f"cannot be rectified: {type(e).__name__}: {e}")
+        return None
+    res.calibration["file"] = rel
+    c = res.calibration
+    if c["rect_vertical_error_px"] > 0.5:
+        res.problem(False, rel, f"rectification vertical error {c['rect_vertical_error_px']:.2f} px (expected < 0.5)")
+    if min(c["rect_roi_fraction"]) < 0.3:
+        res.problem(False, rel, f"rectified valid area only {min(c['rect_roi_fraction']):.0%} of the image; check "
+                                "the extrinsics")
+    return calib
+
+
+def _check_nav_plausibility(res: CheckResult, root: Path, spec, nav) -> None:
+    """Depths, depth steps, headings and USBL fixes the vehicle cannot have produced: counted warnings."""
+    from navigation.frames import lever_arm_pose
+    from pipeline.check_inputs import Findings, LogIndex, depth_findings, heading_findings, index_logs, usbl_findings
+    from pipeline.formats.load import raw_nav_files
+
+    idx = LogIndex()
+    if spec.nav.format == "acfr_raw":
+        try:
+            idx = index_logs(raw_nav_files(root, spec))
+        except SeafloorError:
+            pass
+    off = spec.time_offsets_s
+    allf = Findings()
+    parts = [depth_findings(nav.depth.stamp_s, nav.depth.depth_m, lambda t: idx.at("PAROSCI", t - off.depth),
+                            spec.limits),
+             heading_findings(idx.headings)]
+    body_T = {k.removeprefix("body_T_"): lever_arm_pose(v[:3], v[3:]) for k, v in vars(spec.lever_arms).items()}
+    uf, note = usbl_findings(nav, body_T, spec.limits, lambda t: idx.at("SSBL_FIX", t - off.usbl))
+    parts.append(uf)
+    if note:
+        res.problem(False, "navigation", note)
+    for f in parts:
+        for k, n in f.counts.items():
+            allf.counts[k] = n
+            allf.examples[k] = f.examples[k]
+    res.navigation = allf.to_dict()
+    res.findings(allf)
 
 
 def _check_time_overlap(res: CheckResult, nav) -> None:
@@ -968,29 +1117,6 @@ def _vis_names(root: Path, spec) -> set[str]:
     return names
 
 
-def _check_image_size(res: CheckResult, root: Path, spec, calib) -> bool:
-    """True when the first image matches the calibration's size."""
-    from pipeline.formats.load import list_image_files
-
-    folder = root / spec.images.folder
-    names = list_image_files(folder)
-    if not names:
-        return False
-    import cv2
-
-    img = cv2.imread(str(folder / names[0]), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        res.problem(False, str(folder / names[0]), "cannot be read as an image")
-        return False
-    size = (img.shape[1], img.shape[0])
-    res.calibration["first_image"] = {"name": names[0], "size": list(size), "dtype": str(img.dtype)}
-    if tuple(size) != tuple(calib.image_size):
-        res.problem(True, str(folder / names[0]), f"image is {size[0]}x{size[1]} px but the calibration is for "
-                    f"{calib.image_size[0]}x{calib.image_size[1]}")
-        return False
-    return True
-
-
 def _fmt_t(t: float) -> str:
     import datetime as dt
 
@@ -1002,16 +1128,32 @@ def _fmt_t(t: float) -> str:
 def format_check(res: CheckResult) -> str:
     """The human summary that `seafloor check` prints."""
     out = [f"dive {res.root}"]
+    if res.spec_path and Path(res.spec_path) != res.root / "dive.yaml":
+        out.append(f"  dive.yaml: {res.spec_path}")
     if res.streams:
         out.append(f"  {'sensor':<12} {'count':>7} {'rate Hz':>8} {'span s':>9}  {'start (UTC)':<23} {'gaps':>4}"
                    f" {'largest':>8}  notes")
         for s in res.streams:
             out.append(f"  {s.name:<12} {s.count:>7} {s.rate_hz:>8.2f} {s.span_s:>9.1f}  {_fmt_t(s.start_s):<23} "
                        f"{s.n_gaps:>4} {s.largest_gap_s:>7.1f}s  {s.extra}")
+    if res.skipped_labels:
+        out.append("  skipped labels (sensors seafloor does not use): "
+                   + ", ".join(f"{_printable(k, 30)} {v}" for k, v in sorted(res.skipped_labels.items())))
+    if res.navigation is not None and res.streams:
+        nv = res.navigation
+        out.append("  navigation plausibility: " + ("; ".join(f"{k} {v['count']}" for k, v in nv.items())
+                                                    if nv else "no impossible depth, depth jump, heading or USBL fix"))
     out.append(f"  image pairs: {res.n_pairs}; unpaired images: {res.n_unpaired}"
                + (f" (e.g. {', '.join(res.unpaired[:3])})" if res.unpaired else ""))
+    im = res.images
+    if im:
+        size = f"{im['size'][0]}x{im['size'][1]} px, " if im.get("size") else ""
+        types = ", ".join(f"{k} {v}" for k, v in im.get("types", {}).items())
+        bad = "; ".join(f"{k} {v['count']}" for k, v in im.get("problems", {}).items())
+        out.append(f"  image headers: {im['checked']} checked, {size}{types}; usable pairs {im['usable_pairs']} of "
+                   f"{im['pairs']}" + (f" ({bad})" if bad else ""))
     c = res.calibration
-    if c:
+    if c.get("image_size"):
         out.append(f"  calibration {c.get('file')}: {c['image_size'][0]}x{c['image_size'][1]} px, "
                    f"left fx {c['fx_left']:.1f} fy {c['fy_left']:.1f}, right fx {c['fx_right']:.1f} "
                    f"fy {c['fy_right']:.1f}, baseline {1000 * c['baseline_m']:.1f} mm, "

@@ -12,7 +12,7 @@ from pipeline.errors import DiveLayoutError
 def check(ctx) -> dict:
     from pipeline.inspect_dive import check_dive, format_check
 
-    res = check_dive(ctx.dive.root, n_image_pairs=3)
+    res = check_dive(ctx.dive.root, n_image_pairs=3, out=ctx.dive.products)
     text = format_check(res)
     atomic_write_text(ctx.dive.product("check/check.txt"), text + "\n")
     atomic_write_text(ctx.dive.product("check/check.json"),
@@ -27,7 +27,11 @@ def check(ctx) -> dict:
     return {
         "summary": f"{res.n_pairs} image pairs, " + ", ".join(f"{n} {k}" for k, n in streams.items()),
         "metrics": {"image pairs": res.n_pairs, "unpaired images": res.n_unpaired,
-                    **{f"{k} readings": n for k, n in streams.items()}},
+                    "usable image pairs": res.images.get("usable_pairs", 0) if res.images else 0,
+                    **{f"{k} readings": n for k, n in streams.items()},
+                    **{k: v["count"] for k, v in (res.images.get("problems", {}) if res.images else {}).items()},
+                    **{k: v["count"] for k, v in res.navigation.items()},
+                    **{f"skipped {k} lines": n for k, n in res.skipped_labels.items()}},
         "html": ["check/check.html"],
         "warnings": [str(p) for p in res.problems if not p.fatal],
     }

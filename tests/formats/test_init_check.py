@@ -258,8 +258,8 @@ def test_check_reports_an_unreadable_image_as_an_image_problem(acfr_dive, capsys
     capsys.readouterr()
     rc = main(["check", "--pairs", "1", str(acfr_dive)])
     out = capsys.readouterr().out
-    assert rc == 0 and "warning: images: " in out and "cannot read the image" in out
-    assert "ERROR" not in out
+    assert rc == 0 and f"warning: {spec.images.folder}/{first}: unreadable image: 1 (not an image" in out
+    assert "usable pairs 9 of 10" in out and "ERROR" not in out
 
 
 def test_init_prefers_a_combined_log_over_the_logs_it_combines(acfr_dive):
