@@ -72,10 +72,12 @@ class MeshConfig:
     """Texture atlas texel size on the surface."""
     texture_max_atlas_px: int = 4096
     """Largest atlas edge per cell; the texel size is coarsened to fit."""
-    texture_parametrization: Literal["auto", "planar", "xatlas"] = "auto"
-    """Atlas charts: "planar" (top-down, one chart per cell), "xatlas", or "auto" (planar unless steep)."""
+    texture_parametrization: Literal["auto", "planar", "charts", "xatlas"] = "auto"
+    """Atlas charts: "planar" (top-down, one chart per cell), "charts" (axis-projected charts, shelf-packed: walls and
+    overhangs in bounded time), "xatlas" (xatlas's chart search: unbounded time on steep cells, with the GIL held),
+    or "auto" (planar unless steep, then charts)."""
     texture_steep_area_max: float = 0.05
-    """auto: xatlas is used when more than this fraction of a cell's area is steeper than 70 deg."""
+    """auto: "charts" is used when more than this fraction of a cell's area is steeper than 70 deg."""
     texture_image_scale: float = 1.0
     """Images are resampled at this fraction of full size for texturing and the orthomosaic (1: full resolution;
     0.5 is faster and, on 1360x1024 images, still finer than the 4 mm texels)."""

@@ -4,7 +4,7 @@ A view's score at a surface point is cos(angle between the normal and the ray)^a
 the distance from the image centre (vignetting, lens edges) times the image's relative sharpness^c (in focus); the
 point takes its colour from the best-scoring view that sees it (ray-cast visibility against the fused surface), and
 labels are blended with `meshing.blend.MultibandBlender` across seams. The same colouring serves the texture atlas
-(texels of an xatlas parametrisation), the vertex colours of the PLY and the orthomosaic (ground pixels).
+(texels of an atlas parametrisation), the vertex colours of the PLY and the orthomosaic (ground pixels).
 """
 
 from __future__ import annotations
@@ -332,7 +332,9 @@ def parametrize(vertices: np.ndarray, triangles: np.ndarray, cfg: MeshConfig) ->
 
     A seafloor cell is nearly a height field: unless more than cfg.texture_steep_area_max of its area is steeper
     than 70 deg (overhangs, walls), a top-down planar chart (the cell's own ortho view: columns east, rows south)
-    is used; it has no chart seams and is instant. Otherwise xatlas (seconds per 10k faces) cuts charts.
+    is used; it has no chart seams and is instant. Otherwise axis-projected charts (`chart_parametrize`, in time
+    linear in the faces) or, with texture_parametrization "xatlas", xatlas's chart search, whose time is unbounded
+    on steep cells and holds the GIL (docs/meshing.md, "Steep cells").
     """
     v = vertices[triangles]
     fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
@@ -342,11 +344,11 @@ def parametrize(vertices: np.ndarray, triangles: np.ndarray, cfg: MeshConfig) ->
     # Coarsen the texel until the atlas fits the largest size
     while area / texel**2 / 0.6 > cfg.texture_max_atlas_px**2:
         texel *= 1.25
-    steep = np.abs(fn[:, 2]) < np.cos(np.deg2rad(70)) * np.maximum(area2, 1e-20)
-    steep_frac = float(area2[steep].sum() / max(area2.sum(), 1e-20))
     method = cfg.texture_parametrization
     if method == "auto":
-        method = "planar" if steep_frac <= cfg.texture_steep_area_max else "xatlas"
+        steep = np.abs(fn[:, 2]) < np.cos(np.deg2rad(70)) * np.maximum(area2, 1e-20)
+        steep_frac = float(area2[steep].sum() / max(area2.sum(), 1e-20))
+        method = "planar" if steep_frac <= cfg.texture_steep_area_max else "charts"
     if method == "planar":
         lo, hi = vertices[:, :2].min(axis=0), vertices[:, :2].max(axis=0)
         pad = 2
@@ -355,6 +357,10 @@ def parametrize(vertices: np.ndarray, triangles: np.ndarray, cfg: MeshConfig) ->
         uv_px = np.stack([(vertices[:, 1] - lo[1]) / texel + pad, (hi[0] - vertices[:, 0]) / texel + pad], axis=1)
         size = int(np.ceil(max(hi - lo) / texel)) + 2 * pad + 1
         return np.arange(len(vertices)), np.asarray(triangles, np.int64), uv_px, size
+    if method == "charts":
+        return chart_parametrize(vertices, triangles, texel, cfg.texture_max_atlas_px)
+    if method != "xatlas":
+        raise ValueError(f"mesh.texture_parametrization = {method!r}: expected auto, planar, charts or xatlas")
     import xatlas
 
     atlas = xatlas.Atlas()
@@ -368,6 +374,223 @@ def parametrize(vertices: np.ndarray, triangles: np.ndarray, cfg: MeshConfig) ->
     vmapping, indices, uvs = atlas[0]
     size = max(atlas.width, atlas.height)
     return vmapping.astype(np.int64), indices.astype(np.int64), uvs * np.array([atlas.width, atlas.height]), size
+
+
+# Chart classes: the axis (0 north, 1 east, 2 down) a face is projected along, twice (normal towards - or +)
+_CHART_UV_AXES = ((1, 2), (0, 2), (1, 0))  # the two atlas axes per projection axis (top-down: east, north)
+
+
+def chart_classes(vertices: np.ndarray, triangles: np.ndarray, smooth_passes: int = 2) -> np.ndarray:
+    """Per face the projection class 2 * axis + (normal component > 0): the dominant axis of the face normal after
+    `smooth_passes` rounds of face -> vertex -> face averaging (a fused wall's noisy normals would otherwise cut it
+    into confetti charts), or of its own normal where that one is within 72.5 deg of the plane (the smoothed class
+    would squash or fold the face in its projection)."""
+    F = np.asarray(triangles, np.int64)
+    v = vertices[F]
+    fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])  # area-weighted
+    s = fn.copy()
+    for _ in range(smooth_passes):
+        vn = np.zeros((len(vertices), 3))
+        for k in range(3):
+            vn += np.stack([np.bincount(F[:, k], s[:, c], len(vertices)) for c in range(3)], axis=1)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-20)
+        s = vn[F].sum(axis=1)
+    def classify(n: np.ndarray) -> np.ndarray:
+        axis = np.argmax(np.abs(n), axis=1)
+        return 2 * axis + (n[np.arange(len(n)), axis] > 0)
+    cls = classify(s)
+    unit = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-20)
+    along = unit[np.arange(len(F)), cls // 2] * np.where(cls % 2 == 1, 1.0, -1.0)
+    own = along < 0.3
+    cls[own] = classify(unit[own])
+    return cls
+
+
+def _face_adjacency(triangles: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (a, b) of faces that share an edge (every pair of faces around a non-manifold edge in a chain)."""
+    F = np.asarray(triangles, np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = np.minimum(e[:, 0], e[:, 1]) * n_vertices + np.maximum(e[:, 0], e[:, 1])
+    face = np.tile(np.arange(len(F)), 3)
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], face[order]
+    same = np.flatnonzero(key[1:] == key[:-1])
+    return face[same], face[same + 1]
+
+
+def _face_ids(uv_px: np.ndarray, tris: np.ndarray, size: int, reverse: bool = False) -> np.ndarray:
+    """(size, size) int32 index of the face drawn last at each texel (-1: none), faces drawn as `rasterize_atlas`
+    draws them (OpenCV's fill, which also takes the texels that a face's edges touch), in order or reversed."""
+    import cv2
+
+    face_id = np.full((size, size), -1, np.int32)
+    pts = np.round((uv_px - 0.5) * 16).astype(np.int32)[tris]
+    fill = cv2.fillConvexPoly
+    order = range(len(tris) - 1, -1, -1) if reverse else range(len(tris))
+    for f in order:
+        fill(face_id, pts[f], f, cv2.LINE_8, 4)
+    return face_id
+
+
+def _regrow(chart: np.ndarray, bad: np.ndarray, pairs: tuple[np.ndarray, np.ndarray], uv_px: np.ndarray,
+            tris: np.ndarray, size: int, centre: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """Charts whose projection meets itself (a ledge above the floor it joins through a ramp) regrown greedily from
+    their first face over the surface: a face joins the chart being grown unless a face already in it that is not
+    its surface neighbour (centres further apart than their `reach`es) owns a texel within three of the face's
+    box (a lookup one texel off, and the rasteriser's edge texels); the faces left out seed the next chart. Only
+    such charts (rare) go through this loop."""
+    chart = chart.copy()
+    next_id = int(chart.max()) + 1
+    in_bad = np.isin(chart, bad)
+    pa, pb = pairs
+    keep = in_bad[pa] & (chart[pa] == chart[pb])
+    nbrs: dict[int, list[int]] = {}
+    for a, b in zip(pa[keep].tolist(), pb[keep].tolist()):
+        nbrs.setdefault(a, []).append(b)
+        nbrs.setdefault(b, []).append(a)
+    corners = uv_px[tris]  # (M, 3, 2) x, y
+    lo = np.floor(corners.min(axis=1)).astype(np.int64)
+    hi = np.floor(corners.max(axis=1)).astype(np.int64)
+    mid = np.floor(corners.mean(axis=1)).astype(np.int64)
+    owner = np.full((size, size), -1, np.int64)
+    for c in bad.tolist():
+        faces = np.flatnonzero(chart == c)
+        todo = set(faces.tolist())
+        (x0, y0), (x1, y1) = lo[faces].min(axis=0) - 4, hi[faces].max(axis=0) + 5
+        x0, y0 = max(x0, 0), max(y0, 0)
+        cid = c
+        while todo:
+            owner[y0:y1, x0:x1] = -1
+            seed = min(todo)
+            queue, seen = [seed], {seed}
+            while queue:
+                f = queue.pop()
+                block = owner[max(lo[f, 1] - 3, 0):hi[f, 1] + 4, max(lo[f, 0] - 3, 0):hi[f, 0] + 4]
+                ids = np.unique(block[block >= 0])
+                if len(ids) and np.any(((centre[ids] - centre[f]) ** 2).sum(axis=1) > (reach[ids] + reach[f]) ** 2):
+                    continue
+                # the face's own texels: those whose centres it covers, or its centre's when it is sub-texel
+                sub = owner[lo[f, 1]:hi[f, 1] + 1, lo[f, 0]:hi[f, 0] + 1]
+                sub[sub < 0] = f
+                owner[mid[f, 1], mid[f, 0]] = f
+                chart[f] = cid
+                todo.discard(f)
+                for g in nbrs.get(f, ()):
+                    if g in todo and g not in seen:
+                        seen.add(g)
+                        queue.append(g)
+            cid = next_id
+            next_id += 1
+    return chart
+
+
+def _chart_layout(vertices: np.ndarray, F: np.ndarray, cls: np.ndarray, chart: np.ndarray, texel: float, pad: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(vmapping, triangles, uv_px, size) of charts projected along their class's axis and shelf-packed."""
+    M, N = len(F), len(vertices)
+    # a vertex per (chart, vertex); its chart's projection in texels
+    uniq, inv = np.unique((chart[:, None] * N + F).ravel(), return_inverse=True)
+    vmap, vchart = uniq % N, uniq // N
+    tris = inv.reshape(M, 3)
+    vcls = np.zeros(len(uniq), np.int64)
+    vcls[tris.ravel()] = np.repeat(cls, 3)
+    axes = np.array(_CHART_UV_AXES)[vcls // 2]
+    P = vertices[vmap]
+    k = np.arange(len(P))
+    uv = np.stack([P[k, axes[:, 0]], P[k, axes[:, 1]]], axis=1) / texel
+    n_chart = int(chart.max()) + 1
+    lo = np.full((n_chart, 2), np.inf)
+    hi = np.full((n_chart, 2), -np.inf)
+    np.minimum.at(lo, vchart, uv)
+    np.maximum.at(hi, vchart, uv)
+    ext = np.ceil(np.maximum(hi - lo, 0)).astype(np.int64) + 2 * pad + 1
+    size, offset, rotated = _shelf_pack(np.maximum(ext, 1))
+    ul = uv - lo[vchart] + pad
+    # charts taller than wide are turned (axes swapped, a mirror, which a texture does not mind) so shelves fill
+    rot = rotated[vchart]
+    ul[rot] = ul[rot][:, ::-1]
+    return vmap.astype(np.int64), tris.astype(np.int64), ul + offset[vchart], int(size)
+
+
+def chart_parametrize(vertices: np.ndarray, triangles: np.ndarray, texel_m: float, max_atlas_px: int,
+                      pad: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Atlas of axis-projected charts, in time linear in the faces (vectorised, plus two rasterisations of the
+    faces; only charts that meet themselves take a Python loop): each face goes to one of six classes by the
+    dominant axis of its (smoothed) normal, top-down for the near-horizontal part and along north/east for walls,
+    each sign apart (an overhang's ceiling is not its floor); charts are the edge-connected components of a class,
+    each projected orthographically on its plane (texels stretch by at most 1/cos 54.7 = 1.7 on a face at 45 deg
+    to two axes) and shelf-packed in texel units with `pad` texels of gutter around each. A chart whose projection
+    covers or touches itself (two faces that are not surface neighbours on one texel) is regrown in pieces. The
+    texel is coarsened by 1.25 until the square atlas fits max_atlas_px.
+
+    Returns what `parametrize` returns: (vmapping, triangles, uv_px (N, 2) with y down, atlas size).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    F = np.asarray(triangles, np.int64)
+    M = len(F)
+    if M == 0:
+        return np.zeros(0, np.int64), F.reshape(0, 3), np.zeros((0, 2)), 1
+    cls = chart_classes(vertices, F)
+    pairs = _face_adjacency(F, len(vertices))
+    same = cls[pairs[0]] == cls[pairs[1]]
+    g = coo_matrix((np.ones(int(same.sum())), (pairs[0][same], pairs[1][same])), shape=(M, M))
+    _, chart = connected_components(g, directed=False)
+    chart = chart.astype(np.int64)
+    centre = vertices[F].mean(axis=1)
+    radius = np.linalg.norm(vertices[F] - centre[:, None], axis=2).max(axis=1)
+    texel = float(texel_m)
+    regrown: set[int] = set()
+    while True:
+        vmap, tris, uv_px, size = _chart_layout(vertices, F, cls, chart, texel, pad)
+        if size > max_atlas_px:
+            texel *= 1.25
+            continue
+        # Faces drawn first and last on a texel: where they are not surface neighbours, their chart meets itself.
+        # Surface neighbours: centres within their radii plus three texels of stretched (1 / 0.3) surface each
+        reach = radius + 10 * texel
+        a, b = _face_ids(uv_px, tris, size).ravel(), _face_ids(uv_px, tris, size, reverse=True).ravel()
+        two = np.flatnonzero((a != b) & (a >= 0))
+        fa, fb = a[two], b[two]
+        far = ((centre[fa] - centre[fb]) ** 2).sum(axis=1) > (reach[fa] + reach[fb]) ** 2
+        bad = np.setdiff1d(np.unique(chart[fa[far]]), list(regrown))
+        if len(bad) == 0:
+            break
+        logger.debug("chart atlas: %d of %d charts meet themselves at %.4f m texels; regrown", len(bad),
+                     int(chart.max()) + 1, texel)
+        regrown.update(bad.tolist())
+        chart = _regrow(chart, bad, pairs, uv_px, tris, size, centre, reach)
+    logger.debug("chart atlas: %d faces, %d charts, %d px at %.4f m texels", M, int(chart.max()) + 1, size, texel)
+    return vmap, tris, uv_px, size
+
+
+def _shelf_pack(ext: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """Square atlas edge, (n, 2) top-left offsets (x, y) and whether each box was turned, for boxes ext (n, 2)
+    (width, height): shelves left to right, tallest first, the edge grown until the shelves fit."""
+    rotated = ext[:, 1] > ext[:, 0]
+    w = np.where(rotated, ext[:, 1], ext[:, 0])
+    h = np.where(rotated, ext[:, 0], ext[:, 1])
+    order = np.argsort(-h, kind="stable")
+    ws, hs = w[order].tolist(), h[order].tolist()
+    edge = int(max(max(ws), np.ceil(np.sqrt(float((w * h).sum())))))
+    while True:
+        xs, ys = np.zeros(len(ws), np.int64), np.zeros(len(ws), np.int64)
+        x = y = shelf = 0
+        for k, (bw, bh) in enumerate(zip(ws, hs)):
+            if x + bw > edge:
+                y += shelf
+                x = shelf = 0
+            xs[k], ys[k] = x, y
+            x += bw
+            shelf = max(shelf, bh)
+        height = y + shelf
+        if height <= edge:
+            break
+        edge = max(edge + 1, int(np.ceil(np.sqrt(edge * height))))
+    offset = np.zeros((len(ext), 2))
+    offset[order, 0], offset[order, 1] = xs, ys
+    return edge, offset, rotated
 
 
 def rasterize_atlas(vertices: np.ndarray, triangles: np.ndarray, uv_px: np.ndarray,
