@@ -247,7 +247,8 @@ def make_terrain(cfg: TerrainConfig, area_north_m: tuple[float, float], area_eas
         outer = _smoothstep(0.0, wall, (1.0 - rho) * r)
         inner = _smoothstep(0.0, wall, (rho_t - rho) * r)
         dome = np.clip(1.0 - (rho / rho_t) ** 2, 0.0, 1.0)
-        mound_h[i0:i1, j0:j1] = np.maximum(mound_h[i0:i1, j0:j1], h * (0.62 * outer + 0.26 * inner + 0.12 * inner * dome))
+        shape = 0.62 * outer + 0.26 * inner + 0.12 * inner * dome  # 1 at the top
+        mound_h[i0:i1, j0:j1] = np.maximum(mound_h[i0:i1, j0:j1], h * shape)
         reef_w[i0:i1, j0:j1] = np.maximum(reef_w[i0:i1, j0:j1], _smoothstep(1.05, 0.97, rho))
         skirt_w[i0:i1, j0:j1] = np.maximum(skirt_w[i0:i1, j0:j1], _smoothstep(1.6, 1.3, rho))
 
