@@ -285,14 +285,16 @@ def suggestions(cfg: NavConfig, usbl: dict | None = None, depth: dict | None = N
             words.append(f"the fixes see the dead reckoning rotated by {dr_fit['rotation_deg']:.1f} +- "
                          f"{dr_fit['rotation_se_deg']:.1f} deg (a compass bias) against nav.heading_bias_sigma_deg="
                          f"{cfg.heading_bias_sigma_deg}: set nav.heading_bias_sigma_deg={new}")
-        if not dr_fit["scale_accepted"]:
+        # a fitted "scale" of several percent is a heading-dependent distortion of the track, not the DVL's
+        scale_seen = not dr_fit["scale_accepted"] and abs(dr_fit["scale"]) <= 0.05
+        if scale_seen:
             new = _fmt(max(abs(dr_fit["scale"]) + dr_fit["scale_se"], cfg.dvl_scale_sigma))
             sug["nav.dvl_scale_sigma"] = new
             words.append(f"the fixes see the dead reckoning scaled by {100 * dr_fit['scale']:.1f} +- "
                          f"{100 * dr_fit['scale_se']:.1f} % (a DVL scale error) against nav.dvl_scale_sigma="
                          f"{cfg.dvl_scale_sigma}: set nav.dvl_scale_sigma={new}")
         w = (usbl or {}).get("windows", {})
-        if not w.get("accepted", True) and dr_fit["rotation_accepted"] and dr_fit["scale_accepted"]:
+        if not w.get("accepted", True) and dr_fit["rotation_accepted"] and not scale_seen:
             new = _fmt(2 * cfg.heading_bias_sigma_deg)
             sug.setdefault("nav.heading_bias_sigma_deg", new)
             words.append(f"no single rotation or scale explains the drift (a heading-dependent compass deviation): "
