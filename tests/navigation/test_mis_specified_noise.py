@@ -150,13 +150,13 @@ def grid30():
 def test_compass_deviation_is_detected_on_a_larger_grid(grid30):
     """30 x 30 m, 2 lines each way (513 s): with a 4 deg compass deviation the DR is over-confident (true 2-sigma
     share 0.41 and 0.62, seeds 0 and 2) and its USBL innovations, averaged per minute against the DR covariance,
-    reject it (p < 0.001, at most 5 of 8 windows inside 2 sigma): dead_reckoning's report names a nav.heading_bias
-    or DVL setting to raise. With the default noise (shares 1.00 and 0.91) it says nothing."""
+    reject it (p < 0.001, at most 5 of 8 windows inside 2 sigma): dead_reckoning's report says
+    nav.heading_bias_sigma_deg: 4 (twice the default; not the DVL scale, which a fit of the track would blame). With the default noise (shares 1.00 and 0.91) it says nothing."""
     for r in grid30["compass_deviation_4deg"]:
         assert r["in2_dr"] < 0.7
         w = r["dr_check"]["usbl"]["windows"]
         assert not w["accepted"] and w["p_value"] < 1e-3 and w["inside_2sigma_share"] <= 0.65
-        assert set(r["dr_check"]["suggest"]) & {"nav.heading_bias_sigma_deg", "nav.dvl_scale_sigma"}
+        assert r["dr_check"]["suggest"] == {"nav.heading_bias_sigma_deg": 4.0}
         assert r["dr_check"]["findings"]
     for r in grid30["default"]:
         assert r["in2_dr"] > 0.9
