@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pipeline.stages import reason_counts
+
 logger = logging.getLogger(__name__)
 
 SECTION_TITLES = {
@@ -78,6 +80,35 @@ def _img(path: Path, caption: str = "") -> str:
     return f"<figure><img alt='{html.escape(path.name)}' src='data:{mime};base64,{data}'>{cap}</figure>"
 
 
+def _skipped_section(reports: dict, order: list[str], max_rows: int = 50) -> list[str]:
+    """What the dive lost: per stage, the items (pairs, images, cells, tiles) skipped or failed, how many of each
+    reason and which, so that a degraded product is never mistaken for a complete one."""
+    rows, lines = [], []
+    for stage in order:
+        res = reports[stage].get("result") or {}
+        for kind, entries in (("skipped", res.get("skipped") or []), ("failed", res.get("failed") or [])):
+            if not isinstance(entries, list) or not entries:
+                continue
+            counts = reason_counts(e.get("reason", "") for e in entries)
+            why = "; ".join(f"{n} {html.escape(k)}" for k, n in counts.items())
+            title = SECTION_TITLES.get(stage, stage)
+            lines.append(f"<li><b>{html.escape(title)}</b>: {len(entries)} {kind} ({why})</li>")
+            rows += [(title, kind, e) for e in entries]
+    if not rows:
+        return []
+    out = ["<h2>Skipped and failed items</h2>", f"<p>{len(rows)} items could not be used; every product was made "
+           "without them.</p>", "<ul>", *lines, "</ul>",
+           "<table><tr><th>stage</th><th></th><th>item</th><th>reason</th></tr>"]
+    for title, kind, e in rows[:max_rows]:
+        out.append(f"<tr><td>{html.escape(title)}</td><td>{kind}</td><td>{html.escape(str(e.get('item', '')))}</td>"
+                   f"<td>{html.escape(str(e.get('reason', '')))}</td></tr>")
+    out.append("</table>")
+    if len(rows) > max_rows:
+        out.append(f"<p class='muted'>... and {len(rows) - max_rows} more (products/reports/&lt;stage&gt;.json "
+                   "lists them all).</p>")
+    return out
+
+
 def build_report(products: Path, dive_name: str = "dive", stage_order: list[str] | None = None) -> str:
     """The report's HTML text from the stage reports under `products/reports/`."""
     reports: dict[str, dict] = {}
@@ -93,6 +124,7 @@ def build_report(products: Path, dive_name: str = "dive", stage_order: list[str]
              f"<h1>Dive report: {html.escape(dive_name)}</h1>",
              f"<p class='muted'>Made by seafloor on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
              f"products in <code>{html.escape(str(products))}</code>.</p>"]
+    parts += _skipped_section(reports, order)
     warnings = [(s, w) for s in order for w in (reports[s].get("result") or {}).get("warnings", [])]
     if warnings:
         parts.append("<h2>Warnings</h2>")

@@ -48,6 +48,7 @@ class Stage:
     """Product paths (relative to products/) or raw paths prefixed with 'raw:' ('raw:*' = every raw input that
     dive.yaml names); folders are hashed whole."""
     outputs: Sequence[str] = ()
+    """Products the stage writes; one it cannot make for a dive is named, with why, in its result's "not_made"."""
     section: str | None = None
     """Config section whose values enter the fingerprint."""
     always: bool = False
@@ -64,6 +65,14 @@ class Stage:
     driver it would slow down by taking the cores that stage leaves idle only now and then."""
 
 
+@dataclass(frozen=True)
+class ItemFailure:
+    """What `Context.map(..., name=...)` gives for an item whose task raised: the stage goes on without it."""
+
+    item: str
+    reason: str
+
+
 @dataclass
 class Context:
     dive: Dive
@@ -74,6 +83,8 @@ class Context:
     stage: str = ""
     prepared: list | None = None
     """The futures of this stage's prepare step, None when it had none (serial runs)."""
+    failures: list = field(default_factory=list)
+    """{"item", "reason"} of every item that failed in this stage's maps (they enter its report as "failed")."""
     deferred: list = field(default_factory=list)
     """Later stages' prepare steps to start once this stage has queued its own tasks (its first map), so that
     theirs wait behind this stage's at their lower priority instead of taking the cores that are idle at its start."""
@@ -108,16 +119,26 @@ class Context:
         return done
 
     def map(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item",
-            costs: Sequence[float] | None = None) -> list:
+            costs: Sequence[float] | None = None, name: Callable[[Any], str] | None = None) -> list:
         """[fn(item, *args) for item in items], on the Dask cluster when there is one, with a progress bar.
 
         costs: the items' relative costs, where they differ much: the cluster starts the costliest first (the
         longest-processing-time rule), so that no long item is left to the end to run on one core while the others
-        idle. Dask otherwise starts them in the order given."""
-        return list(self.imap(fn, items, *args, desc=desc, unit=unit, costs=costs))
+        idle. Dask otherwise starts them in the order given.
+        name: an item's name ("cell 3_4"), for maps whose items may fail alone: the result of an item whose
+        task raised (or whose worker died) is then an ItemFailure, recorded in `failures`, instead of the error
+        ending the stage."""
+        return list(self.imap(fn, items, *args, desc=desc, unit=unit, costs=costs, name=name))
+
+    def _failed(self, item: Any, name: Callable[[Any], str], e: BaseException) -> ItemFailure:
+        f = ItemFailure(name(item), f"{type(e).__name__}: {str(e).strip()[:300]}")
+        self.log.warning("%s: %s failed and is left out: %s", self.stage, f.item, f.reason)
+        self.log.debug("%s: %s failed", self.stage, f.item, exc_info=e)
+        self.failures.append({"item": f.item, "reason": f.reason})
+        return f
 
     def imap(self, fn: Callable, items: Sequence, *args: Any, desc: str | None = None, unit: str = "item",
-             costs: Sequence[float] | None = None) -> Iterator:
+             costs: Sequence[float] | None = None, name: Callable[[Any], str] | None = None) -> Iterator:
         """`map` as a generator: each result as soon as it and all those before it are done, so that the driver
         can consume them (stitch cells into one file, say) while the cluster works on the rest."""
         from tqdm import tqdm
@@ -132,7 +153,13 @@ class Context:
         try:
             if self.client is None:
                 for it in items:
-                    out = fn(it, *args)
+                    if name is None:
+                        out = fn(it, *args)
+                    else:
+                        try:
+                            out = fn(it, *args)
+                        except Exception as e:  # noqa: BLE001 - one bad item never stops a dive
+                            out = self._failed(it, name, e)
                     bar.update(1)
                     yield out
                 return
@@ -153,13 +180,29 @@ class Context:
             results: dict[int, Any] = {}
             nxt = 0
             for fut in as_completed(futures):
-                results[index[fut.key]] = fut.result()
+                k = index[fut.key]
+                if name is None:
+                    results[k] = fut.result()
+                else:
+                    try:
+                        results[k] = fut.result()
+                    except Exception as e:  # noqa: BLE001 - a raising task or a worker killed too often
+                        results[k] = self._failed(items[k], name, e)
                 bar.update(1)
                 while nxt in results:
                     yield results.pop(nxt)
                     nxt += 1
         finally:
             bar.close()
+
+
+def reason_counts(reasons: Iterable[str]) -> dict[str, int]:
+    """How many items were skipped or failed for each kind of reason (its words before any detail), most first."""
+    counts: dict[str, int] = {}
+    for r in reasons:
+        key = str(r).split(":")[0].split("(")[0].strip()
+        counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def _is_big(a: Any) -> bool:
@@ -289,7 +332,8 @@ def is_fresh(dive: Dive, stage: Stage, fp: str) -> bool:
     report = dive.load_report(stage.name)
     if not report or report.get("fingerprint") != fp or report.get("status") != "done":
         return False
-    return all((dive.products / o).exists() for o in stage.outputs)
+    not_made = (report.get("result") or {}).get("not_made") or {}
+    return all((dive.products / o).exists() or o in not_made for o in stage.outputs)
 
 
 def _peak_rss_mb() -> float:
@@ -385,6 +429,8 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
             result = stage.fn(ctx) or {}
             if fp_future is not None:
                 fp = fp_future.result()
+            if ctx.failures and isinstance(result, dict):
+                result = {**result, "n_failed": len(ctx.failures), "failed": ctx.failures}
             ctx.start_deferred()  # the stage queued no tasks of its own
             wall = time.perf_counter() - t0
             del ctx
@@ -402,7 +448,10 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 "result": result,
                 "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             }
-            missing = [o for o in stage.outputs if not (dive.products / o).exists()]
+            # a stage may leave out a declared output it cannot make for this dive, saying why under
+            # result["not_made"] (evaluate without truth/): the job still makes every product it can
+            not_made = result.get("not_made") or {} if isinstance(result, dict) else {}
+            missing = [o for o in stage.outputs if not (dive.products / o).exists() and o not in not_made]
             if missing:
                 raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
             dive.save_report(stage.name, report)

@@ -69,7 +69,8 @@ def evaluate(ctx) -> dict:
     dive = ctx.dive
     truth_dir = dive.truth_dir
     if truth_dir is None or not (truth_dir / "camera_poses.tum").exists():
-        return {"summary": "no truth/ folder: a real dive, nothing to compare"}
+        why = "no truth/ folder (a real dive): nothing to compare against"
+        return {"not_made": {"evaluation/truth.json": why}, "summary": why}
     from navigation import metrics
     from navigation.trajectory import read_tum
     from pipeline import evaluate as ev

@@ -20,7 +20,7 @@ import numpy as np
 
 from pipeline.atomic import atomic_open, atomic_path, atomic_write_text
 from pipeline.errors import StageError
-from pipeline.stages import Stage, _peak_rss_mb
+from pipeline.stages import ItemFailure, Stage, _peak_rss_mb
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +90,31 @@ def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
     return np.where(np.abs(traj.stamp_s[out] - stamps) <= STAMP_TOL_S, out, -1)
 
 
+def _succeeded(items: list, results: list) -> tuple[list, list]:
+    """The items and results of a map, less the items that failed (ItemFailure; the stage report lists them)."""
+    ok = [k for k, r in enumerate(results) if not isinstance(r, ItemFailure)]
+    return [items[k] for k in ok], [results[k] for k in ok]
+
+
+def _cell_name(item: dict) -> str:
+    return f"cell {item['name']}"
+
+
+def _existing_cells(ctx, plan: list, suffix: str, made_by: str) -> tuple[list, list[dict]]:
+    """The cells of the plan whose `<cell><suffix>` exists, and a skip record for each of the others (a cell that
+    failed in an earlier stage is left out of the later ones, not an error)."""
+    keep, skipped = [], []
+    for cell, members in plan:
+        if (ctx.dive.products / f"meshing/cells/{cell.name}{suffix}").exists():
+            keep.append((cell, members))
+        else:
+            skipped.append({"item": f"cell {cell.name}", "reason": f"no meshing/cells/{cell.name}{suffix} "
+                                                                   f"(failed in {made_by})"})
+    for r in skipped:
+        ctx.log.warning("%s: %s left out: %s", ctx.stage, r["item"], r["reason"])
+    return keep, skipped
+
+
 # --- pair_meshes ----------------------------------------------------------------------------------------------
 
 SURFACES_DIR = "meshing/surfaces"
@@ -97,13 +122,19 @@ SURFACES_DIR = "meshing/surfaces"
 pair_meshes on idle workers (its prepare step), and kept so that a new trajectory only re-places the meshes."""
 
 
-def _surface_items(dive, cfg) -> list[dict]:
-    """One item per pair product: what its surface depends on (and where it goes), none of it the pose."""
+def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
+    """One item per usable pair product: what its surface depends on (and where it goes), none of it the pose.
+    Pairs that stereo_pairs skipped go into `skipped` ({stem: reason}) instead."""
     npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
     b = dive.spec.images.bayer
     bayer = None if b == "none" else b.lower()
     items = []
     for p in npzs:
+        with np.load(p) as z:
+            if "skip_reason" in z.files:
+                if skipped is not None:
+                    skipped[p.stem] = f"no stereo points ({z['skip_reason']})"
+                continue
         left = _find_image(dive.image_dir, p.stem)
         item = {"npz": str(p), "stem": p.stem, "surface": str(dive.product(f"{SURFACES_DIR}/{p.stem}.npz")),
                 "left": str(left) if left else None}
@@ -216,7 +247,8 @@ def pair_meshes(ctx) -> dict:
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     traj = read_tum(dive.require(TRAJECTORY))
-    base = _surface_items(dive, cfg)
+    skipped: dict[str, str] = {}
+    base = _surface_items(dive, cfg, skipped)
     if not base:
         raise StageError(f"{dive.products / PAIRS_DIR}: no per-pair stereo points (run stereo_pairs first)")
     stamps = []
@@ -247,7 +279,9 @@ def pair_meshes(ctx) -> dict:
         _forget(ctx, [it["surface"] for it in items])
     t0 = time.perf_counter()
     _forget(ctx, [it["out"] for it in items])
-    results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair")
+    results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair",
+                      name=lambda it: f"pair {it['stem']}")
+    items, results = _succeeded(items, results)
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
               "bounds_xy": list(r["bounds_xy"]), "n_triangles": r["n_triangles"], "cells": r["cells"],
               "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"),
@@ -257,8 +291,9 @@ def pair_meshes(ctx) -> dict:
     wall = time.perf_counter() - t0
     n_tri = int(sum(r["n_triangles"] for r in results))
     ctx.log.info("pair_meshes: %d pairs -> %d triangles in %.1f s", len(items), n_tri, wall)
-    return {"summary": f"{len(items)} pairs -> {n_tri} triangles", "n_pairs": len(items), "n_unmatched": unmatched,
-            "n_triangles": n_tri,
+    return {"summary": f"{len(items)} pairs -> {n_tri} triangles ({len(skipped)} pairs without stereo points)",
+            "n_pairs": len(items), "n_unmatched": unmatched, "n_triangles": n_tri, "n_skipped": len(skipped),
+            "skipped": [{"item": f"pair {k}", "reason": why} for k, why in skipped.items()],
             "n_skipped_existing": int(sum(r["skipped"] for r in results)),
             "n_empty": int(sum(r["n_triangles"] == 0 for r in results)),
             "n_surfaces_made_ahead": n_ahead, "s_per_pair": wall / max(1, len(items))}
@@ -321,7 +356,8 @@ def fuse(ctx) -> dict:
     K_fuse, size_fuse = fusion_camera(dive.calibration, cfg.fuse_image_scale)
     items = []
     for cell, members in plan:
-        items.append({"cell": asdict(cell), "out": str(dive.product(f"meshing/cells/{cell.name}.ply")),
+        items.append({"name": cell.name, "cell": asdict(cell),
+                      "out": str(dive.product(f"meshing/cells/{cell.name}.ply")),
                       "plys": [str(dive.products / "meshing/pairs" / f"{index[k]['stem']}.ply") for k in members],
                       "poses": [index[k]["world_T_cam"] for k in members]})
     t0 = time.perf_counter()
@@ -332,7 +368,10 @@ def fuse(ctx) -> dict:
     with atomic_path(dive.product("meshing/fused.ply")) as tmp:
         with StreamingPlyWriter(tmp, colours=False, border_m=max(0.05, 4 * cfg.voxel_size_m)) as w:
             for it, r in zip(items, ctx.imap(_fuse_cell_item, items, K_fuse, size_fuse, cfg, desc="fuse cells",
-                                             unit="cell")):
+                                             unit="cell", name=_cell_name)):
+                if isinstance(r, ItemFailure):
+                    Path(it["out"]).unlink(missing_ok=True)  # later stages leave the cell out
+                    continue
                 results.append(r)
                 V, F, _ = read_ply(it["out"])
                 w.add(V, F, None, Cell(**it["cell"]).core_bounds)
@@ -507,6 +546,7 @@ def texture(ctx) -> dict:
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     index, plan = _cell_plan(dive, cfg)
+    plan, skipped = _existing_cells(ctx, plan, ".ply", "fuse")
     items = []
     for cell, members in plan:
         base = f"meshing/cells/{cell.name}"
@@ -531,7 +571,12 @@ def texture(ctx) -> dict:
     _forget(ctx, [it["colour_out"] for it in items])
     # a cell's cost grows with its mesh (texels, vertices, ray casts) and its views
     results = ctx.map(_texture_cell_item, items, cfg, desc="texture cells", unit="cell",
-                      costs=[os.path.getsize(it["ply"]) * (1 + len(it["views"])) for it in items])
+                      costs=[os.path.getsize(it["ply"]) * (1 + len(it["views"])) for it in items], name=_cell_name)
+    for it, r in zip(items, results):
+        if isinstance(r, ItemFailure):  # later stages leave the cell out
+            Path(it["colour_out"]).unlink(missing_ok=True)
+    plan = [pc for pc, r in zip(plan, results) if not isinstance(r, ItemFailure)]
+    items, results = _succeeded(items, results)
     wall = time.perf_counter() - t0
     frame = _frame(dive)
     georef = make_georef(frame, cfg.crs_epsg)
@@ -547,6 +592,7 @@ def texture(ctx) -> dict:
                  georef.epsg, wall)
     return {"summary": f"{len(items)} cells textured -> model.ply/obj/glb (EPSG:{georef.epsg})",
             "n_cells": len(items), "n_vertices": n_vertices, "n_triangles": n_triangles, "epsg": georef.epsg,
+            "n_skipped": len(skipped), "skipped": skipped,
             "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_cells": max([r["peak_rss_mb"] for r in results] + [0.0])}
 
@@ -587,24 +633,24 @@ def lod(ctx) -> dict:
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     _, plan = _cell_plan(dive, cfg)
+    plan, skipped = _existing_cells(ctx, plan, ".colour.ply", "fuse or texture")
     items = []
     for cell, _ in plan:
         ply = dive.products / f"meshing/cells/{cell.name}.colour.ply"
-        if not ply.exists():
-            raise StageError(f"{ply}: missing (run the texture stage first)")
         lod1 = dive.products / f"meshing/cells/{cell.name}.lod1.ply"
         items.append({"name": cell.name, "ply": str(ply), "lod1": str(lod1) if lod1.exists() else None,
                       "outs": [str(dive.product(f"meshing/tiles/{cell.name}_L{k}.glb"))
                                for k in range(len(cfg.lod_face_fractions))]})
     _forget(ctx, [it["outs"][0] for it in items])
-    results = ctx.map(_lod_cell_item, items, cfg, desc="lod cells", unit="cell")
-    cells = [r for r in results if r["levels"]]
+    results = ctx.map(_lod_cell_item, items, cfg, desc="lod cells", unit="cell", name=_cell_name)
+    cells = [r for r in _succeeded(items, results)[1] if r["levels"]]
     o = dive.spec.origin
     ts = tileset(cells, o.latitude_deg, o.longitude_deg)
     atomic_write_text(dive.product("meshing/tiles/tileset.json"), json.dumps(ts, indent=1))
     n_tiles = sum(len(r["levels"]) for r in cells)
     ctx.log.info("lod: %d cells -> %d tiles", len(cells), n_tiles)
     return {"summary": f"{len(cells)} cells -> {n_tiles} tiles", "n_cells": len(cells), "n_tiles": n_tiles,
+            "n_skipped": len(skipped), "skipped": skipped,
             "geometric_error_m_per_level": [float(np.max([r["levels"][k]["geometric_error_m"] for r in cells]))
                                             for k in range(len(cfg.lod_face_fractions))] if cells else []}
 
@@ -690,6 +736,8 @@ def ortho(ctx) -> dict:
     if cfg.ortho_source not in ("atlas", "views"):
         raise StageError(f"mesh.ortho_source = {cfg.ortho_source!r}: expected 'atlas' or 'views'")
     index, plan = _cell_plan(dive, cfg)
+    plan, skipped = _existing_cells(ctx, plan, ".colour.ply" if cfg.ortho_source == "atlas" else ".ply",
+                                    "fuse or texture")
     cell_plys, lo, hi = [], np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
     cell_atlases = []
     for cell, _ in plan:
@@ -740,7 +788,8 @@ def ortho(ctx) -> dict:
     # a tile's cost is mostly its pair meshes' ray casts (bathymetry) and its cells' atlases or views
     results = ctx.map(_ortho_tile_item, items, grid, frame, cfg, desc="ortho tiles", unit="tile",
                       costs=[1 + len(it["bathy"]["pair_plys"]) + len(it["atlases"]) + len(it["views"])
-                             for it in items])
+                             for it in items], name=lambda it: f"tile {Path(it['out']).stem}")
+    items, results = _succeeded(items, results)  # a failed tile stays transparent in the maps
     wall = time.perf_counter() - t0
     # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs. The assembly files are temporary
     # and left uncompressed; the COG copy compresses on every core (the same bytes as one thread, 4.5 s less of
@@ -788,6 +837,7 @@ def ortho(ctx) -> dict:
     return {"summary": f"{grid.width}x{grid.height} px at {grid.resolution_m:.3f} m, EPSG:{grid.epsg}",
             "width_px": grid.width, "height_px": grid.height, "resolution_m": grid.resolution_m, "epsg": grid.epsg,
             "coverage": n_valid / max(1, grid.width * grid.height), "n_tiles": len(items),
+            "n_skipped": len(skipped), "skipped": skipped,
             "s_per_pair": wall / max(1, len(index)),
             "peak_rss_mb_tiles": max([r["peak_rss_mb"] for r in results] + [0.0])}
 

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.stages import reason_counts
+
 logger = logging.getLogger(__name__)
 
 PAIRS_DIR = "stereo/pairs"
@@ -95,25 +97,42 @@ def _altitudes_at(nav, stamps: np.ndarray) -> np.ndarray:
 
 # --- colour_model ---------------------------------------------------------------------------------------------
 
-def _colour_grids_task(paths: list[str], bayer: str | None) -> tuple[list[np.ndarray], tuple[int, int]]:
-    """The colour model's statistics grids of some images, and the (H, W) they were made at."""
+def _colour_grids_task(paths: list[str], bayer: str | None, levels=None,
+                       frames_cfg=None) -> tuple[list[tuple[int, np.ndarray]], tuple[int, int] | None, dict]:
+    """The colour model's statistics grids of some images ((index in paths, grid) for those fit to learn from), the
+    (H, W) they were made at, and {index: reason} for those that were not (unreadable, blank, over-exposed)."""
     import cv2
 
-    from stereo.preprocess import ColourModel, load_raw_image
+    from pipeline.errors import SensorDataError
+    from stereo.frames import assess
+    from stereo.preprocess import ColourModel, load_raw_image, to_grey
 
-    grids, shape = [], (0, 0)
-    for path in paths:
-        img = load_raw_image(path, bayer)
+    grids, shape, skipped = [], None, {}
+    for k, path in enumerate(paths):
+        try:
+            img = load_raw_image(path, bayer, levels=levels)
+        except SensorDataError as e:
+            skipped[k] = f"unreadable image: {e}"
+            continue
+        q = assess(to_grey(img), frames_cfg) if frames_cfg is not None else None
+        if q is not None and not q.ok:
+            skipped[k] = q.reason
+            continue
         # statistics live on a 64 px grid: a quarter-size image is plenty and 16x cheaper to carry
         h, w = img.shape[:2]
         small = cv2.resize(img, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
+        if shape is not None and small.shape[:2] != shape:
+            skipped[k] = f"{path}: image is {w}x{h} px, unlike the others"
+            continue
         shape = small.shape[:2]
-        grids.append(ColourModel.statistics_grid(small))
-    return grids, shape
+        grids.append((k, ColourModel.statistics_grid(small)))
+    return grids, shape, skipped
 
 
 def colour_model(ctx) -> dict:
     """Learn the left camera's colour / lighting model over images sampled evenly through the dive."""
+    from collections import Counter
+
     from pipeline.errors import StageError
     from stereo.preprocess import ColourModel
 
@@ -124,16 +143,29 @@ def colour_model(ctx) -> dict:
     alts = _altitudes_at(dive.nav, pairs.stamp_s[idx])
     paths = [str(dive.image_path(pairs.left[k])) for k in idx]
     # reading the images is the work (6 s serially for 200): chunks of them on the cluster, the fit here
-    chunks = [paths[k:k + 20] for k in range(0, len(paths), 20)]
-    done = ctx.map(_colour_grids_task, chunks, _bayer(dive), desc="colour model", unit="chunk")
-    shapes = {shape for _, shape in done}
-    if len(shapes) != 1:
-        raise StageError(f"colour_model: the sampled left images differ in size ({sorted(shapes)})")
-    model = ColourModel.fit_grids([g for grids, _ in done for g in grids], shapes.pop(), alts)
+    starts = list(range(0, len(paths), 20))
+    done = ctx.map(_colour_grids_task, [paths[k:k + 20] for k in starts], _bayer(dive), _levels(dive), cfg.frames,
+                   desc="colour model", unit="chunk")
+    # the most common size is the camera's; an image of another size is skipped like an unreadable one
+    sizes = Counter(shape for _, shape, _ in done if shape is not None)
+    if not sizes:
+        raise StageError(f"colour_model: none of the {len(paths)} sampled left images could be used "
+                         f"({reason_counts(r for _, _, sk in done for r in sk.values())})")
+    shape = sizes.most_common(1)[0][0]
+    used, skipped = [], {}
+    for start, (grids, sh, sk) in zip(starts, done):
+        skipped.update({paths[start + k]: why for k, why in sk.items()})
+        if sh == shape:
+            used += [(start + k, g) for k, g in grids]
+        else:
+            skipped.update({paths[start + k]: "image size unlike the others" for k, _ in grids})
+    model = ColourModel.fit_grids([g for _, g in used], shape, alts[[k for k, _ in used]])
     model.save(dive.product("stereo/colour_model.npz"))
-    return {"n_images": len(idx), "atten_per_m": model.atten_per_m.tolist(),
-            "ref_altitude_m": model.ref_altitude_m,
-            "summary": f"colour model from {len(idx)} images, attenuation {np.round(model.atten_per_m, 3).tolist()} /m"}
+    return {"n_images": len(used), "n_skipped": len(skipped), "skipped_reasons": reason_counts(skipped.values()),
+            "skipped": [{"item": f"image {Path(p).name}", "reason": why} for p, why in skipped.items()],
+            "atten_per_m": model.atten_per_m.tolist(), "ref_altitude_m": model.ref_altitude_m,
+            "summary": f"colour model from {len(used)} images ({len(skipped)} skipped), attenuation "
+                       f"{np.round(model.atten_per_m, 3).tolist()} /m"}
 
 
 # --- stereo_pairs ---------------------------------------------------------------------------------------------
@@ -182,13 +214,6 @@ def skipped_pairs(pair_files: list[str]) -> dict[int, str]:
     return out
 
 
-def reason_counts(reasons) -> dict[str, int]:
-    """Counts of skip reasons by kind: the text before the first parenthesis or colon's detail."""
-    counts: dict[str, int] = {}
-    for r in reasons:
-        key = r.split(":")[0].split("(")[0].strip()
-        counts[key] = counts.get(key, 0) + 1
-    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def stereo_pairs(ctx) -> dict:
@@ -219,7 +244,7 @@ def stereo_pairs(ctx) -> dict:
     busy = np.sum([r["time_s"] for r in done], axis=0) if done else np.zeros(3)
     return {"n_pairs": len(items), "n_processed": len(done), "n_existing": len(items) - len(done),
             "n_skipped": len(skipped), "skipped_reasons": reason_counts(skipped.values()),
-            "skipped": [{"pair": Path(items[k][0]).name, "reason": why} for k, why in skipped.items()],
+            "skipped": [{"item": f"pair {Path(items[k][0]).stem}", "reason": why} for k, why in skipped.items()],
             "worker_time_s": {"load": float(busy[0]), "stereo": float(busy[1]), "write": float(busy[2])},
             "points_per_pair_median": float(np.median(pts)) if pts else None,
             "points_per_pair_min": int(min(pts)) if pts else None,

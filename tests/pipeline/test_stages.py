@@ -158,3 +158,55 @@ def test_prepare_steps_start_after_their_inputs_and_only_on_a_cluster(dive):
         (dive.products / "c.txt").unlink()  # c alone to redo: its prepare step starts before it
         run_stages(dive, cfg, PREPARED, client=client)
         assert CALLS == ["prepare c", "c 5"]
+
+
+def _fragile(x):
+    if x % 4 == 3:
+        raise ValueError(f"item {x} is broken")
+    return x
+
+
+def test_context_map_isolates_failing_items_serial_and_on_dask(dive):
+    """With a naming function, an item whose task raises comes back as an ItemFailure with its reason and is
+    recorded in ctx.failures; the others still come back, in order. Without one, the error ends the map."""
+    from dask.distributed import Client, LocalCluster
+
+    from pipeline.stages import ItemFailure
+
+    ctx = Context(dive, load_config("default"))
+    with pytest.raises(ValueError, match="item 3 is broken"):
+        ctx.map(_fragile, range(8))
+
+    def check(out):
+        assert [r for r in out if not isinstance(r, ItemFailure)] == [0, 1, 2, 4, 5, 6]
+        assert [(r.item, r.reason) for r in out if isinstance(r, ItemFailure)] == [
+            ("cell 3", "ValueError: item 3 is broken"), ("cell 7", "ValueError: item 7 is broken")]
+
+    check(ctx.map(_fragile, range(8), name=lambda x: f"cell {x}"))
+    assert [f["item"] for f in ctx.failures] == ["cell 3", "cell 7"]
+    ctx.failures.clear()
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        ctx.client = client
+        check(ctx.map(_fragile, range(8), name=lambda x: f"cell {x}"))
+    assert len(ctx.failures) == 2
+
+
+def _make_partly(ctx):
+    ctx.map(_fragile, range(4), name=lambda x: f"tile {x}")
+    atomic_write_text(ctx.dive.product("c/one.txt"), "one")
+    return {"not_made": {"c/two.txt": "no truth for it"}}
+
+
+def test_a_stage_may_leave_out_an_output_it_says_it_cannot_make(dive):
+    """A declared output named under result["not_made"] may be absent (evaluate without truth/), the item failures
+    of its maps enter its report, and the stage is then fresh; an output missing without a word is an error."""
+    stage = Stage("c", _make_partly, ["raw:raw.txt"], ["c/one.txt", "c/two.txt"])
+    run_stages(dive, load_config("default"), [stage])
+    report = json.loads((dive.products / "reports" / "c.json").read_text())
+    assert report["result"]["n_failed"] == 1 and report["result"]["failed"] == [
+        {"item": "tile 3", "reason": "ValueError: item 3 is broken"}]
+    assert run_stages(dive, load_config("default"), [stage])[0]["skipped"]
+    silent = Stage("d", lambda ctx: {}, [], ["d.txt"])
+    with pytest.raises(StageError, match="finished without writing d.txt"):
+        run_stages(dive, load_config("default"), [silent])
