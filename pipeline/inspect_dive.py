@@ -438,7 +438,7 @@ def measure_image_levels(folder: Path, names: list[str], n: int = 32) -> ImageLe
         wnote = what + f" -> {white:g}" + (f" ({bits}-bit data" + (f" in a {dtype.itemsize * 8}-bit container)"
                                                                    if bits != dtype.itemsize * 8 else ")")
                                            if bits else "")
-        if mx < 0.5 * white:
+        if mx < 0.5 * white and white < cmax:
             wnote += "; the sample is dark, so the camera may have more bits than this"
     floor = np.percentile(mins, 90) - mn
     if len(mins) >= 4 and mn > 0 and floor <= max(3.0, 0.05 * mn) and (white is None or mn < 0.1 * white):

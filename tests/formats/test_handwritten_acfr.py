@@ -104,5 +104,5 @@ def test_init_and_check_a_handwritten_acfr_dive(handwritten_dive, capsys):
     capsys.readouterr()
     assert main(["check", "--pairs", "1", str(d)]) == 0
     out = capsys.readouterr().out
-    assert "unknown label EVOLOGICS_FIX: 5" in out and "baseline 69.5 mm" in out
+    assert "skipped labels (sensors seafloor does not use): EVOLOGICS_FIX 5" in out and "baseline 69.5 mm" in out
     assert "no texture to measure the calibration on" in out  # black test images
