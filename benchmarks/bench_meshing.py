@@ -4,6 +4,7 @@ before/after blending images for docs/img/. Prints figures, asserts nothing.
 
     nice python benchmarks/bench_meshing.py            # about 5 minutes on 2 shared cores
     nice python benchmarks/bench_meshing.py --quick    # smaller dive, no memory runs
+    nice python benchmarks/bench_meshing.py --steep [--cells DIR/meshing/cells/*.lod1.ply]   # steep cells
 """
 
 from __future__ import annotations
@@ -237,6 +238,85 @@ def memory_run(north_m: float, east_m: float, q) -> None:
            "process_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
 
 
+def _xatlas_worker(V, F, texel, q) -> None:
+    from meshing.config import MeshConfig
+    from meshing.texture import parametrize
+
+    t = time.perf_counter()
+    _, _, _, size = parametrize(V, F, MeshConfig(texture_parametrization="xatlas", texture_texel_m=texel))
+    q.put((time.perf_counter() - t, size))
+
+
+def xatlas_time(V, F, texel: float, timeout_s: float) -> str:
+    """xatlas's parametrisation of a mesh in a spawned process, given up after timeout_s (it holds the GIL)."""
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=_xatlas_worker, args=(V, F, texel, q))
+    t = time.perf_counter()
+    p.start()
+    p.join(timeout_s)
+    if p.is_alive():
+        p.terminate()
+        p.join()
+        return f"> {timeout_s:.0f} s (stopped)"
+    dt, size = q.get()
+    return f"{dt:.1f} s, {size} px (process {time.perf_counter() - t:.1f} s)"
+
+
+def steep_timings(cells: list[str], xatlas_timeout_s: float) -> None:
+    """Texture (parametrisation + atlas fill from views), LOD and ortho per triangle on the synthetic steep bommie
+    against the flat floor of the same triangle size (tests/meshing/steep_mesh.py); then the parametrisations alone
+    on given cell meshes (e.g. a reef dive's meshing/cells/<cell>.lod1.ply), xatlas in a process with a timeout."""
+    import sys
+
+    from meshing.config import MeshConfig
+    from meshing.lod import level_error, simplify
+    from meshing.ortho import AtlasPart, make_grid, ortho_tile_from_atlases
+    from meshing.texture import parametrize, texture_mesh
+    from pipeline.geo import LocalFrame
+
+    sys.path.insert(0, str(REPO / "tests" / "meshing"))
+    from steep_mesh import flat_mesh, render_views, steep_mesh
+
+    cfg = MeshConfig()
+    frame = LocalFrame(-33.84, 151.26)
+    rows = {}
+    for name, (V, F) in (("flat", flat_mesh()), ("steep", steep_mesh())):
+        views, scene = render_views(V, F)
+        t = time.perf_counter()
+        _, _, _, size = parametrize(V, F, cfg)
+        t_param = time.perf_counter() - t
+        t = time.perf_counter()
+        tm = texture_mesh(V, F, views, cfg, scene)
+        t_tex = time.perf_counter() - t
+        t = time.perf_counter()
+        Vs, Fs, _ = simplify(V, F, int(len(F) * 0.2))
+        level_error(V, Vs, Fs)
+        t_lod = time.perf_counter() - t
+        part = AtlasPart(tm.vertices, tm.triangles, tm.uv, tm.atlas, tm.valid, (-1.5, -1.5, 1.5, 1.5))
+        grid = make_grid((-1.5, -1.5, 1.5, 1.5), cfg.ortho_resolution_m, frame)
+        t = time.perf_counter()
+        ortho_tile_from_atlases(grid, frame, slice(0, grid.height), slice(0, grid.width), [part], 0.0)
+        t_ortho = time.perf_counter() - t
+        n = len(F)
+        rows[name] = {"faces": n, "atlas_px": size, "param_s": t_param, "texture_s": t_tex,
+                      "texture_us_per_face": 1e6 * t_tex / n, "lod_us_per_face": 1e6 * t_lod / n,
+                      "ortho_s": t_ortho}
+        print(name, json.dumps({k: round(float(v), 3) for k, v in rows[name].items()}))
+    print("texture time per face steep / flat:",
+          round(rows["steep"]["texture_us_per_face"] / rows["flat"]["texture_us_per_face"], 2))
+    V, F = steep_mesh()
+    print("xatlas on the synthetic steep mesh:", xatlas_time(V, F, cfg.texture_texel_m, xatlas_timeout_s))
+    from meshing.export import read_ply
+
+    for path in cells:
+        V, F, _ = read_ply(path)
+        t = time.perf_counter()
+        _, _, _, size = parametrize(V, F, MeshConfig(texture_parametrization="charts"))
+        print(f"{path}: {len(F)} faces; charts {time.perf_counter() - t:.2f} s, {size} px; xatlas",
+              xatlas_time(V, F, cfg.texture_texel_m, xatlas_timeout_s))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
@@ -244,7 +324,13 @@ def main() -> None:
     ap.add_argument("--demo-only", action="store_true", help="only write docs/img/blend_*.png")
     ap.add_argument("--memory-only", action="store_true", help="only the memory runs")
     ap.add_argument("--memory-sizes", default="5x3.2,10x3.2", help="dive sizes (north x east, m) of the memory runs")
+    ap.add_argument("--steep", action="store_true", help="only the steep-cell figures (texture, LOD, ortho)")
+    ap.add_argument("--cells", nargs="*", default=[], help="--steep: also parametrise these cell meshes (PLY)")
+    ap.add_argument("--xatlas-timeout", type=float, default=120.0, help="--steep: give xatlas this long (s)")
     args = ap.parse_args()
+    if args.steep:
+        steep_timings(args.cells, args.xatlas_timeout)
+        return
     if args.demo_only:
         blend_demo(REPO / "docs" / "img")
         return

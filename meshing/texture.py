@@ -237,12 +237,15 @@ def best_view_labels(points: np.ndarray, normals: np.ndarray, views: list[View],
 
 
 def colour_surface(points: np.ndarray, normals: np.ndarray, views: list[View], cfg: MeshConfig, scene=None,
-                   blend_levels: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   blend_levels: int | None = None, scattered: bool = False) -> tuple[np.ndarray, np.ndarray,
+                                                                                     np.ndarray]:
     """Colour a 2D grid of surface points (texels or ground pixels) from the best views, multi-band blended.
 
     Args:
         points, normals: (H, W, 3) world; NaN points are empty.
         blend_levels: pyramid levels (default cfg.blend_levels; 1 = hard seams, for comparison).
+        scattered: a view's points may lie all over the grid (a packed chart atlas, where the bounding box of a
+            view's texels is the whole atlas): its colours are sampled only within the blend margin of its texels.
     Returns:
         rgb (H, W, 3) float32, valid (H, W) bool, labels (H, W) int (-1 = no view).
     """
@@ -272,11 +275,24 @@ def colour_surface(points: np.ndarray, normals: np.ndarray, views: list[View], c
         c0, c1 = max(0, cols.min() - margin), min(W, cols.max() + 1 + margin)
         p = points[r0:r1, c0:c1].reshape(-1, 3)
         ok = np.all(np.isfinite(p), axis=1)
-        uv, z = project(np.where(ok[:, None], p, 0.0), view)
         w, h = view.image_size
-        ok &= (z > 0.05) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
         col = np.zeros((len(p), 3), np.float32)
-        col[ok] = sample(image, uv[ok])[:, :3]
+        if scattered:
+            import cv2
+
+            # only the surface points within the blend margin of the view's texels are projected
+            near = cv2.dilate((labels[r0:r1, c0:c1] == k).astype(np.uint8), np.ones((2 * margin + 1,) * 2, np.uint8))
+            idx = np.flatnonzero(ok & (near.ravel() > 0))
+            ok[:] = False
+            uv, z = project(p[idx], view)
+            inside = (z > 0.05) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) \
+                & (uv[:, 1] <= h - 0.5)
+            ok[idx[inside]] = True
+            col[idx[inside]] = sample(image, uv[inside])[:, :3]
+        else:
+            uv, z = project(np.where(ok[:, None], p, 0.0), view)
+            ok &= (z > 0.05) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+            col[ok] = sample(image, uv[ok])[:, :3]
         shape = (r1 - r0, c1 - c0)
         blender.add(col.reshape(shape + (3,)), (labels[r0:r1, c0:c1] == k).astype(np.float32), ok.reshape(shape),
                     offset=(r0, c0))
@@ -637,7 +653,8 @@ def texture_mesh(vertices: np.ndarray, triangles: np.ndarray, views: list[View],
     vmapping, tris, uv_px, size = parametrize(vertices, triangles, cfg)
     V = vertices[vmapping]
     points, normals = rasterize_atlas(V, tris, uv_px, size)
-    rgb, valid, _ = colour_surface(points, normals, views, cfg, scene)
+    # a vertex per chart corner: more vertices than the mesh's means charts, packed, with views' texels scattered
+    rgb, valid, _ = colour_surface(points, normals, views, cfg, scene, scattered=len(V) > len(vertices))
     # Bleed colours into the gutters so that bilinear/mipmapped lookups at chart edges do not fetch black
     rgb = fill_invalid(rgb, valid)
     atlas = np.clip(rgb, 0, 255).round().astype(np.uint8)
