@@ -48,8 +48,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "camera": {"width_px": 680, "height_px": 512},
         "survey": {"pattern": "lawnmower", "length_m": 8.0, "width_m": 8.0, "lines": 4, "cross_lines": True,
                    "altitude_m": 3.5},
-        # Bommies 1-2 m high with near-vertical walls: at the usual 2 m the camera would pass 0-1 m over their tops
-        # (and the footprint would be smaller than a bommie); 3.5 m keeps 1.5 m or more over them
+        # Bommies 1-2 m high with near-vertical walls: at the usual 2 m the footprint is smaller than a bommie and
+        # its walls and the floor at their feet get few views; 3.5 m sees a bommie whole
         "terrain": {"cell_m": 0.02, "margin_m": 3.0, "mound_profile": "reef", "mound_height_m": [1.0, 2.0],
                     "mound_radius_m": [0.8, 1.6], "mounds_per_100m2": 4.0, "min_mounds": 4, "mound_spacing_m": 0.8,
                     "mound_wall_m": 0.05},
