@@ -480,13 +480,16 @@ def heading_findings(headings: list[tuple[str, float, str]]) -> Findings:
     return f
 
 
-def usbl_findings(nav, body_T_sensors: dict, limits, where) -> tuple[Findings, str | None]:
-    """USBL fixes whose slant range is shorter than the vehicle's depth below the surface (the ship's transducer
-    is a few metres down: 5 m + 5 % is allowed), and fixes far from dead reckoning once its drift is removed
-    (a running median of the fix-minus-DR offsets over 9 fixes). Returns the findings and a note when dead
-    reckoning could not be computed."""
+def usbl_findings(nav, body_T_sensors: dict, limits, where, nav_cfg=None) -> tuple[Findings, str | None]:
+    """USBL fixes whose slant range is shorter than the vehicle's depth below the surface by more than range
+    noise explains (3 x nav.usbl_range_sigma_m, plus 5 m for the ship's transducer depth and 2 % for the sound
+    speed), and fixes far from dead reckoning once its drift is removed (a running median of the fix-minus-DR
+    offsets over 9 fixes). Returns the findings and a note when dead reckoning could not be computed."""
     import logging
 
+    from navigation.config import NavConfig
+
+    nav_cfg = nav_cfg or NavConfig()
     f = Findings()
     u = nav.usbl
     if u is None or len(u.stamp_s) == 0:
@@ -496,13 +499,12 @@ def usbl_findings(nav, body_T_sensors: dict, limits, where) -> tuple[Findings, s
     if len(dep_t):
         d_at = np.interp(t, dep_t, dep)
         sr = np.asarray(u.slant_range_m, float)
-        tol = 5.0 + 0.05 * np.abs(d_at)
+        tol = 3 * nav_cfg.usbl_range_sigma_m + 5.0 + 0.02 * np.abs(d_at)
         for i in np.flatnonzero(np.isfinite(sr) & (sr < np.abs(d_at) - tol)):
             f.add("USBL slant range shorter than the depth", where(t[i]),
-                  f"slant range {sr[i]:.1f} m, vehicle depth {d_at[i]:.1f} m")
+                  f"slant range {sr[i]:.1f} m, vehicle depth {d_at[i]:.1f} m, noise allowed {tol[i]:.1f} m")
     if len(t) < 3 or len(nav.dvl.stamp_s) < 2 or len(nav.attitude.stamp_s) < 2:
         return f, None
-    from navigation.config import NavConfig
     from navigation.dead_reckoning import dead_reckon
 
     inside = (t >= nav.dvl.stamp_s[0]) & (t <= nav.dvl.stamp_s[-1]) & np.all(np.isfinite(u.position_ned_m[:, :2]),
@@ -513,7 +515,7 @@ def usbl_findings(nav, body_T_sensors: dict, limits, where) -> tuple[Findings, s
     old = dr_log.level
     dr_log.setLevel(logging.WARNING)
     try:
-        dr = dead_reckon(nav, body_T_sensors, NavConfig(), extra_stamps_s=t[inside])
+        dr = dead_reckon(nav, body_T_sensors, nav_cfg, extra_stamps_s=t[inside])
     except Exception as e:  # noqa: BLE001 - a check must report, not fail; the nav stages will say more
         return f, f"USBL against dead reckoning not checked ({type(e).__name__}: {e})"
     finally:

@@ -1054,7 +1054,13 @@ def _check_nav_plausibility(res: CheckResult, root: Path, spec, nav) -> None:
                             spec.limits),
              heading_findings(idx.headings)]
     body_T = {k.removeprefix("body_T_"): lever_arm_pose(v[:3], v[3:]) for k, v in vars(spec.lever_arms).items()}
-    uf, note = usbl_findings(nav, body_T, spec.limits, lambda t: idx.at("SSBL_FIX", t - off.usbl))
+    try:  # the dive's own noise figures (DIVE/config.yaml), as the navigation will use them
+        from pipeline.config import load_config
+
+        nav_cfg = load_config("default", root).nav
+    except SeafloorError:
+        nav_cfg = None
+    uf, note = usbl_findings(nav, body_T, spec.limits, lambda t: idx.at("SSBL_FIX", t - off.usbl), nav_cfg)
     parts.append(uf)
     if note:
         res.problem(False, "navigation", note)

@@ -278,14 +278,17 @@ def test_heading_outside_0_360(tmp_path, capsys):
 def test_usbl_slant_range_shorter_than_the_depth(tmp_path, capsys):
     nav = _straight_nav(20.0)
     dive = write_acfr_dive(tmp_path / "d", nav=nav)
-    nav.usbl.slant_range_m[:] = 25.0  # the vehicle at 10 m: plausible
-    nav.usbl.slant_range_m[2] = 1.5  # cannot reach 10 m down
+    nav.depth.depth_m += 50.0
+    nav.usbl.position_ned_m[:, 2] += 50.0
+    nav.usbl.slant_range_m[:] = 65.0  # the vehicle at 60 m: plausible
+    nav.usbl.slant_range_m[1] = 40.0  # 5 m noise, 4 sigma short: plausible still
+    nav.usbl.slant_range_m[2] = 20.0  # cannot reach 60 m down
     log = _write_log(dive, nav)
     rc, out = _check(dive, capsys)
     assert rc == 0, out
     line = _line_of(log, lambda ln: ln.startswith(f"SSBL_FIX: {_stamp(nav.usbl.stamp_s[2])}"))
-    assert (f"warning: {log}:{line}: USBL slant range shorter than the depth: 1 (slant range 1.5 m, vehicle depth "
-            "10.1 m)") in out
+    assert (f"warning: {log}:{line}: USBL slant range shorter than the depth: 1 (slant range 20.0 m, vehicle depth "
+            "60.1 m, noise allowed 21.2 m)") in out
 
 
 def test_usbl_fix_far_from_dead_reckoning(tmp_path, capsys):
