@@ -603,7 +603,7 @@ def _shelf_pack(ext: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
         height = y + shelf
         if height <= edge:
             break
-        edge = max(edge + 1, int(np.ceil(np.sqrt(edge * height))))
+        edge = max(edge + 1, min(int(np.ceil(np.sqrt(edge * height))), int(edge * 1.02)))
     offset = np.zeros((len(ext), 2))
     offset[order, 0], offset[order, 1] = xs, ys
     return edge, offset, rotated
