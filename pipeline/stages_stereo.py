@@ -25,6 +25,8 @@ from pipeline.stages import reason_counts
 logger = logging.getLogger(__name__)
 
 PAIRS_DIR = "stereo/pairs"
+VO_LINKS = "stereo/visual_odometry.npz"
+"""The accepted relative poses of consecutive pairs as feature links (inlier indices), and every pair tried."""
 
 
 # --- per-pair product I/O -------------------------------------------------------------------------------------
@@ -376,6 +378,7 @@ def loop_closures(ctx) -> dict:
     from navigation.measurements import RelativePoseConstraint
     from navigation.trajectory import read_tum
     from pipeline.atomic import atomic_path, atomic_write_text
+    from stereo.bundle import Link
     from stereo.loops import close_loops, registration_errors
     from stereo.relative_pose import pose_error
 
@@ -397,6 +400,11 @@ def loop_closures(ctx) -> dict:
                      desc="visual odometry", unit="pair")
         fixed = [RelativePoseConstraint(r.i, r.j, r.cam_i_T_cam_j, r.covariance, "visual_odometry", r.n_inliers)
                  for r in vo if r.accepted]
+    # the accepted links between consecutive pairs, for the bundle adjustment's tracks (the same _vo_task)
+    with atomic_path(dive.product(VO_LINKS)) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **_pack_links([Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]),
+                     tried=np.array([(r.i, r.j) for r in vo], np.int64).reshape(-1, 2))
 
     def verify(batch):
         return ctx.map(_verify_task, batch, pair_files, cfg.relative_pose, cfg.loops.prior_gate_sigma,
@@ -585,8 +593,15 @@ def bundle_adjust(ctx) -> dict:
         links.append(Link(int(i), int(j), ii[off[k]:off[k + 1]], jj[off[k]:off[k + 1]]))
     neighbours = [(k, k + d) for k in range(n) for d in range(1, cfg.bundle.neighbour_links + 1) if k + d < n]
     t_links = time.perf_counter()
-    vo = ctx.map(_vo_task, neighbours, pair_files, cfg.relative_pose, desc="bundle tracks", unit="pair")
-    links += [Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]
+    # links that loop_closures' visual odometry made already (same pairs, same settings) are not made again
+    with np.load(dive.require(VO_LINKS)) as z:
+        made = {k: z[k] for k in z.files}
+    tried = {(int(i), int(j)) for i, j in made.pop("tried")}
+    vo = ctx.map(_vo_task, [ij for ij in neighbours if ij not in tried], pair_files, cfg.relative_pose,
+                 desc="bundle tracks", unit="pair")
+    new = {(r.i, r.j): Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted}
+    new.update({(ln.i, ln.j): ln for ln in _unpack_links(made) if (ln.i, ln.j) in set(neighbours)})
+    links += [new[ij] for ij in neighbours if ij in new]
     t_links = time.perf_counter() - t_links
     # The rest is serial (GTSAM holds the GIL all along): on a cluster it runs in a worker, which leaves the
     # driver's scheduler free to hand the idle core the work that later stages start ahead (pair surfaces).
@@ -620,8 +635,8 @@ STAGES = [
     ("stereo_pairs", stereo_pairs, ["raw:*"], [PAIRS_DIR], "stereo"),
     ("loop_closures", loop_closures, [PAIRS_DIR, "nav/slam_initial.tum"],
      ["stereo/loop_closures.csv", "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
-      "stereo/registration_errors.csv"], "stereo"),
+      "stereo/registration_errors.csv", VO_LINKS], "stereo"),
     ("bundle_adjust", bundle_adjust, [PAIRS_DIR, "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
-                                      "stereo/loop_closures.csv"],
+                                      "stereo/loop_closures.csv", VO_LINKS],
      ["nav/slam.tum"], "stereo"),
 ]

@@ -132,8 +132,10 @@ class LoopConfig:
     """Propose / verify / optimise rounds at most (stops earlier when no new closure is accepted)."""
     prior_gate_sigma: float = 5.0
     """A verified pose must agree with the trajectory's prediction within this Mahalanobis distance."""
-    visual_odometry: bool = False
-    """Also add relative poses between consecutive pairs."""
+    visual_odometry: bool = True
+    """Also add the relative poses of consecutive pairs (visual odometry, Mahon et al. 2008) to the pose graph:
+    without them, the poses between crossovers rest on the dead reckoning's drift alone. The bundle adjustment
+    reuses them as its first neighbour links."""
     camera_fov_deg: tuple[float, float] = (42.0, 34.0)
     """Field of view (horizontal, vertical) used for footprints when no calibration is given."""
 

@@ -19,6 +19,7 @@ from stereo.preprocess import full_scale
 class FrameQuality:
     low: float  # 0.5th intensity percentile, share of full scale
     high: float  # 99.5th percentile
+    mean: float
     saturated_share: float  # pixels at full scale
     gain: float  # what the detector image is multiplied by (1: not dark)
     reason: str = ""  # why the frame is unusable; "" when it is fit
@@ -35,7 +36,7 @@ def assess(image: np.ndarray, cfg: FrameConfig = FrameConfig()) -> FrameQuality:
     # every 4th pixel each way: percentiles of 20 k samples instead of 350 k, the same to a grey level
     sample = img[::4, ::4].reshape(-1).astype(np.float32) / full
     if sample.size == 0:
-        return FrameQuality(0.0, 0.0, 0.0, 1.0, "empty image")
+        return FrameQuality(0.0, 0.0, 0.0, 0.0, 1.0, "empty image")
     low, high = (float(v) for v in np.percentile(sample, [0.5, 99.5]))
     saturated = float(np.mean(sample >= 1.0 - 0.5 / full))
     gain = float(np.clip(0.25 / high, 1.0, cfg.dark_gain_max)) if high > 0 else cfg.dark_gain_max
@@ -46,4 +47,4 @@ def assess(image: np.ndarray, cfg: FrameConfig = FrameConfig()) -> FrameQuality:
         what = "dark" if high < cfg.min_contrast else "blank"
         reason = (f"{what} frame (intensities {low:.1%}-{high:.1%} of full scale; "
                   f"stereo.frames.min_contrast is {cfg.min_contrast:.1%})")
-    return FrameQuality(low, high, saturated, gain, reason)
+    return FrameQuality(low, high, float(sample.mean()), saturated, gain, reason)

@@ -76,8 +76,11 @@ def feature_rectification(calib: StereoCalibration, cfg: StereoConfig) -> tuple[
 
 def pair_problem(left: np.ndarray, right: np.ndarray, calib: StereoCalibration,
                  cfg: StereoConfig = StereoConfig()) -> tuple[str, tuple[float, float]]:
-    """Why a pair of original images cannot be used ("" when it can), and the detector gains of its two frames
-    (stereo.frames.assess: dark frames are brightened)."""
+    """Why a pair of original images cannot be used ("" when it can), and the detector gains of its two frames:
+    the left's brightens a dark frame (stereo.frames.assess), the right's brings the right frame to the left's
+    mean. Lucas-Kanade tracking assumes the brightness of a point is the same in both images, which two cameras
+    rarely give (a colour camera behind a Bayer filter beside a mono one: a third darker on the ACFR rig); tracked
+    without it, a third fewer points survive and their depth errors double."""
     w, h = calib.image_size
     for name, img in (("left", left), ("right", right)):
         if img.shape[1] != w or img.shape[0] != h:
@@ -86,7 +89,8 @@ def pair_problem(left: np.ndarray, right: np.ndarray, calib: StereoCalibration,
     for name, qk in zip(("left", "right"), q):
         if not qk.ok:
             return f"{name} {qk.reason}", (1.0, 1.0)
-    return "", (q[0].gain, q[1].gain)
+    ratio = float(np.clip(q[0].mean / max(q[1].mean, 1e-9), 1 / cfg.frames.dark_gain_max, cfg.frames.dark_gain_max))
+    return "", (q[0].gain, q[0].gain * ratio)
 
 
 def process_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration, cfg: StereoConfig = StereoConfig(),

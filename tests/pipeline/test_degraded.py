@@ -109,7 +109,7 @@ def test_a_degraded_dive_without_truth_makes_every_product_and_reports_what_it_s
     # a cell that cannot be read any more fails alone in texture
     again = tmp_path / "again"
     shutil.copytree(out, again)
-    cells = sorted((again / "meshing/cells").glob("*[0-9].ply"))
+    cells = sorted(p for p in (again / "meshing/cells").glob("cell_*.ply") if p.name.count(".") == 1)
     assert len(cells) >= 2
     cells[0].write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n")
     assert main(["-q", "process", str(dive), "--out", str(again), "--workers", "1", "--from", "texture",

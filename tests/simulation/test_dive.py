@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import yaml
 
 import simulation
 from simulation.dive_writer import write_images, write_simulated
@@ -106,11 +107,21 @@ def test_interrupted_simulate_resumes_and_refuses_other_settings(tmp_path):
         write_simulated(tmp_path / "x", other, images=False)
 
 
+def _usbl_far(res) -> tuple[int, list]:
+    """(how many USBL fixes check found far from dead reckoning, the other problems)."""
+    far = [p for p in res.problems if p.what.startswith("USBL fix far from dead reckoning: ")]
+    n = sum(int(p.what.split(": ")[1].split()[0]) for p in far)
+    return n, [p for p in res.problems if p not in far]
+
+
 def test_check_accepts_the_tiny_dive(tiny_dive):
     from pipeline.inspect_dive import check_dive
 
     res = check_dive(tiny_dive)
-    assert res.ok and not res.problems, [p.what for p in res.problems]
+    # the one warning a clean simulated dive earns: the USBL outliers the simulator injects, each found
+    far, rest = _usbl_far(res)
+    assert res.ok and not rest, [p.what for p in rest]
+    assert far == yaml.safe_load((tiny_dive / "truth" / "noise.yaml").read_text())["realised"]["usbl_outliers"]
     assert res.n_pairs == 42
     fe = res.calibration["features"]
     assert fe["n_matches"] > 500 and fe["dy_median_px"] < 0.3
@@ -128,7 +139,9 @@ def test_check_accepts_preset_dives(tmp_path, preset):
     write_images(out, sim, progress=False, only=[0, (n - 1) // 2, n - 1])
     res = check_dive(out)
     assert res.ok, [p.what for p in res.problems if p.fatal]
-    assert [p.what for p in res.problems] == [
+    far, rest = _usbl_far(res)
+    assert far == int(np.sum(sim.errors.usbl_outlier))
+    assert [p.what for p in rest] == [
         f"{2 * n - 6} of {2 * n} paired images are not on disk, e.g. {sim.images.left[1]}"]
     assert res.n_pairs == n
     assert res.calibration["image_size"] == list(sim.calibration.image_size)
