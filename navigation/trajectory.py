@@ -88,28 +88,30 @@ def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:
 
 
 def read_tum(path: str | os.PathLike) -> Trajectory:
-    """Read a TUM trajectory; '#' comments and blank lines are skipped, anything else malformed is an error."""
+    """Read a TUM trajectory; '#' comments and blank lines are skipped, anything else malformed is an error naming
+    file:line (a wrong value count, a non-number, a non-finite value, a quaternion whose norm is not 1)."""
+    from pipeline.formats.textio import parse_float, read_text
+
     rows = []
-    try:
-        lines = open(path, encoding="utf-8").read().splitlines()
-    except FileNotFoundError:
-        raise SensorDataError(f"{path}: no such TUM trajectory file") from None
-    for lineno, line in enumerate(lines, 1):
+    text = read_text(path, SensorDataError, "TUM trajectory file", controls=False)
+    for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
         parts = s.replace(",", " ").split()
         if len(parts) != 8:
             raise SensorDataError(f"{path}:{lineno}: has {len(parts)} values, expected 8 (stamp tx ty tz qx qy qz qw)")
-        try:
-            rows.append([float(v) for v in parts])
-        except ValueError:
-            raise SensorDataError(f"{path}:{lineno}: non-numeric value in {s!r}") from None
+        row = [parse_float(v) for v in parts]
+        if None in row:
+            raise SensorDataError(f"{path}:{lineno}: non-numeric value in {s[:80]!r}")
+        if not all(np.isfinite(row)):
+            raise SensorDataError(f"{path}:{lineno}: non-finite value in {s[:80]!r}")
+        norm = float(np.linalg.norm(row[4:8]))
+        if abs(norm - 1) > 1e-3:
+            raise SensorDataError(f"{path}:{lineno}: quaternion has norm {norm:.4g}, expected 1")
+        rows.append(row)
     if not rows:
         raise SensorDataError(f"{path}: no poses")
     a = np.asarray(rows)
     norms = np.linalg.norm(a[:, 4:8], axis=1)
-    if np.any(np.abs(norms - 1) > 1e-3):
-        bad = int(np.argmax(np.abs(norms - 1) > 1e-3))
-        raise SensorDataError(f"{path}: quaternion of pose {bad} has norm {norms[bad]:.4f}, expected 1")
     return Trajectory.from_positions_quats(a[:, 0], a[:, 1:4], a[:, 4:8] / norms[:, None])

@@ -61,24 +61,24 @@ def parse_set(items: list[str] | None) -> dict:
         key, raw = item.split("=", 1)
         try:
             value = yaml.safe_load(raw) if raw != "" else ""
-        except yaml.YAMLError:
+        except (yaml.YAMLError, RecursionError):
             value = raw
         node = out
-        parts = key.strip().split(".")
-        for p in parts[:-1]:
+        parts = [p.strip() for p in key.strip().split(".")]
+        if not all(parts):
+            raise ConfigError(f"--set {item!r}: {key.strip()!r} is not a section.key name")
+        for i, p in enumerate(parts[:-1]):
             node = node.setdefault(p, {})
+            if not isinstance(node, dict):  # e.g. `run=1` then `run.workers=2`
+                raise ConfigError(f"--set {item!r}: {'.'.join(parts[:i + 1])} was set to a value, not a section")
         node[parts[-1]] = value
     return out
 
 
 def _read_yaml(path: Path) -> dict:
-    import yaml
+    from pipeline.formats.textio import load_yaml, read_text
 
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        raise ConfigError(f"{path}{f':{mark.line + 1}' if mark else ''}: not valid YAML") from None
+    data = load_yaml(read_text(path, ConfigError, "config file"), path, ConfigError) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections")
     return data

@@ -170,19 +170,13 @@ def locate_dive_spec(dive_root: str | os.PathLike, products: str | os.PathLike |
 
 
 def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
-    import yaml
+    from pipeline.formats.textio import load_yaml, read_text
 
     path = Path(path)
     if not path.exists():
         raise DiveLayoutError(f"{path}: no dive.yaml (run `seafloor init {path.parent}` to write one)")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except UnicodeDecodeError as e:
-        raise DiveLayoutError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark else ""
-        raise DiveLayoutError(f"{path}{line}: not valid YAML ({getattr(e, 'problem', e)})") from None
+    text = read_text(path, DiveLayoutError, "dive.yaml")
+    data = load_yaml(text, path, DiveLayoutError) or {}
     if not isinstance(data, dict):
         raise DiveLayoutError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     if "origin" not in data:
@@ -190,15 +184,25 @@ def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
     try:
         return from_dict(DiveSpec, data)
     except ConfigError as e:
-        line = _line_of_key(path, str(e).split(":")[0].split(".")[-1])
+        line = _line_of_key(text, str(e).split(":")[0])
         raise DiveLayoutError(f"{path}{line}: {e}") from None
 
 
-def _line_of_key(path: Path, key: str) -> str:
-    for i, line in enumerate(path.read_text(encoding="utf-8", errors="replace").split("\n"), 1):
-        if line.strip().startswith(f"{key}:"):
-            return f":{i}"
-    return ""
+def _line_of_key(text: str, dotted: str) -> str:
+    """':<line>' of the key a ConfigError names (`lever_arms.body_T_dvl[2]`): the last part, searched after the
+    line of each part before it (so `images.folder` is not found under `nav`); '' when not found."""
+    import re
+
+    start = 0
+    found = ""
+    lines = text.splitlines()
+    for key in re.sub(r"\[\d+\]", "", dotted).split("."):
+        pat = re.compile(rf"(^|[\s{{,]){re.escape(key)}\s*:")
+        hit = next((i for i in range(start, len(lines)) if pat.search(lines[i].split("#", 1)[0])), None)
+        if hit is None:
+            break
+        start, found = hit, f":{hit + 1}"
+    return found
 
 
 def dump_dive_spec(spec: DiveSpec) -> dict:

@@ -7,6 +7,8 @@
     acfr_pose    stereo_pose_est.data (V1, V2) and vehicle_pose_est.data
     native       seafloor's CSV navigation format (docs/native-format.md)
     load         load_nav / load_calibration: a dive as its dive.yaml describes it
+    calib_checks the numeric checks both calibration readers apply (finite, K, principal point, R, baseline, size)
+    textio       strict UTF-8 text and YAML with errors naming file:line; strtod-like number parsing
 """
 
 import logging

@@ -21,6 +21,8 @@ import numpy as np
 
 from pipeline.atomic import atomic_write_text
 from pipeline.errors import CalibrationError
+from pipeline.formats.calib_checks import CalibrationChecks, check_stereo
+from pipeline.formats.textio import parse_float, read_text
 from stereo.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
@@ -67,81 +69,78 @@ def rectify(calib: StereoCalibration, alpha: float = 0.0):
 
 
 def check_camera_matrix(K: np.ndarray, where: str) -> None:
-    """CalibrationError unless K = [fx 0 cx; 0 fy cy; 0 0 1] with fx, fy > 0."""
-    K = np.asarray(K, dtype=float)
-    ok = K.shape == (3, 3) and np.all(np.isfinite(K)) and abs(K[1, 0]) < 1e-9 and abs(K[2, 0]) < 1e-9 \
-        and abs(K[2, 1]) < 1e-9 and abs(K[2, 2] - 1) < 1e-9 and K[0, 0] > 0 and K[1, 1] > 0
-    if not ok:
-        raise CalibrationError(f"{where}: camera matrix {np.array2string(K.ravel(), precision=4)} is not "
-                               "[fx 0 cx; 0 fy cy; 0 0 1] with fx, fy > 0")
-    if abs(K[0, 1]) > 1e-6 * K[0, 0]:
-        logger.warning("%s: camera matrix has skew %g (ignored by most tools)", where, K[0, 1])
+    """CalibrationError unless K = [fx 0 cx; 0 fy cy; 0 0 1] with fx, fy > 0 (`where` starts the message)."""
+    CalibrationChecks(where, labels={"K": ""}).camera_matrix("K", K)
 
 
-def check_rotation(R: np.ndarray, where: str, tol: float = 1e-4) -> None:
-    """CalibrationError unless R is orthonormal with determinant +1 (to `tol`)."""
-    R = np.asarray(R, dtype=float)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        raise CalibrationError(f"{where}: rotation must be 3x3 finite numbers, got shape {R.shape}")
-    err = float(np.abs(R @ R.T - np.eye(3)).max())
-    det = float(np.linalg.det(R))
-    if err > tol or abs(det - 1) > tol:
-        raise CalibrationError(f"{where}: rotation is not orthonormal with det +1 (max |R R^T - I| = {err:.3g}, "
-                               f"det = {det:.6f}); expected a proper rotation matrix")
+def check_rotation(R: np.ndarray, where: str, tol: float | None = None) -> None:
+    """CalibrationError unless R is orthonormal with determinant +1 (to calib_checks.ROTATION_TOL)."""
+    CalibrationChecks(where, labels={"R": ""}).rotation("R", R)
 
 
 def read_acfr_calib(path: str | os.PathLike) -> StereoCalibration:
     """Read an ACFR `.calib` (55/57/100 numbers), validating K, the camera count and the rotations."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such calibration file") from None
+    text = read_text(path, CalibrationError, "calibration file", controls=False)
     values: list[float] = []
+    line_of: list[int] = []  # the line of each number, for the errors
     for lineno, line in enumerate(text.splitlines(), 1):
         for tok in line.split():
-            try:
-                values.append(float(tok))
-            except ValueError:
-                raise CalibrationError(f"{path}:{lineno}: {tok!r} is not a number; an ACFR .calib holds numbers "
-                                       "only (no comments)") from None
+            x = parse_float(tok)
+            if x is None:
+                raise CalibrationError(f"{path}:{lineno}: {tok[:40]!r} is not a number; an ACFR .calib holds "
+                                       "numbers only (no comments)")
+            values.append(x)
+            line_of.append(lineno)
     n = len(values)
     if n not in VARIANTS:
         hint = " (89 numbers is the old 'stefs calib' variant, which is not supported)" if n == 89 else ""
         raise CalibrationError(f"{path}: has {n} numbers, expected 55 (no k3), 57 (k3) or 100 "
                                f"(k3 + rectification){hint}")
     v = np.asarray(values)
-    if int(v[0]) != 2 or v[0] != int(v[0]):
-        raise CalibrationError(f"{path}: first number is the camera count, expected 2, got {v[0]:g}")
     nd = 4 if n == 55 else 5
     per = 2 + 9 + nd + 9 + 3
-    cams = []
-    for c in range(2):
+    offsets = {"count": (0, 1)}
+    for c, side in enumerate(("left", "right")):
         o = 1 + c * per
-        size = (v[o], v[o + 1])
-        if size[0] <= 0 or size[1] <= 0 or size[0] != int(size[0]) or size[1] != int(size[1]):
-            raise CalibrationError(f"{path}: camera {c + 1} image size {size[0]:g} x {size[1]:g} is not two "
-                                   "positive integers")
-        K = v[o + 2: o + 11].reshape(3, 3)
-        dist = np.zeros(5)
-        dist[:nd] = v[o + 11: o + 11 + nd]
-        R = v[o + 11 + nd: o + 20 + nd].reshape(3, 3)
-        t = v[o + 20 + nd: o + 23 + nd]
-        side = "left" if c == 0 else "right"
-        check_camera_matrix(K, f"{path}: camera {c + 1} ({side})")
-        check_rotation(R, f"{path}: camera {c + 1} ({side})")
-        cams.append(((int(size[0]), int(size[1])), K, dist, R, t))
-    (size_l, K_l, d_l, R_l, t_l), (size_r, K_r, d_r, R_r, t_r) = cams
+        offsets.update({f"{side}.size": (o, 2), f"{side}.K": (o + 2, 9), f"{side}.dist": (o + 11, nd),
+                        f"{side}.R": (o + 11 + nd, 9), f"{side}.t": (o + 20 + nd, 3)})
+    if n == 100:
+        o = 1 + 2 * per
+        offsets.update({"rect.R1": (o, 9), "rect.R2": (o + 9, 9), "rect.K": (o + 18, 9), "rect.Q": (o + 27, 16)})
+    parts = {k: v[o: o + m] for k, (o, m) in offsets.items()}
+    offsets["t"] = offsets["right.t"]  # the composed baseline is reported on the right camera's t
+
+    def locate(part: str, i: int) -> tuple[int, int]:
+        k = offsets[part][0] + i
+        return line_of[k], k + 1
+
+    labels = {"count": "camera count", "left.size": "camera 1 (left)", "right.size": "camera 2 (right)",
+              "left.K": "camera 1 (left)", "right.K": "camera 2 (right)", "left.dist": "camera 1 (left) distortion",
+              "right.dist": "camera 2 (right) distortion", "left.R": "camera 1 (left)", "right.R": "camera 2 (right)",
+              "left.t": "camera 1 (left) translation", "right.t": "camera 2 (right) translation",
+              "t": "camera 2 (right)", "rect.R1": "left rectification R", "rect.R2": "right rectification R",
+              "rect.K": "rectified camera matrix", "rect.Q": "Q matrix"}
+    checks = CalibrationChecks(path, locate, labels)
+    for part, x in parts.items():  # non-finite numbers first: everything below converts to int or compares
+        checks.finite(part, x)
+    if v[0] != 2:
+        raise CalibrationError(f"{path}: first number is the camera count, expected 2, got {v[0]:g} (line "
+                               f"{line_of[0]}, number 1)")
+    shaped = {**parts, "left.K": parts["left.K"].reshape(3, 3), "right.K": parts["right.K"].reshape(3, 3),
+              "left.R": parts["left.R"].reshape(3, 3), "right.R": parts["right.R"].reshape(3, 3)}
+    rot = ["left.R", "right.R"]
+    if n == 100:
+        shaped["rect.R1"], shaped["rect.R2"] = parts["rect.R1"].reshape(3, 3), parts["rect.R2"].reshape(3, 3)
+        rot += ["rect.R1", "rect.R2"]
+    R_l, R_r, t_l, t_r = shaped["left.R"], shaped["right.R"], parts["left.t"], parts["right.t"]
     # cam_T_common for each camera: right_T_left = right_T_common @ inv(left_T_common).
     right_R_left = R_r @ R_l.T
-    right_t_left = t_r - right_R_left @ t_l
-    if np.linalg.norm(right_t_left) <= 0:
-        raise CalibrationError(f"{path}: the stereo baseline is zero; expected the right camera's translation")
-    if np.linalg.norm(right_t_left) > 10:
-        raise CalibrationError(f"{path}: baseline {np.linalg.norm(right_t_left):.3f} m is implausible; an ACFR "
-                               ".calib holds translations in metres")
-    if n == 100:
-        for k, name in ((1 + 2 * per, "left rectification R"), (1 + 2 * per + 9, "right rectification R")):
-            check_rotation(v[k: k + 9].reshape(3, 3), f"{path}: {name}")
-    return StereoCalibration(size_l, K_l, d_l, K_r, d_r, right_R_left, right_t_left,
+    shaped["t"] = t_r - right_R_left @ t_l
+    check_stereo(path, shaped, locate=locate, labels=labels, rotations=rot)
+    size_l = (int(v[1]), int(v[2]))
+    size_r = (int(parts["right.size"][0]), int(parts["right.size"][1]))
+    d_l, d_r = np.zeros(5), np.zeros(5)
+    d_l[:nd], d_r[:nd] = parts["left.dist"], parts["right.dist"]
+    return StereoCalibration(size_l, shaped["left.K"], d_l, shaped["right.K"], d_r, right_R_left, shaped["t"],
                              image_size_right=None if size_r == size_l else size_r)

@@ -13,6 +13,7 @@ Frames and angles (docs/formats.md, shared ACFR.md):
 from __future__ import annotations
 
 import logging
+import math
 import os
 import re
 from collections.abc import Sequence
@@ -25,6 +26,7 @@ from navigation.frames import make_pose, rpy_to_matrix_batch
 from navigation.trajectory import Trajectory
 from pipeline.atomic import atomic_open
 from pipeline.errors import SensorDataError
+from pipeline.formats.textio import parse_float
 from pipeline.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
@@ -202,19 +204,21 @@ def _scan(path: Path, kind: str) -> tuple[int | None, float | None, float | None
             low = s.lower()
             for text, key in _STAT_KEYS:
                 if text in low and ":" in s:
-                    try:
-                        stats[key] = int(float(s.rsplit(":", 1)[1]))
-                    except ValueError:
-                        pass
+                    x = parse_float(s.rsplit(":", 1)[1].strip())
+                    if x is not None and math.isfinite(x):  # a statistic is informative only: skip a bad one
+                        stats[key] = int(x)
             continue
         toks = s.split()
         if toks[0].upper() in ("ORIGIN_LATITUDE", "ORIGIN_LONGITUDE"):
             if len(toks) < 2:
                 raise SensorDataError(f"{path}:{lineno}: {toks[0]} without a value, expected '{toks[0]} <deg>'")
-            try:
-                val = float(toks[1])
-            except ValueError:
-                raise SensorDataError(f"{path}:{lineno}: {toks[0]} {toks[1]!r} is not a number") from None
+            val = parse_float(toks[1])
+            if val is None:
+                raise SensorDataError(f"{path}:{lineno}: {toks[0]} {toks[1][:40]!r} is not a number")
+            limit = 90.0 if toks[0].upper() == "ORIGIN_LATITUDE" else 180.0
+            if not (math.isfinite(val) and abs(val) <= limit):
+                raise SensorDataError(f"{path}:{lineno}: {toks[0]} {toks[1][:40]!r} is not a latitude/longitude "
+                                      f"in degrees (|value| <= {limit:g})")
             if toks[0].upper() == "ORIGIN_LATITUDE":
                 lat0 = val
             else:
@@ -226,13 +230,19 @@ def _scan(path: Path, kind: str) -> tuple[int | None, float | None, float | None
     return version, lat0, lon0, stats, rows
 
 
-def _numbers(path: Path, lineno: int, toks: list[str], idx: Sequence[int]) -> list[float]:
+def _numbers(path: Path, lineno: int, toks: list[str], idx: Sequence[int],
+             integers: Sequence[int] = ()) -> list[float]:
+    """The numbers in columns `idx` (0-based) of a row: finite, and whole numbers in columns `integers`."""
     out = []
     for i in idx:
-        try:
-            out.append(float(toks[i]))
-        except ValueError:
-            raise SensorDataError(f"{path}:{lineno}: column {i + 1} {toks[i]!r} is not a number") from None
+        x = parse_float(toks[i])
+        if x is None:
+            raise SensorDataError(f"{path}:{lineno}: column {i + 1} {toks[i][:40]!r} is not a number")
+        if not math.isfinite(x):
+            raise SensorDataError(f"{path}:{lineno}: column {i + 1} {toks[i][:40]!r} is not finite")
+        if i in integers and (x != int(x) or abs(x) > 2**62):
+            raise SensorDataError(f"{path}:{lineno}: column {i + 1} {toks[i][:40]!r} is not an integer")
+        out.append(x)
     return out
 
 
@@ -266,7 +276,8 @@ def read_stereo_pose_est(path: str | os.PathLike) -> StereoPoses:
                                   "id stamp " + ("lat lon " if version == 2 else "") +
                                   "x y z ax ay az left right altitude radius overlap)")
         o = 2 if version == 2 else 0
-        num = _numbers(path, lineno, toks, [0, 1, *range(2, 2 + o), *range(2 + o, 8 + o), 10 + o, 11 + o, 12 + o])
+        num = _numbers(path, lineno, toks, [0, 1, *range(2, 2 + o), *range(2 + o, 8 + o), 10 + o, 11 + o, 12 + o],
+                       integers=(0, 12 + o))
         ids.append(int(num[0]))
         t.append(num[1])
         if version == 2:
@@ -306,7 +317,7 @@ def read_vehicle_pose_est(path: str | os.PathLike) -> VehiclePoses:
         if len(toks) != 11:
             raise SensorDataError(f"{path}:{lineno}: has {len(toks)} columns, expected 11 (id stamp lat lon x y z "
                                   "roll pitch heading altitude)")
-        a.append(_numbers(path, lineno, toks, range(11)))
+        a.append(_numbers(path, lineno, toks, range(11), integers=(0,)))
     A = np.asarray(a)
     meta: dict = {"source": str(path), "version": version}
     _check_latlon(path, frame, A[:, 2], A[:, 3], A[:, 4], A[:, 5], meta)

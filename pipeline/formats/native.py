@@ -28,6 +28,7 @@ from navigation.measurements import (DepthSamples, DvlSamples, GpsFixes, ImagePa
                                      NavMeasurements, ReadReport, UsblFixes)
 from pipeline.atomic import atomic_write_text
 from pipeline.errors import SensorDataError
+from pipeline.formats.textio import read_text
 
 logger = logging.getLogger(__name__)
 
@@ -54,11 +55,8 @@ TABLES = {
 
 
 def _read_table(path: Path, table: _Table, report: ReadReport) -> dict[str, np.ndarray | list]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SensorDataError(f"{path}: no such file (native navigation format, see docs/native-format.md)") \
-            from None
+    text = read_text(path, SensorDataError, "file (native navigation format, see docs/native-format.md)",
+                     controls=False)
     lines = [(i, ln) for i, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise SensorDataError(f"{path}: empty; expected a header line {','.join(table.required)}")

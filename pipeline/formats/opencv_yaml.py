@@ -14,20 +14,41 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.atomic import atomic_path
 from pipeline.errors import CalibrationError
-from pipeline.formats.acfr_calib import check_camera_matrix, check_rotation, rectify
+from pipeline.formats.acfr_calib import rectify
+from pipeline.formats.calib_checks import check_stereo
+from pipeline.formats.textio import load_yaml, read_text
 from stereo.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 
 
-def _node_to_py(node):
-    """A cv2.FileNode -> plain Python (dict / list / float / str / ndarray for !!opencv-matrix)."""
+class _Doc(dict):
+    """A mapping that knows the line of each of its keys (1-based), for errors that name the line."""
+
+    def __init__(self, *args, lines: dict | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lines = lines or {}
+
+
+def _line(doc, key: str) -> int | None:
+    return getattr(doc, "lines", {}).get(key)
+
+
+def _at(path: Path, doc, key: str) -> str:
+    line = _line(doc, key)
+    return f"{path}:{line}" if line else str(path)
+
+
+def _node_to_py(node, lines: list[str], start: int):
+    """A cv2.FileNode -> plain Python (_Doc / list / float / str / ndarray for !!opencv-matrix). `lines` and `start`
+    (0-based) find each key's line in an XML text: the first `<key` at or after its parent's line."""
     import cv2
 
     if node.isMap():
@@ -36,9 +57,14 @@ def _node_to_py(node):
                 return np.asarray(node.mat(), dtype=float)
         except cv2.error:
             pass
-        return {k: _node_to_py(node.getNode(k)) for k in node.keys()}
+        out = _Doc()
+        for k in node.keys():
+            at = next((i for i in range(start, len(lines)) if re.search(rf"<{re.escape(k)}[\s>/]", lines[i])), start)
+            out.lines[k] = at + 1
+            out[k] = _node_to_py(node.getNode(k), lines, at)
+        return out
     if node.isSeq():
-        return [_node_to_py(node.at(i)) for i in range(node.size())]
+        return [_node_to_py(node.at(i), lines, start) for i in range(node.size())]
     if node.isString():
         return node.string()
     if node.isInt() or node.isReal():
@@ -46,55 +72,68 @@ def _node_to_py(node):
     return None
 
 
-def _load_doc(path: Path) -> dict:
-    """The file's top-level mapping, read with cv2.FileStorage (YAML or XML), else with PyYAML.
-
-    OpenCV's YAML parser rejects some valid YAML (block lists indented at their key's level, as PyYAML writes them),
-    and PyYAML rejects OpenCV's `%YAML:1.0` header and `!!opencv-matrix` tags; each covers the other's gap.
-    """
-    import cv2
-
-    if not path.exists():
-        raise CalibrationError(f"{path}: no such calibration file")
-    why = ""
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        try:
-            if fs.isOpened():
-                root = fs.root()
-                return {k: _node_to_py(root.getNode(k)) for k in root.keys()}
-        finally:
-            fs.release()
-    except (cv2.error, SystemError) as e:
-        why = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
-    if path.suffix.lower() == ".xml":
-        raise CalibrationError(f"{path}: cannot be read as an OpenCV FileStorage XML file ({why})")
+def _yaml_loader():
+    """A SafeLoader whose mappings are _Docs, accepting OpenCV's `!!opencv-matrix` (and other opencv-) tags."""
     import yaml
 
     class _Loader(yaml.SafeLoader):
         pass
 
-    _Loader.add_constructor("tag:yaml.org,2002:opencv-matrix",
-                            lambda loader, node: loader.construct_mapping(node, deep=True))
-    text = path.read_text(encoding="utf-8", errors="replace")
-    if text.startswith("%YAML:"):
-        text = text.split("\n", 1)[1] if "\n" in text else ""
-    try:
-        doc = yaml.load(text, Loader=_Loader)  # noqa: S506 - SafeLoader subclass
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark else ""
-        raise CalibrationError(f"{path}{line}: neither OpenCV FileStorage nor YAML could read it "
-                               f"({getattr(e, 'problem', e)})") from None
+    def mapping(loader, node, suffix=None):
+        if not isinstance(node, yaml.MappingNode):
+            raise yaml.constructor.ConstructorError(None, None, f"expected a mapping, found {node.id}",
+                                                    node.start_mark)
+        doc = _Doc()
+        yield doc
+        doc.update(loader.construct_mapping(node, deep=True))
+        doc.lines = {k.value: k.start_mark.line + 1 for k, _ in node.value if isinstance(k, yaml.ScalarNode)}
+
+    _Loader.add_constructor("tag:yaml.org,2002:map", mapping)
+    _Loader.add_multi_constructor("tag:yaml.org,2002:opencv-", lambda loader, suffix, node: mapping(loader, node))
+    return _Loader
+
+
+def _load_doc(path: Path) -> _Doc:
+    """The file's top-level mapping: YAML read with PyYAML (accepting OpenCV's `%YAML:1.0` header and
+    `!!opencv-matrix` tags), XML with cv2.FileStorage.
+
+    OpenCV's YAML parser is not used: it rejects valid YAML (block lists indented at their key's level, as PyYAML
+    writes them), and in opencv-python 5.1 its parse errors corrupt memory (the process aborts later).
+    """
+    # Checked before any parser sees the file: OpenCV's binding frees memory twice after a non-UTF-8 key, and its
+    # C parser stops at a NUL.
+    text = read_text(path, CalibrationError, "calibration file")
+    if path.suffix.lower() == ".xml" or text.lstrip().startswith("<?xml"):
+        import cv2
+
+        fs = cv2.FileStorage()
+        try:
+            if not fs.open(str(path), cv2.FILE_STORAGE_READ):
+                raise CalibrationError(f"{path}: cannot be read as an OpenCV FileStorage XML file")
+            doc = _node_to_py(fs.root(), text.splitlines(), 0)
+        except cv2.error as e:
+            why = str(e).strip().splitlines()[-1] if str(e).strip() else "parse error"
+            raise CalibrationError(f"{path}: cannot be read as an OpenCV FileStorage XML file ({why})") from None
+        except RecursionError:
+            raise CalibrationError(f"{path}: cannot be read as an OpenCV FileStorage XML file (nested too "
+                                   "deeply)") from None
+        finally:
+            fs.release()
+    else:
+        first, _, rest = text.partition("\n")
+        if first.startswith("%YAML:"):
+            text = "\n" + rest  # keep the line numbers
+        doc = load_yaml(text, path, CalibrationError, _yaml_loader(), "neither OpenCV FileStorage nor YAML could read it")
     if not isinstance(doc, dict):
         raise CalibrationError(f"{path}: expected a mapping at the top level")
     return doc
 
 
-def _mat(doc: dict, key: str, where: str, shape: tuple[int, ...] | None = None,
+def _mat(path: Path, doc, key: str, name: str, shape: tuple[int, ...] | None = None,
          required: bool = True) -> np.ndarray | None:
     """A matrix entry: !!opencv-matrix, {rows, cols, data}, a flat list or a list of rows."""
     v = doc.get(key) if isinstance(doc, dict) else None
+    where = f"{_at(path, doc, key)}: {name}"
     if v is None:
         if required:
             raise CalibrationError(f"{where}: missing")
@@ -102,25 +141,36 @@ def _mat(doc: dict, key: str, where: str, shape: tuple[int, ...] | None = None,
     if isinstance(v, dict):
         if "data" not in v:
             raise CalibrationError(f"{where}: a mapping without 'data'; expected a matrix")
+        dt = v.get("dt")
         v = v["data"]
+    else:
+        dt = None
     try:
         m = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CalibrationError(f"{where}: expected numbers, got {str(v)[:60]!r}") from None
+    if dt == "f":  # a float32 matrix: the values OpenCV itself would read
+        m = m.astype(np.float32).astype(float)
     if shape is not None and m.size != int(np.prod(shape)):
         raise CalibrationError(f"{where}: has {m.size} values, expected {int(np.prod(shape))} "
                                f"({'x'.join(map(str, shape))})")
     return m.reshape(shape) if shape is not None else m.ravel()
 
 
-def _int(doc: dict, key: str) -> int | None:
-    v = doc.get(key) if isinstance(doc, dict) else None
-    if v is None:
+def _size(path: Path, doc, name: str) -> tuple[float, float] | None:
+    """(image_width, image_height) as numbers, None when the file has neither; validated by check_stereo."""
+    w, h = (doc.get(k) if isinstance(doc, dict) else None for k in ("image_width", "image_height"))
+    if w is None and h is None:
         return None
-    try:
-        return int(round(float(v)))
-    except (TypeError, ValueError):
-        return None
+    out = []
+    for k, x in (("image_width", w), ("image_height", h)):
+        if isinstance(x, bool) or not isinstance(x, (int, float, str)):
+            raise CalibrationError(f"{_at(path, doc, k)}: {name}{k}: {x!r} is not a positive integer")
+        try:
+            out.append(float(x))
+        except (TypeError, ValueError):
+            raise CalibrationError(f"{_at(path, doc, k)}: {name}{k}: {x!r} is not a positive integer") from None
+    return out[0], out[1]
 
 
 def _dist5(d: np.ndarray, where: str) -> np.ndarray:
@@ -135,16 +185,31 @@ def _dist5(d: np.ndarray, where: str) -> np.ndarray:
     return out
 
 
+def _locator(where: dict[str, tuple]):
+    """locate(part, i) for check_stereo: the line of the key holding the part (width/height for a size)."""
+    def locate(part: str, i: int) -> int | None:
+        doc, key = where.get(part, (None, None))
+        if isinstance(key, tuple):
+            key = key[min(i, len(key) - 1)]
+        return _line(doc, key) if key else None
+    return locate
+
+
 def read_opencv_intrinsics(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """K_left, dist_left, K_right, dist_right from an OpenCV stereo_calib intrinsics.yml (M1 D1 M2 D2)."""
     path = Path(path)
     doc = _load_doc(path)
-    out = {"K_left": _mat(doc, "M1", f"{path}: M1 (left camera matrix)", (3, 3)),
-           "dist_left": _dist5(_mat(doc, "D1", f"{path}: D1 (left distortion)"), f"{path}: D1"),
-           "K_right": _mat(doc, "M2", f"{path}: M2 (right camera matrix)", (3, 3)),
-           "dist_right": _dist5(_mat(doc, "D2", f"{path}: D2 (right distortion)"), f"{path}: D2")}
-    check_camera_matrix(out["K_left"], f"{path}: M1")
-    check_camera_matrix(out["K_right"], f"{path}: M2")
+    out = {"K_left": _mat(path, doc, "M1", "M1 (left camera matrix)", (3, 3)),
+           "dist_left": _dist5(_mat(path, doc, "D1", "D1 (left distortion)"), f"{_at(path, doc, 'D1')}: D1"),
+           "K_right": _mat(path, doc, "M2", "M2 (right camera matrix)", (3, 3)),
+           "dist_right": _dist5(_mat(path, doc, "D2", "D2 (right distortion)"), f"{_at(path, doc, 'D2')}: D2")}
+    size = _size(path, doc, "")
+    parts = {"left.K": out["K_left"], "right.K": out["K_right"], "left.dist": out["dist_left"],
+             "right.dist": out["dist_right"], "left.size": size}
+    where = {"left.K": (doc, "M1"), "right.K": (doc, "M2"), "left.dist": (doc, "D1"), "right.dist": (doc, "D2"),
+             "left.size": (doc, ("image_width", "image_height"))}
+    check_stereo(path, parts, locate=_locator(where),
+                 labels={"left.K": "M1", "right.K": "M2", "left.dist": "D1", "right.dist": "D2", "left.size": ""})
     return out
 
 
@@ -157,64 +222,77 @@ def read_opencv_stereo_yaml(path: str | os.PathLike, *, extrinsics_path: str | o
         extrinsics_path: where R and T are when not in `path` (default: extrinsics.yml/.yaml/.xml beside it).
         image_size: (width, height) px when the file does not say.
     Raises:
-        CalibrationError naming the file and the missing or impossible entry.
+        CalibrationError naming the file, the line of the key, and the missing or impossible entry.
     """
     path = Path(path)
     doc = _load_doc(path)
+    size_keys = ("image_width", "image_height")
     if isinstance(doc.get("left"), dict):
         left, right, ext = doc["left"], doc.get("right"), doc.get("extrinsics")
         if not isinstance(right, dict) or not isinstance(ext, dict):
             raise CalibrationError(f"{path}: has 'left' but not 'right' and 'extrinsics' (oplab layout)")
-        w, h = _int(left, "image_width"), _int(left, "image_height")
-        wr, hr = _int(right, "image_width"), _int(right, "image_height")
-        K1 = _mat(left, "camera_matrix", f"{path}: left.camera_matrix", (3, 3))
-        D1 = _dist5(_mat(left, "distortion_coefficients", f"{path}: left.distortion_coefficients"),
-                    f"{path}: left.distortion_coefficients")
-        K2 = _mat(right, "camera_matrix", f"{path}: right.camera_matrix", (3, 3))
-        D2 = _dist5(_mat(right, "distortion_coefficients", f"{path}: right.distortion_coefficients"),
-                    f"{path}: right.distortion_coefficients")
-        R = _mat(ext, "rotation_matrix", f"{path}: extrinsics.rotation_matrix", (3, 3))
-        T = _mat(ext, "translation_vector", f"{path}: extrinsics.translation_vector", (3,))
-        where_R = f"{path}: extrinsics.rotation_matrix"
+        size, size_r = _size(path, left, "left."), _size(path, right, "right.")
+        K1 = _mat(path, left, "camera_matrix", "left.camera_matrix", (3, 3))
+        D1 = _dist5(_mat(path, left, "distortion_coefficients", "left.distortion_coefficients"),
+                    f"{_at(path, left, 'distortion_coefficients')}: left.distortion_coefficients")
+        K2 = _mat(path, right, "camera_matrix", "right.camera_matrix", (3, 3))
+        D2 = _dist5(_mat(path, right, "distortion_coefficients", "right.distortion_coefficients"),
+                    f"{_at(path, right, 'distortion_coefficients')}: right.distortion_coefficients")
+        R = _mat(path, ext, "rotation_matrix", "extrinsics.rotation_matrix", (3, 3))
+        T = _mat(path, ext, "translation_vector", "extrinsics.translation_vector", (3,))
+        where = {"left.size": (left, size_keys), "right.size": (right, size_keys),
+                 "left.K": (left, "camera_matrix"), "right.K": (right, "camera_matrix"),
+                 "left.dist": (left, "distortion_coefficients"), "right.dist": (right, "distortion_coefficients"),
+                 "R": (ext, "rotation_matrix"), "t": (ext, "translation_vector")}
+        labels = {"left.size": "left", "right.size": "right", "left.K": "left.camera_matrix",
+                  "right.K": "right.camera_matrix", "left.dist": "left.distortion_coefficients",
+                  "right.dist": "right.distortion_coefficients", "R": "extrinsics.rotation_matrix",
+                  "t": "extrinsics.translation_vector"}
+        ext_path = path
     elif "M1" in doc:
-        w, h = _int(doc, "image_width"), _int(doc, "image_height")
-        wr = hr = None
-        K1 = _mat(doc, "M1", f"{path}: M1", (3, 3))
-        D1 = _dist5(_mat(doc, "D1", f"{path}: D1"), f"{path}: D1")
-        K2 = _mat(doc, "M2", f"{path}: M2", (3, 3))
-        D2 = _dist5(_mat(doc, "D2", f"{path}: D2"), f"{path}: D2")
-        R = _mat(doc, "R", f"{path}: R", (3, 3), required=False)
-        T = _mat(doc, "T", f"{path}: T", (3,), required=False)
-        where_R = f"{path}: R"
+        size, size_r = _size(path, doc, ""), None
+        K1 = _mat(path, doc, "M1", "M1", (3, 3))
+        D1 = _dist5(_mat(path, doc, "D1", "D1"), f"{_at(path, doc, 'D1')}: D1")
+        K2 = _mat(path, doc, "M2", "M2", (3, 3))
+        D2 = _dist5(_mat(path, doc, "D2", "D2"), f"{_at(path, doc, 'D2')}: D2")
+        R = _mat(path, doc, "R", "R", (3, 3), required=False)
+        T = _mat(path, doc, "T", "T", (3,), required=False)
+        ext, ext_path = doc, path
         if R is None or T is None:
-            R, T, where_R = _read_extrinsics(path, extrinsics_path)
+            R, T, ext, ext_path = _read_extrinsics(path, extrinsics_path)
+        where = {"left.size": (doc, size_keys), "left.K": (doc, "M1"), "right.K": (doc, "M2"),
+                 "left.dist": (doc, "D1"), "right.dist": (doc, "D2"), "R": (ext, "R"), "t": (ext, "T")}
+        labels = {"left.size": "", "left.K": "M1", "right.K": "M2", "left.dist": "D1", "right.dist": "D2",
+                  "R": "R", "t": "T"}
     else:
         raise CalibrationError(f"{path}: expected either maps left/right/extrinsics (oplab) or M1 D1 M2 D2 R T "
                                "(OpenCV stereo_calib)")
-    if w is None or h is None:
+    if size is None:
         if image_size is None:
             raise CalibrationError(f"{path}: no image_width/image_height; pass the image size (e.g. from the "
                                    "images) or add the two keys")
-        w, h = image_size
-    check_camera_matrix(K1, f"{path}: left camera matrix")
-    check_camera_matrix(K2, f"{path}: right camera matrix")
-    check_rotation(R, where_R)
-    if not 0 < np.linalg.norm(T) <= 10:
-        raise CalibrationError(f"{path}: baseline |T| = {np.linalg.norm(T):.4g}, expected 0 < |T| <= 10 m "
-                               "(translation in metres)")
-    size_r = (wr, hr) if wr and hr and (wr, hr) != (w, h) else None
-    return StereoCalibration((w, h), K1, D1, K2, D2, R, T, image_size_right=size_r)
+        size = image_size
+        where.pop("left.size")
+    parts = {"left.size": size, "right.size": size_r, "left.K": K1, "right.K": K2, "left.dist": D1,
+             "right.dist": D2}
+    check_stereo(path, parts, locate=_locator(where), labels=labels)
+    # R and T may come from the extrinsics file: their errors name that file.
+    check_stereo(ext_path, {"R": R, "t": T}, locate=_locator(where), labels=labels)
+    w, h = int(size[0]), int(size[1])
+    wr, hr = (int(size_r[0]), int(size_r[1])) if size_r is not None else (w, h)
+    return StereoCalibration((w, h), K1, D1, K2, D2, R, T,
+                             image_size_right=(wr, hr) if (wr, hr) != (w, h) else None)
 
 
-def _read_extrinsics(path: Path, extrinsics_path) -> tuple[np.ndarray, np.ndarray, str]:
+def _read_extrinsics(path: Path, extrinsics_path) -> tuple[np.ndarray, np.ndarray, _Doc, Path]:
     cands = [Path(extrinsics_path)] if extrinsics_path else \
         [path.with_name(n) for n in ("extrinsics.yml", "extrinsics.yaml", "extrinsics.xml")]
     for p in cands:
         if p.exists():
             doc = _load_doc(p)
-            R = _mat(doc, "R", f"{p}: R (rotation left->right)", (3, 3))
-            T = _mat(doc, "T", f"{p}: T (translation left->right, m)", (3,))
-            return R, T, f"{p}: R"
+            R = _mat(p, doc, "R", "R (rotation left->right)", (3, 3))
+            T = _mat(p, doc, "T", "T (translation left->right, m)", (3,))
+            return R, T, doc, p
     raise CalibrationError(f"{path}: has intrinsics (M1 D1 M2 D2) but no R and T, and no extrinsics file "
                            f"({', '.join(str(c) for c in cands)}); expected R and T of X_right = R X_left + T")
 
