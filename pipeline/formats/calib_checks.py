@@ -78,11 +78,11 @@ class CalibrationChecks:
             self.fail(part, 0, f"camera matrix has shape {K.shape}, expected 3x3")
         for i, j in ((0, 0), (1, 1)):
             if K[i, j] <= 0:
-                self.fail(part, 3 * i + j, f"camera matrix {np.array2string(K.ravel(), precision=4)}: focal length "
+                self.fail(part, 3 * i + j, f"camera matrix {np.array2string(K.ravel(), precision=4, max_line_width=10**6)}: focal length "
                                            f"{'fx' if i == 0 else 'fy'} = {K[i, j]:g} is not positive")
         for (i, j), want in (((1, 0), 0.0), ((2, 0), 0.0), ((2, 1), 0.0), ((2, 2), 1.0)):
             if abs(K[i, j] - want) >= 1e-9:
-                self.fail(part, 3 * i + j, f"camera matrix {np.array2string(K.ravel(), precision=4)} is not "
+                self.fail(part, 3 * i + j, f"camera matrix {np.array2string(K.ravel(), precision=4, max_line_width=10**6)} is not "
                                            "[fx 0 cx; 0 fy cy; 0 0 1] with fx, fy > 0")
         if abs(K[0, 1]) > 1e-6 * K[0, 0]:
             logger.warning("%s: %s has skew %g (ignored by most tools)", self.path, self.label(part), K[0, 1])

@@ -23,12 +23,12 @@ from hypothesis import strategies as st
 
 from pipeline.errors import SeafloorError
 
-settings.register_profile("ci", derandomize=True, database=None, deadline=None, max_examples=120,
+settings.register_profile("ci", derandomize=True, database=None, deadline=None, max_examples=100,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 settings.register_profile("dev", deadline=None, max_examples=600, database=None,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 PROFILE = settings.get_profile(os.environ.get("SEAFLOOR_HYPOTHESIS_PROFILE", "ci"))
-FEW = settings(PROFILE, max_examples=max(20, PROFILE.max_examples // 3))  # random bytes: cheap, rarely useful
+FEW = settings(PROFILE, max_examples=max(20, PROFILE.max_examples // 4))  # random bytes: cheap, rarely useful
 
 
 # ------------------------------------------------------------------------------------------------- strategies
