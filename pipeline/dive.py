@@ -112,6 +112,20 @@ class Dive:
 
         return load_calibration(self.root, self.spec)
 
+    @property
+    def image_levels(self):
+        """The cameras' black and white levels from dive.yaml (stereo.preprocess.Levels), for every image reader."""
+        from stereo.preprocess import Levels
+
+        im = self.spec.images
+        return Levels(float(im.black_level), None if im.white_level is None else float(im.white_level))
+
+    @property
+    def bayer(self) -> str | None:
+        """The left camera's Bayer pattern in lower case, None for demosaiced images."""
+        b = str(self.spec.images.bayer)
+        return None if b.lower() == "none" else b.lower()
+
     @cached_property
     def body_T_sensors(self) -> dict[str, Any]:
         """Lever arms from dive.yaml as 4x4 body_T_<sensor> arrays, keyed dvl, depth, attitude, usbl, cam_left."""

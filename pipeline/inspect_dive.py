@@ -793,7 +793,8 @@ def feature_rectification_error(calib, pairs: list[tuple[np.ndarray, np.ndarray]
             "dy_signed_median_px": float(np.median(d)) if len(d) else nan}
 
 
-def _load_pairs_for_check(folder: Path, images, bayer: str, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def _load_pairs_for_check(folder: Path, images, bayer: str, n: int,
+                          levels=None) -> list[tuple[np.ndarray, np.ndarray]]:
     from stereo.preprocess import load_raw_image, to_grey
 
     if n <= 0 or images is None or len(images) == 0:
@@ -804,7 +805,7 @@ def _load_pairs_for_check(folder: Path, images, bayer: str, n: int) -> list[tupl
     for i in idx:
         lp, rp = folder / images.left[i], folder / images.right[i]
         if lp.exists() and rp.exists():
-            out.append((to_grey(load_raw_image(lp, b)), to_grey(load_raw_image(rp, None))))
+            out.append((to_grey(load_raw_image(lp, b, levels=levels)), to_grey(load_raw_image(rp, None, levels=levels))))
     return out
 
 
@@ -942,8 +943,11 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
 
         good = ImagePairs(nav.images.stamp_s[usable], [nav.images.left[i] for i in usable],
                           [nav.images.right[i] for i in usable])
+        from stereo.preprocess import Levels
+
         try:
-            pairs = _load_pairs_for_check(root / spec.images.folder, good, spec.images.bayer, n_image_pairs)
+            pairs = _load_pairs_for_check(root / spec.images.folder, good, spec.images.bayer, n_image_pairs,
+                                          Levels(float(spec.images.black_level), spec.images.white_level))
         except SeafloorError as e:  # an unreadable image is the images' problem, not the calibration's
             res.problem(False, "images", str(e))
             pairs = []

@@ -126,8 +126,7 @@ def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
     """One item per usable pair product: what its surface depends on (and where it goes), none of it the pose.
     Pairs that stereo_pairs skipped go into `skipped` ({stem: reason}) instead."""
     npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
-    b = dive.spec.images.bayer
-    bayer = None if b == "none" else b.lower()
+    bayer, levels = dive.bayer, dive.image_levels
     items = []
     for p in npzs:
         with np.load(p) as z:
@@ -140,12 +139,12 @@ def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
                 "left": str(left) if left else None}
         if cfg.dense:
             right = _find_image(dive.image_dir, _right_name(p.stem))
-            item.update(right=str(right) if right else None, bayer=bayer)
+            item.update(right=str(right) if right else None, bayer=bayer, levels=levels)
         items.append(item)
     return items
 
 
-_SURFACE_KEYS = ("npz", "stem", "surface", "left", "right", "bayer")
+_SURFACE_KEYS = ("npz", "stem", "surface", "left", "right", "bayer", "levels")
 
 
 def _surface(item: dict, cfg, calib) -> tuple[np.ndarray, np.ndarray, int, bool]:
@@ -168,8 +167,8 @@ def _surface(item: dict, cfg, calib) -> tuple[np.ndarray, np.ndarray, int, bool]
     if cfg.dense and item.get("left") and item.get("right"):
         from stereo.preprocess import load_raw_image, to_uint8
 
-        left = to_uint8(load_raw_image(item["left"], item.get("bayer")))
-        right = to_uint8(load_raw_image(item["right"], None))
+        left = to_uint8(load_raw_image(item["left"], item.get("bayer"), levels=item.get("levels")))
+        right = to_uint8(load_raw_image(item["right"], None, levels=item.get("levels")))
         dp, duv = dense_points_sgbm(left, right, calib, cfg)
         n_dense = len(dp)
         pts, uv = np.concatenate([pts, dp]), np.concatenate([uv, duv])
@@ -398,14 +397,14 @@ def _colour_model(path: str, mtime_ns: int):
 
 
 def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour_model: str | None,
-                     altitude_m: float | None) -> np.ndarray:
-    """A view's colour-corrected RGB image, uint8, at `size` (w, h)."""
+                     altitude_m: float | None, levels=None) -> np.ndarray:
+    """A view's colour-corrected RGB image, uint8, at `size` (w, h), read at the camera's levels."""
     import cv2
 
-    from stereo.preprocess import load_raw_image
+    from stereo.preprocess import Levels, load_raw_image
 
     # as read (uint16) when the colour model corrects it: its multiply scales to [0, 1] at the same time
-    img = load_raw_image(path, bayer, as_float=not colour_model)
+    img = load_raw_image(path, bayer, as_float=not colour_model, levels=Levels(*levels) if levels else None)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     if colour_model:
@@ -417,8 +416,8 @@ def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour
 
 def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
     cal = dive.calibration.scaled(cfg.texture_image_scale)
-    b = dive.spec.images.bayer
-    bayer = None if b == "none" else b.lower()
+    bayer, lv = dive.bayer, dive.image_levels
+    levels = None if lv.black == 0 and lv.white is None else [lv.black, lv.white]
     cm = dive.products / COLOUR_MODEL
     out = []
     for k in members:
@@ -428,7 +427,8 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
             continue
         out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),
                     "dist": cal.dist_left.tolist(), "world_T_cam": r["world_T_cam"],
-                    "colour_model": str(cm) if cm.exists() else None, "altitude_m": r.get("altitude_m")})
+                    "colour_model": str(cm) if cm.exists() else None, "altitude_m": r.get("altitude_m"),
+                    **({"levels": levels} if levels else {})})
     return out
 
 
@@ -439,7 +439,8 @@ def _make_views(view_specs: list[dict], altitude_m: float | None):
     views = []
     for v in view_specs:
         alt = v.get("altitude_m") if v.get("altitude_m") is not None else altitude_m
-        loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], alt)
+        loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], alt,
+                         v.get("levels"))
         view = View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
                     loader=loader)
         # Measured on the image that the cell loads anyway: loading every image for it once in pair_meshes took

@@ -63,17 +63,6 @@ def read_pair_product(path: str | os.PathLike, geometry_only: bool = False):
         raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
 
 
-def _bayer(dive) -> str | None:
-    b = str(dive.spec.images.bayer)
-    return None if b.lower() == "none" else b.lower()
-
-
-def _levels(dive):
-    """The cameras' black and white levels from dive.yaml (stereo.preprocess.Levels)."""
-    from stereo.preprocess import Levels
-
-    im = dive.spec.images
-    return Levels(float(im.black_level), None if im.white_level is None else float(im.white_level))
 
 
 def _pairs(dive):
@@ -146,7 +135,7 @@ def colour_model(ctx) -> dict:
     paths = [str(dive.image_path(pairs.left[k])) for k in idx]
     # reading the images is the work (6 s serially for 200): chunks of them on the cluster, the fit here
     starts = list(range(0, len(paths), 20))
-    done = ctx.map(_colour_grids_task, [paths[k:k + 20] for k in starts], _bayer(dive), _levels(dive), cfg.frames,
+    done = ctx.map(_colour_grids_task, [paths[k:k + 20] for k in starts], dive.bayer, dive.image_levels, cfg.frames,
                    desc="colour model", unit="chunk")
     # the most common size is the camera's; an image of another size is skipped like an unreadable one
     sizes = Counter(shape for _, shape, _ in done if shape is not None)
@@ -229,7 +218,7 @@ def stereo_pairs(ctx) -> dict:
             p.unlink()
     items = [(str(dive.image_path(l)), str(dive.image_path(r)), str(out_dir / f"{Path(l).stem}.npz"), float(t))
              for l, r, t in zip(pairs.left, pairs.right, pairs.stamp_s)]
-    results = ctx.map(_pair_task, items, calib, cfg, _bayer(dive), _levels(dive), desc="stereo pairs", unit="pair")
+    results = ctx.map(_pair_task, items, calib, cfg, dive.bayer, dive.image_levels, desc="stereo pairs", unit="pair")
     done = [r for r in results if not r["existing"]]
     skipped = {k: r["skip_reason"] for k, r in enumerate(results) if r["skip_reason"]}
     for k, why in list(skipped.items())[:20]:

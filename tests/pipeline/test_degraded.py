@@ -33,13 +33,13 @@ def pair_items(faulty_dive):
 @pytest.mark.parametrize("k", sorted(FAULTS), ids=[FAULTS[k][0] for k in sorted(FAULTS)])
 def test_a_bad_pair_is_skipped_with_its_reason(pair_items, k, tmp_path):
     from pipeline.config import load_config
-    from pipeline.stages_stereo import _bayer, _levels, _pair_task, read_pair_product
+    from pipeline.stages_stereo import _pair_task, read_pair_product
 
     dive, items = pair_items
     cfg = load_config("default").stereo
     left, right, stamp = items[k]
     out = tmp_path / "pair.npz"
-    r = _pair_task((left, right, str(out), stamp), dive.calibration, cfg, _bayer(dive), _levels(dive))
+    r = _pair_task((left, right, str(out), stamp), dive.calibration, cfg, dive.bayer, dive.image_levels)
     assert REASONS[FAULTS[k][0]] in r["skip_reason"], r["skip_reason"]
     sp = read_pair_product(out)
     assert len(sp) == 0 and sp.skip_reason == r["skip_reason"] and sp.stamp_s == stamp
@@ -49,7 +49,7 @@ def test_a_bad_pair_is_skipped_with_its_reason(pair_items, k, tmp_path):
         assert Path(left if side == "left" else right).name in r["skip_reason"]
     # the good pair next to it still gives points
     good = _pair_task((*items[k + 1][:2], str(tmp_path / "good.npz"), items[k + 1][2]), dive.calibration, cfg,
-                      _bayer(dive), _levels(dive))
+                      dive.bayer, dive.image_levels)
     assert good["skip_reason"] == "" and good["n_points"] > 500
 
 
