@@ -114,7 +114,8 @@ def simulate_nav(preset_or_config: str | SimConfig = "tiny", seed: int = 0, over
     spec = DiveSpec(
         origin=Origin(cfg.origin_latitude_deg, cfg.origin_longitude_deg), name=dive_name, vehicle="sirius",
         nav=NavSource(format="acfr_raw", files=(raw_file,)),
-        images=ImageSource(format="acfr", folder=f"i{stamp:%Y%m%d_%H%M%S}_cv", bayer="RGGB"),
+        # the renderer shifts its N-bit values to the top of 16 bits (simulation/render.py): full scale is 65535
+        images=ImageSource(format="acfr", folder=f"i{stamp:%Y%m%d_%H%M%S}_cv", bayer="RGGB", white_level=65535.0),
         calibration=CalibrationSource(format="acfr_calib", file="calib/stereo.calib"),
         lever_arms=cfg.lever_arms, truth="truth",
         notes=f"simulated by seafloor simulate (preset {cfg.name}, seed {seed}); truth in truth/")

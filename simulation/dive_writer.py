@@ -90,8 +90,6 @@ def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: i
 
 def write_nav_files(out: Path, sim) -> None:
     """dive.yaml, the RAW.auv log and the calibration."""
-    from dataclasses import replace
-
     import yaml
 
     from pipeline.dive_spec import dump_dive_spec
@@ -101,9 +99,7 @@ def write_nav_files(out: Path, sim) -> None:
 
     header = (f"# Simulated Sirius-style dive (seafloor simulate, preset {sim.config.name}, seed {sim.seed}).\n"
               "# Ground truth is in truth/ (see docs/simulation.md).\n")
-    # The renderer shifts its N-bit values to the top of 16 bits (simulation/render.py): full scale is 65535.
-    spec = replace(sim.spec, images=replace(sim.spec.images, white_level=65535.0))
-    atomic_write_text(out / "dive.yaml", header + yaml.safe_dump(dump_dive_spec(spec), sort_keys=False,
+    atomic_write_text(out / "dive.yaml", header + yaml.safe_dump(dump_dive_spec(sim.spec), sort_keys=False,
                                                                   default_flow_style=None))
     frame = LocalFrame(sim.config.origin_latitude_deg, sim.config.origin_longitude_deg)
     write_raw_auv(out / sim.raw_file, sim.nav, local_frame=frame)
