@@ -589,7 +589,8 @@ def bundle_adjust(ctx) -> dict:
     vo = ctx.map(_vo_task, [ij for ij in neighbours if ij not in tried], pair_files, cfg.relative_pose,
                  desc="bundle tracks", unit="pair")
     new = {(r.i, r.j): Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted}
-    new.update({(ln.i, ln.j): ln for ln in _unpack_links(made) if (ln.i, ln.j) in set(neighbours)})
+    wanted = set(neighbours)
+    new.update({(ln.i, ln.j): ln for ln in _unpack_links(made) if (ln.i, ln.j) in wanted})
     links += [new[ij] for ij in neighbours if ij in new]
     t_links = time.perf_counter() - t_links
     # The rest is serial (GTSAM holds the GIL all along): on a cluster it runs in a worker, which leaves the
