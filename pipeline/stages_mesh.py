@@ -21,6 +21,7 @@ import numpy as np
 from pipeline.atomic import atomic_open, atomic_path, atomic_write_text
 from pipeline.errors import StageError
 from pipeline.stages import ItemFailure, Stage, _peak_rss_mb
+from pipeline.stages_stereo import pair_skip_reason
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +81,15 @@ def _find_image(folder: Path, stem: str) -> Path | None:
     return None
 
 
+def _levels(dive):
+    """The cameras' levels for an item, None where they are the containers' own (the item, and so its key, are then
+    what they were before levels existed)."""
+    from stereo.preprocess import Levels
+
+    lv = dive.image_levels
+    return None if lv == Levels() else lv
+
+
 def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
     """Index of the trajectory row of each stamp (-1 where none within STAMP_TOL_S)."""
     order = np.argsort(traj.stamp_s)
@@ -126,20 +136,21 @@ def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
     """One item per usable pair product: what its surface depends on (and where it goes), none of it the pose.
     Pairs that stereo_pairs skipped go into `skipped` ({stem: reason}) instead."""
     npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
-    bayer, levels = dive.bayer, dive.image_levels
+    bayer, levels = dive.bayer, _levels(dive)
     items = []
     for p in npzs:
-        with np.load(p) as z:
-            if "skip_reason" in z.files:
-                if skipped is not None:
-                    skipped[p.stem] = f"no stereo points ({z['skip_reason']})"
-                continue
+        why = pair_skip_reason(p)
+        if why:
+            if skipped is not None:
+                skipped[p.stem] = f"no stereo points ({why})"
+            continue
         left = _find_image(dive.image_dir, p.stem)
         item = {"npz": str(p), "stem": p.stem, "surface": str(dive.product(f"{SURFACES_DIR}/{p.stem}.npz")),
                 "left": str(left) if left else None}
         if cfg.dense:
             right = _find_image(dive.image_dir, _right_name(p.stem))
-            item.update(right=str(right) if right else None, bayer=bayer, levels=levels)
+            item.update(right=str(right) if right else None, bayer=bayer,
+                        **({"levels": levels} if levels else {}))
         items.append(item)
     return items
 
@@ -401,10 +412,10 @@ def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour
     """A view's colour-corrected RGB image, uint8, at `size` (w, h), read at the camera's levels."""
     import cv2
 
-    from stereo.preprocess import Levels, load_raw_image
+    from stereo.preprocess import load_raw_image
 
     # as read (uint16) when the colour model corrects it: its multiply scales to [0, 1] at the same time
-    img = load_raw_image(path, bayer, as_float=not colour_model, levels=Levels(*levels) if levels else None)
+    img = load_raw_image(path, bayer, as_float=not colour_model, levels=levels)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     if colour_model:
@@ -416,8 +427,7 @@ def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour
 
 def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
     cal = dive.calibration.scaled(cfg.texture_image_scale)
-    bayer, lv = dive.bayer, dive.image_levels
-    levels = None if lv.black == 0 and lv.white is None else [lv.black, lv.white]
+    bayer, levels = dive.bayer, _levels(dive)
     cm = dive.products / COLOUR_MODEL
     out = []
     for k in members:

@@ -63,6 +63,10 @@ def read_pair_product(path: str | os.PathLike, geometry_only: bool = False):
         raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
 
 
+def pair_skip_reason(path: str | os.PathLike) -> str:
+    """Why `stereo_pairs` skipped the pair of this product ("" for a pair with points), without reading its arrays."""
+    with np.load(path) as z:
+        return str(z["skip_reason"]) if "skip_reason" in z.files else ""
 
 
 def _pairs(dive):
@@ -174,7 +178,7 @@ def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None,
 
     left_path, right_path, out_path, stamp = item
     if os.path.exists(out_path):
-        return {"existing": True, "skip_reason": skipped_pairs([out_path]).get(0, "")}
+        return {"existing": True, "skip_reason": pair_skip_reason(out_path)}
     t0 = time.perf_counter()
     scale = feature_scale(calib.image_size[0], cfg.features)
     sp = None
@@ -193,18 +197,6 @@ def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None,
     write_pair_product(out_path, sp)
     return {"existing": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right,
             "skip_reason": sp.skip_reason, "time_s": (t1 - t0, t2 - t1, time.perf_counter() - t2)}
-
-
-def skipped_pairs(pair_files: list[str]) -> dict[int, str]:
-    """{pair index: reason} of the pair products that `stereo_pairs` skipped (read from the products)."""
-    out = {}
-    for k, f in enumerate(pair_files):
-        with np.load(f) as z:
-            if "skip_reason" in z:
-                out[k] = str(z["skip_reason"])
-    return out
-
-
 
 
 def stereo_pairs(ctx) -> dict:
