@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereo.config import FeatureConfig
+from stereo.preprocess import full_scale
 
 
 @dataclass
@@ -43,10 +44,8 @@ def to_detector_image(image: np.ndarray, scale: float, cfg: FeatureConfig, gain:
         h, w = img.shape
         img = cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
     if img.dtype != np.uint8 or gain != 1.0:
-        if img.dtype == np.uint8:
-            full = 255.0
-        elif img.dtype == np.uint16:
-            full = 65535.0
+        if img.dtype in (np.uint8, np.uint16):
+            full = full_scale(img.dtype)
         else:
             top = float(img.max()) if img.size else 0.0
             full = 1.0 if top <= 1.5 else (65535.0 if top > 255 else 255.0)  # floats in 0..1, 0..255 or 0..65535
