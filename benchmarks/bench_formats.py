@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.frames import BODY_R_CAM_DOWN, make_pose, rpy_to_matrix_batch
-from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, ImagePairs, NavMeasurements,
+from core.frames import BODY_R_CAM_DOWN, make_pose, rpy_to_matrix_batch
+from core.measurements import (AttitudeSamples, DepthSamples, DvlSamples, ImagePairs, NavMeasurements,
                                      UsblFixes)
-from navigation.trajectory import Trajectory
-from pipeline.formats.acfr_images import acfr_image_name
-from pipeline.formats.acfr_pose import read_stereo_pose_est, write_stereo_pose_est
-from pipeline.formats.acfr_raw import read_raw_auv, write_raw_auv
-from pipeline.geo import LocalFrame
+from core.trajectory import Trajectory
+from core.formats.acfr_images import acfr_image_name
+from core.formats.acfr_pose import read_stereo_pose_est, write_stereo_pose_est
+from core.formats.acfr_raw import read_raw_auv, write_raw_auv
+from core.geo import LocalFrame
 
 T0 = 1715483700.0
 

@@ -40,7 +40,7 @@ def timings(north_m: float, east_m: float, img_dir: Path | None) -> dict:
     from meshing.synthetic import make_synthetic_dive
     from meshing.texture import View, image_sharpness, normalise_sharpness, texture_mesh, vertex_colours, vertex_normals
     from meshing.tsdf import fuse_cell, fusion_camera
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     out: dict = {}
     cfg = MeshConfig()
@@ -154,7 +154,7 @@ def blend_demo(img_dir: Path) -> None:
     from meshing.synthetic import SyntheticSpec, make_synthetic_dive
     from meshing.texture import View
     from meshing.tsdf import fuse_cell, fusion_camera
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     cfg = MeshConfig()
     syn = make_synthetic_dive(SyntheticSpec(north_m=2.4, east_m=1.6, image_size=(680, 512), focal_px=885.0,
@@ -273,7 +273,7 @@ def steep_timings(cells: list[str], xatlas_timeout_s: float) -> None:
     from meshing.lod import level_error, simplify
     from meshing.ortho import AtlasPart, make_grid, ortho_tile_from_atlases
     from meshing.texture import parametrize, texture_mesh
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     sys.path.insert(0, str(REPO / "tests" / "meshing"))
     from steep_mesh import flat_mesh, render_views, steep_mesh

@@ -161,8 +161,8 @@ def main() -> None:
             continue
         rows.append((r.get("finished_utc", ""), path.stem, r["wall_time_s"], r.get("peak_rss_mb")))
     rows.sort()
-    from pipeline.formats.load import load_nav
-    from pipeline.dive_spec import load_dive_spec
+    from core.formats.load import load_nav
+    from core.dive_spec import load_dive_spec
 
     n_pairs = len(load_nav(dive, load_dive_spec(dive / "dive.yaml")).images)
     print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "

@@ -7,7 +7,7 @@
 Large projected coordinates (UTM northings ~ 6e6 m) lose centimetres in float32 (glTF), hence the offset: a point's
 CRS coordinates are the file's coordinates plus the offset (as in the .xyz/.prj conventions of photogrammetry tools).
 
-These functions take arrays and return bytes/text; the stage writes them through pipeline.atomic.
+These functions take arrays and return bytes/text; the stage writes them through core.atomic.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geo import LocalFrame
+from core.geo import LocalFrame
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Vertices (N, 3), triangles (M, 3) and vertex colours (N, 3) uint8 or None, of a PLY (any writer)."""
     import trimesh
 
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
 
     try:
         own = _read_own_ply(path)

@@ -21,7 +21,7 @@ import numpy as np
 from meshing.config import MeshConfig
 from meshing.raycast import cast_down
 from meshing.texture import View, colour_surface, sample
-from pipeline.geo import LocalFrame
+from core.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
 
@@ -234,7 +234,7 @@ def write_geotiff(path, bands: np.ndarray, grid: MapGrid, nodata: float | None, 
                   cog: bool = True) -> None:
     """Write (C, h, w) bands as a (Cloud-Optimised) GeoTIFF with the grid's CRS, through a temp file.
 
-    `path` is the final file name; the caller wraps this in pipeline.atomic.atomic_path.
+    `path` is the final file name; the caller wraps this in core.atomic.atomic_path.
     """
     import rasterio
     from rasterio.crs import CRS

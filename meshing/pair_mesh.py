@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshing.config import MeshConfig
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 

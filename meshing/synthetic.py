@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from meshing.raycast import make_scene, raycast_pixels
-from navigation.frames import BODY_R_CAM_DOWN, make_pose, rot_z
-from stereo.camera import StereoCalibration
+from core.frames import BODY_R_CAM_DOWN, make_pose, rot_z
+from core.camera import StereoCalibration
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ class SyntheticDive:
 
     def render_right(self, i: int, scale: float = 1.0) -> np.ndarray:
         """The i-th right image (grey uint8)."""
-        from navigation.frames import invert_pose
+        from core.frames import invert_pose
 
         cal = self.calib.scaled(scale) if scale != 1 else self.calib
         world_T_right = self.world_T_cam[i] @ invert_pose(cal.right_T_left)
@@ -189,7 +189,7 @@ def make_synthetic_dive(spec: SyntheticSpec = SyntheticSpec()) -> SyntheticDive:
             north, heading = north[::-1], np.pi
         for n in north:
             yaw_jitter, rp = rng.normal(0, 0.03), rng.normal(0, 0.03, 2)
-            from navigation.frames import rot_x, rot_y
+            from core.frames import rot_x, rot_y
 
             world_R_body = rot_z(heading + yaw_jitter) @ rot_y(rp[1]) @ rot_x(rp[0])
             pos = np.array([n, e, z_cam]) + rng.normal(0, [0.02, 0.02, 0.03])

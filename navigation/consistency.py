@@ -33,7 +33,7 @@ from scipy.stats import chi2 as chi2_dist
 
 from navigation.config import NavConfig
 from navigation.factors import point_jacobian, usbl_covariance
-from navigation.trajectory import Trajectory
+from core.trajectory import Trajectory
 
 TWO_SIGMA_P = 0.9544997361036416
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navigation.config import NavConfig
-from navigation.frames import adjoint, invert_pose, rpy_to_matrix_batch
-from navigation.measurements import NavMeasurements
-from navigation.trajectory import Trajectory
+from core.frames import adjoint, invert_pose, rpy_to_matrix_batch
+from core.measurements import NavMeasurements
+from core.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
 

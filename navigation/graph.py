@@ -37,9 +37,9 @@ from navigation import factors as F
 from navigation.config import NavConfig
 from navigation.dead_reckoning import (DeadReckoningResult, attitude_track, clean_series, dead_reckon,
                                        transform_covariances, usable_usbl)
-from navigation.frames import invert_pose
-from navigation.measurements import NavMeasurements, RelativePoseConstraint
-from navigation.trajectory import Trajectory
+from core.frames import invert_pose
+from core.measurements import NavMeasurements, RelativePoseConstraint
+from core.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
 BIAS = W_KEY(0)

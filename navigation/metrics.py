@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
 
-from navigation.trajectory import Trajectory
+from core.trajectory import Trajectory
 
 TWO_SIGMA_P = 0.9544997361036416
 

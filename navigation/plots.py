@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navigation.metrics import match, position_covariance_world
-from navigation.trajectory import Trajectory
+from core.trajectory import Trajectory
 
 COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown"]
 
@@ -38,7 +38,7 @@ def _plt():
 
 
 def _save(fig, path: str | os.PathLike) -> str:
-    from pipeline.atomic import atomic_path
+    from core.atomic import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
@@ -166,7 +166,7 @@ def plot_innovations(path, residuals: dict[str, Residuals]) -> str:
 
 def loop_closure_errors(traj: Trajectory, closures) -> np.ndarray:
     """Translation error (m) of each closure under a trajectory: |t((T_i^-1 T_j)^-1 Z_ij)|."""
-    from navigation.frames import invert_pose
+    from core.frames import invert_pose
 
     out = []
     for c in closures:

@@ -6,9 +6,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from navigation.frames import invert_pose
-from navigation.measurements import RelativePoseConstraint
-from navigation.trajectory import Trajectory
+from core.frames import invert_pose
+from core.measurements import RelativePoseConstraint
+from core.trajectory import Trajectory
 
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:

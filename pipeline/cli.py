@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline.errors import SeafloorError
+from core.errors import SeafloorError
 
 logger = logging.getLogger("seafloor")
 

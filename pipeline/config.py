@@ -12,10 +12,11 @@ import os
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
-from pipeline.dataclass_yaml import from_dict, merge, to_dict
-from pipeline.errors import ConfigError
+from core.dataclass_yaml import from_dict, merge, to_dict
+from core.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
@@ -76,7 +77,7 @@ def parse_set(items: list[str] | None) -> dict:
 
 
 def _read_yaml(path: Path) -> dict:
-    from pipeline.formats.textio import load_yaml, read_text
+    from core.formats.textio import load_yaml, read_text
 
     data = load_yaml(read_text(path, ConfigError, "config file"), path, ConfigError) or {}
     if not isinstance(data, dict):
@@ -112,7 +113,35 @@ def load_config(preset: str | None = "default", dive_root: str | os.PathLike | N
     return from_dict(cls, merged)
 
 
-def section_dict(cfg: Any, section: str | None) -> dict:
-    if section is None:
-        return {}
-    return to_dict(getattr(cfg, section, None)) if hasattr(cfg, section) else {}
+def flat_settings(cfg: Any) -> dict[str, Any]:
+    """Every setting of `cfg` by its dotted name (`stereo.features.n_features`), as `--set` spells it."""
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, node: Any) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), v)
+        else:
+            out[prefix] = node
+
+    walk("", to_dict(cfg))
+    return out
+
+
+def settings_dict(cfg: Any, patterns: Sequence[str]) -> dict[str, Any]:
+    """The settings a stage reads, by dotted name: those that `patterns` name.
+
+    A pattern names a section (`nav`), a subsection (`stereo.features`), one setting (`mesh.voxel_size_m`) or a
+    glob over dotted names (`mesh.pair_*`). A pattern that names no setting is an error: a stage would then be keyed
+    by less than it reads, and a renamed setting would silently leave its products stale.
+    """
+    import fnmatch
+
+    flat = flat_settings(cfg)
+    out: dict[str, Any] = {}
+    for pat in patterns:
+        hits = {k: v for k, v in flat.items() if k == pat or k.startswith(pat + ".") or fnmatch.fnmatchcase(k, pat)}
+        if not hits:
+            raise ConfigError(f"settings pattern {pat!r} names no setting")
+        out.update(hits)
+    return dict(sorted(out.items()))

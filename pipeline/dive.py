@@ -13,11 +13,61 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import atomic_write_text
-from pipeline.dive_spec import DiveSpec, load_dive_spec, locate_dive_spec
-from pipeline.errors import DiveLayoutError, StageError
+from core.atomic import atomic_write_text
+from core.dive_spec import DiveSpec, load_dive_spec, locate_dive_spec
+from core.errors import DiveLayoutError, StageError
 
 logger = logging.getLogger(__name__)
+
+TRAJECTORIES = ("dead_reckoning", "slam_initial", "slam_pose_graph", "slam")
+"""The trajectory products, each the left camera's world_T_cam at image times, in nav/<name>.{tum,csv,geojson}."""
+
+LAYOUT: dict[str, str] = {
+    # check
+    "check": "check/check.json",
+    "check_html": "check/check.html",
+    "check_text": "check/check.txt",
+    # navigation
+    **{f"{t}.{ext}": f"nav/{t}.{ext}" for t in TRAJECTORIES for ext in ("tum", "csv", "geojson")},
+    "slam_initial_residuals": "nav/slam_initial_residuals.npz",
+    # stereo
+    "colour_model": "stereo/colour_model.npz",
+    "pairs": "stereo/pairs",
+    "loop_closures": "stereo/loop_closures.csv",
+    "pose_graph": "stereo/pose_graph.npz",
+    "registration_errors": "stereo/registration_errors.csv",
+    "visual_odometry": "stereo/visual_odometry.npz",
+    # meshing
+    "pair_meshes": "meshing/pairs",
+    "pairs_index": "meshing/pairs_index.json",
+    "surfaces": "meshing/surfaces",
+    "cells": "meshing/cells",
+    "fused": "meshing/fused.ply",
+    "model.ply": "meshing/model.ply",
+    "model.obj": "meshing/model.obj",
+    "model.glb": "meshing/model.glb",
+    "model.crs.json": "meshing/model.crs.json",
+    "model.prj": "meshing/model.prj",
+    "tiles": "meshing/tiles",
+    "tileset": "meshing/tiles/tileset.json",
+    # maps
+    "orthomosaic": "ortho/orthomosaic.tif",
+    "bathymetry": "ortho/bathymetry.tif",
+    # evaluation against truth/ and the report
+    "evaluation": "evaluation/truth.json",
+    "evaluation_nav_html": "evaluation/navigation.html",
+    "report": "report.html",
+    "report_files": "report",
+    "reports": "reports",
+    "logs": "logs",
+    "cache": ".cache",
+}
+"""Every product by name -> its path relative to the products folder (docs/dive-folder.md). Stages declare their
+inputs and outputs by these names; per-item products (a pair's, a cell's, a tile's) have their own methods."""
+
+CELL_SUFFIXES = {"mesh": ".ply", "colour": ".colour.ply", "texture": ".tex.npz", "atlas": ".atlas.png",
+                 "lod1": ".lod1.ply"}
+"""The per-cell products under meshing/cells/ (fuse: mesh; texture: colour, texture, atlas; lod: lod1)."""
 
 
 def read_only_reason(folder: str | os.PathLike) -> str | None:
@@ -44,6 +94,9 @@ def read_only_reason(folder: str | os.PathLike) -> str | None:
 
 class Dive:
     """Paths and lazily loaded inputs of one dive."""
+
+    layout: dict[str, str] = LAYOUT
+    """Product name -> path relative to the products folder (a test's Dive may name its own products)."""
 
     def __init__(self, root: str | os.PathLike, out: str | os.PathLike | None = None) -> None:
         self.root = Path(root).resolve()
@@ -102,13 +155,13 @@ class Dive:
     @cached_property
     def nav(self):
         """NavMeasurements of the dive (readers of pipeline/formats)."""
-        from pipeline.formats.load import load_nav
+        from core.formats.load import load_nav
 
         return load_nav(self.root, self.spec)
 
     @cached_property
     def calibration(self):
-        from pipeline.formats.load import load_calibration
+        from core.formats.load import load_calibration
 
         return load_calibration(self.root, self.spec)
 
@@ -129,40 +182,102 @@ class Dive:
     @cached_property
     def body_T_sensors(self) -> dict[str, Any]:
         """Lever arms from dive.yaml as 4x4 body_T_<sensor> arrays, keyed dvl, depth, attitude, usbl, cam_left."""
-        from navigation.frames import lever_arm_pose
+        from core.frames import lever_arm_pose
 
         arms = self.spec.lever_arms
         return {name.removeprefix("body_T_"): lever_arm_pose(v[:3], v[3:])
                 for name, v in vars(arms).items()}
 
-    # --- products ---
+    @cached_property
+    def local_frame(self):
+        """The dive's local NED frame at the origin of dive.yaml (core.geo.LocalFrame), for every georeference."""
+        from core.geo import LocalFrame
+
+        o = self.spec.origin
+        return LocalFrame(o.latitude_deg, o.longitude_deg)
+
+    # --- products, by name (LAYOUT) ---
+    def path(self, name: str, *, make_parent: bool = True) -> Path:
+        """The path of the product called `name` in LAYOUT (its folder is created unless make_parent is False)."""
+        try:
+            rel = self.layout[name]
+        except KeyError:
+            import difflib
+
+            close = difflib.get_close_matches(name, self.layout, n=1)
+            raise KeyError(f"no product named {name!r}" + (f"; did you mean {close[0]!r}?" if close else "")) from None
+        return self._at(rel, make_parent)
+
     def product(self, rel: str | os.PathLike) -> Path:
-        """A product path (its folder is created)."""
+        """A product path by its relative path: being replaced by `path(name)` and the per-item methods."""
+        return self._at(str(rel))
+
+    def _at(self, rel: str, make_parent: bool = True) -> Path:
         p = self.products / rel
-        p.parent.mkdir(parents=True, exist_ok=True)
+        if make_parent:
+            p.parent.mkdir(parents=True, exist_ok=True)
         return p
 
-    def require(self, rel: str | os.PathLike) -> Path:
-        p = self.products / rel
+    def require(self, name: str) -> Path:
+        """The path of product `name`, which must exist (a StageError naming it and the stage to run if not)."""
+        p = self.path(name, make_parent=False)
         if not p.exists():
             raise StageError(f"{p}: missing input product (run the stage that makes it, see `seafloor process --help`)")
         return p
 
+    def trajectory(self, name: str, fmt: str = "tum") -> Path:
+        """nav/<name>.<fmt>: a trajectory product (TRAJECTORIES) as TUM, CSV or GeoJSON."""
+        if name not in TRAJECTORIES:
+            raise KeyError(f"no trajectory named {name!r} (trajectories: {', '.join(TRAJECTORIES)})")
+        return self.path(f"{name}.{fmt}")
+
+    def pair_product(self, stem: str) -> Path:
+        """stereo/pairs/<stem>.npz: one stereo pair's points, features and skip reason (stereo_pairs)."""
+        return self._at(f"{LAYOUT['pairs']}/{stem}.npz")
+
+    def pair_mesh(self, stem: str) -> Path:
+        """meshing/pairs/<stem>.ply: one pair's Delaunay mesh in the world frame (pair_meshes)."""
+        return self._at(f"{LAYOUT['pair_meshes']}/{stem}.ply")
+
+    def surface(self, stem: str) -> Path:
+        """meshing/surfaces/<stem>.npz: one pair's surface for fusion (pair_meshes' dense or sparse depth)."""
+        return self._at(f"{LAYOUT['surfaces']}/{stem}.npz")
+
+    def cell_product(self, cell: str, kind: str = "mesh") -> Path:
+        """meshing/cells/<cell><suffix>: a fusion cell's product of `kind` (CELL_SUFFIXES)."""
+        return self._at(f"{LAYOUT['cells']}/{cell}{CELL_SUFFIXES[kind]}")
+
+    def tile(self, cell: str, level: int) -> Path:
+        """meshing/tiles/<cell>_L<level>.glb: a cell's GLB tile at a level of detail (lod)."""
+        return self._at(f"{LAYOUT['tiles']}/{cell}_L{level}.glb")
+
+    def report_file(self, name: str) -> Path:
+        """report/<name>: a figure or page of report.html."""
+        return self._at(f"{LAYOUT['report_files']}/{name}")
+
+    def stage_report(self, stage: str) -> Path:
+        """reports/<stage>.json: what a stage did, with its settings and fingerprint."""
+        return self._at(f"{LAYOUT['reports']}/{stage}.json")
+
     @property
     def reports_dir(self) -> Path:
-        return self.products / "reports"
+        return self.path("reports", make_parent=False)
 
     @property
     def logs_dir(self) -> Path:
-        return self.products / "logs"
+        return self.path("logs", make_parent=False)
+
+    @property
+    def cache_dir(self) -> Path:
+        return self.path("cache", make_parent=False)
 
     def save_report(self, stage: str, report: dict) -> Path:
-        path = self.product(f"reports/{stage}.json")
+        path = self.stage_report(stage)
         atomic_write_text(path, json.dumps(report, indent=2, sort_keys=True, default=_json_default) + "\n")
         return path
 
     def load_report(self, stage: str) -> dict | None:
-        path = self.products / "reports" / f"{stage}.json"
+        path = self.stage_report(stage)
         if not path.exists():
             return None
         try:
@@ -182,7 +297,7 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     if hasattr(o, "__dataclass_fields__"):
-        from pipeline.dataclass_yaml import to_dict
+        from core.dataclass_yaml import to_dict
 
         return to_dict(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")

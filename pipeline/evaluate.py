@@ -345,7 +345,7 @@ def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dic
     """Correctness of accepted closures and their coverage of the true crossovers (see the module docstring)."""
     from scipy.spatial import cKDTree
 
-    from navigation.frames import invert_pose
+    from core.frames import invert_pose
 
     acc = [r for r in rows if r.accepted]
     T = truth_cam.world_T_x

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import DiveLayoutError, SeafloorError
+from core.errors import DiveLayoutError, SeafloorError
 
 logger = logging.getLogger(__name__)
 
@@ -92,7 +92,7 @@ def _printable(text: str, limit: int = 200) -> str:
 
 def _label_summary(labels: dict[str, int], limit: int = 12) -> str:
     """`LABEL count` for the labels a reader knows, then the others (a binary log can make thousands)."""
-    from pipeline.formats.acfr_raw import KNOWN_LABELS
+    from core.formats.acfr_raw import KNOWN_LABELS
 
     known = sorted((k, v) for k, v in labels.items() if k in KNOWN_LABELS)
     other = sorted(((k, v) for k, v in labels.items() if k not in KNOWN_LABELS), key=lambda kv: -kv[1])
@@ -174,8 +174,8 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None, *, 
     `out`: a products folder inside the dive, not to be searched. `vehicle`: an oplab vehicle.yaml to use instead
     of the one in the dive or beside it.
     """
-    from pipeline.formats.acfr_images import is_acfr_image_name
-    from pipeline.formats.load import list_image_files
+    from core.formats.acfr_images import is_acfr_image_name
+    from core.formats.load import list_image_files
 
     root = Path(root).resolve()
     if not root.is_dir():
@@ -310,7 +310,7 @@ def read_vehicle_yaml(path: str | Path) -> VehicleArms:
     pitch_deg yaw_deg`).
 
     oplab's mounting is vehicle_R_sensor = Rz(yaw) Ry(pitch) Rx(roll) in vehicle axes x forward, y starboard,
-    z down: the convention of dive.yaml's body_T_sensor (navigation.frames.lever_arm_pose), so the six numbers
+    z down: the convention of dive.yaml's body_T_sensor (core.frames.lever_arm_pose), so the six numbers
     carry over in the same order. Positions are taken relative to the file's `origin` entry (oplab's navigation
     reference), which becomes seafloor's body origin.
     """
@@ -401,7 +401,7 @@ def measure_image_levels(folder: Path, names: list[str], n: int = 32) -> ImageLe
     sits on a common non-zero floor (a sensor offset does that; scene light, backscatter and vignetting, which
     also keep the darkest pixels above 0, do not); otherwise 0, and the comment says what was seen.
     """
-    from pipeline.formats.acfr_images import image_side, is_acfr_image_name
+    from core.formats.acfr_images import image_side, is_acfr_image_name
 
     left = [m for m in names if is_acfr_image_name(m) and image_side(m) == "L"]
     right = [m for m in names if is_acfr_image_name(m) and image_side(m) == "R"]
@@ -479,7 +479,7 @@ def _num(v: float) -> str:
 
 def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | None = None) -> str:
     """A commented dive.yaml for the user to review. `dive_root`: set when it is written outside the dive."""
-    from pipeline.dive_spec import LeverArms
+    from core.dive_spec import LeverArms
 
     if det.origin is None:
         raise DiveLayoutError(f"{det.root}: cannot find the dive origin (no mission.cfg with MAG_VAR_LAT/"
@@ -493,7 +493,7 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
     att = ", ".join(f"{k} ({v} lines)" for k, v in det.attitude_sources.items()) or "none found"
     lines = [
         "# dive.yaml written by `seafloor init`. REVIEW every value marked REVIEW before processing.",
-        "# Schema: pipeline/dive_spec.py; layout: docs/dive-folder.md; formats: docs/formats.md.",
+        "# Schema: core/dive_spec.py; layout: docs/dive-folder.md; formats: docs/formats.md.",
         *([f"# The dive folder is {_printable(dive_root, 400)}. This file lives in the products folder (`--out`),",
            "# and every path below is relative to the dive folder."] if dive_root else []),
         "# What init found:",
@@ -567,8 +567,8 @@ def init_dive(root: str | Path, origin: tuple[float, float] | None = None, force
     describe a read-only dive, whose folder is never written. A read-only dive without `out` is an error.
     """
     from pipeline.dive import read_only_reason
-    from pipeline.dive_spec import load_dive_spec
-    from pipeline.formats.load import list_image_files
+    from core.dive_spec import load_dive_spec
+    from core.formats.load import list_image_files
 
     root = Path(root).resolve()
     if not root.is_dir():
@@ -593,7 +593,7 @@ def init_dive(root: str | Path, origin: tuple[float, float] | None = None, force
     with tempfile.TemporaryDirectory() as tmp:  # validate before it lands anywhere
         (Path(tmp) / "dive.yaml").write_text(text, encoding="utf-8")
         load_dive_spec(Path(tmp) / "dive.yaml")
-    from pipeline.atomic import atomic_write_text
+    from core.atomic import atomic_write_text
 
     try:
         atomic_write_text(target, text)
@@ -703,7 +703,7 @@ def calibration_summary(calib) -> dict:
     """
     import cv2
 
-    from pipeline.formats.acfr_calib import rectify
+    from core.formats.acfr_calib import rectify
 
     w, h = calib.image_size
     R1, R2, P1, P2, Q = rectify(calib)
@@ -757,7 +757,7 @@ def feature_rectification_error(calib, pairs: list[tuple[np.ndarray, np.ndarray]
     """
     import cv2
 
-    from pipeline.formats.acfr_calib import rectify
+    from core.formats.acfr_calib import rectify
 
     w, h = calib.image_size
     R1, R2, P1, P2, _ = rectify(calib)
@@ -831,8 +831,8 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
 
     `out`: the products folder, whose dive.yaml (written by `seafloor init DIVE --out DIR`) wins over the dive's.
     """
-    from pipeline.dive_spec import load_dive_spec, locate_dive_spec
-    from pipeline.formats.load import list_image_files, load_nav
+    from core.dive_spec import load_dive_spec, locate_dive_spec
+    from core.formats.load import list_image_files, load_nav
 
     root = Path(root).resolve()
     res = CheckResult(root)
@@ -918,7 +918,7 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
                     scan = _scan_images(folder, nav.images)
             vis = _vis_names(root, spec) if spec.nav.format == "acfr_raw" else set()
             if vis and spec.images.format == "acfr":
-                from pipeline.formats.acfr_images import is_acfr_image_name, parse_acfr_image_name
+                from core.formats.acfr_images import is_acfr_image_name, parse_acfr_image_name
 
                 dt = [t - parse_acfr_image_name(n)[0] for t, n in zip(nav.images.stamp_s, nav.images.left)
                       if is_acfr_image_name(n)]
@@ -939,7 +939,7 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
         _finish_image_scan(res, root, spec, nav, scan, calib)
     if calib is not None and scan is not None and scan[1].usable_pairs and n_image_pairs > 0:
         usable = [i for i in range(len(nav.images)) if i not in set(scan[1].bad_pairs)]
-        from navigation.measurements import ImagePairs
+        from core.measurements import ImagePairs
 
         good = ImagePairs(nav.images.stamp_s[usable], [nav.images.left[i] for i in usable],
                           [nav.images.right[i] for i in usable])
@@ -997,7 +997,7 @@ def _check_calibration(res: CheckResult, root: Path, spec, scan):
     """Load the calibration and check its numbers and its image size against the images; every error names the
     file and, where there is one, the line. Returns the calibration, or None when it is unusable."""
     from pipeline.check_inputs import acfr_calib_numbers, calibration_object_numbers, calibration_size_where
-    from pipeline.formats.load import load_calibration
+    from core.formats.load import load_calibration
 
     rel = spec.calibration.file
     path = root / rel
@@ -1042,9 +1042,9 @@ def _check_calibration(res: CheckResult, root: Path, spec, scan):
 
 def _check_nav_plausibility(res: CheckResult, root: Path, spec, nav) -> None:
     """Depths, depth steps, headings and USBL fixes the vehicle cannot have produced: counted warnings."""
-    from navigation.frames import lever_arm_pose
+    from core.frames import lever_arm_pose
     from pipeline.check_inputs import Findings, LogIndex, depth_findings, heading_findings, index_logs, usbl_findings
-    from pipeline.formats.load import raw_nav_files
+    from core.formats.load import raw_nav_files
 
     idx = LogIndex()
     if spec.nav.format == "acfr_raw":
@@ -1107,7 +1107,7 @@ def _check_time_overlap(res: CheckResult, nav) -> None:
 
 def _vis_names(root: Path, spec) -> set[str]:
     """Every image file name on the VIS lines of the dive's logs (bare names)."""
-    from pipeline.formats.load import raw_nav_files
+    from core.formats.load import raw_nav_files
 
     names: set[str] = set()
     try:

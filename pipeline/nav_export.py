@@ -3,8 +3,8 @@
 `write_solution(dive, stem, camera, body, ...)` writes, under `products/nav/`:
   <stem>.tum                      stamp tx ty tz qx qy qz qw: the LEFT camera, local NED (evo reads it)
   <stem>.csv                      the same poses with lat/lon, Euler angles and the 21 unique covariance values
-  <stem>_stereo_pose_est.data     ACFR stereo pose file (left camera), via pipeline.formats.acfr_pose
-  <stem>_vehicle_pose_est.data    ACFR vehicle pose file (body), via pipeline.formats.acfr_pose
+  <stem>_stereo_pose_est.data     ACFR stereo pose file (left camera), via core.formats.acfr_pose
+  <stem>_vehicle_pose_est.data    ACFR vehicle pose file (body), via core.formats.acfr_pose
   <stem>.geojson                  the camera track as a LineString of lon/lat (WGS84), plus USBL fixes as points
 
 CSV columns (docs/navigation.md): `pose_id,stamp_s,x_north_m,y_east_m,z_down_m,qx,qy,qz,qw,latitude_deg,
@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.frames import matrix_to_rpy
-from navigation.trajectory import Trajectory, write_tum
-from pipeline.atomic import atomic_open, atomic_write_text
-from pipeline.errors import SensorDataError
-from pipeline.geo import LocalFrame
+from core.frames import matrix_to_rpy
+from core.trajectory import Trajectory, write_tum
+from core.atomic import atomic_open, atomic_write_text
+from core.errors import SensorDataError
+from core.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
 
@@ -60,7 +60,7 @@ def write_trajectory_csv(path: str | os.PathLike, traj: Trajectory, frame: Local
 
 def read_trajectory(path: str | os.PathLike) -> Trajectory:
     """A trajectory product: a .csv (with covariances), or a .tum, preferring the .csv of the same stem beside it."""
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
 
     p = Path(path)
     if p.suffix == ".csv":
@@ -143,9 +143,9 @@ def write_solution(nav_dir: str | os.PathLike, stem: str, camera: Trajectory, bo
     out.append(nav_dir / f"{stem}.csv")
     alt = np.zeros(len(camera)) if altitude_m is None else altitude_m
     try:
-        from pipeline.formats.acfr_pose import write_stereo_pose_est, write_vehicle_pose_est
+        from core.formats.acfr_pose import write_stereo_pose_est, write_vehicle_pose_est
     except ImportError:
-        logger.warning("pipeline.formats.acfr_pose not available: no ACFR pose files for %s", stem)
+        logger.warning("core.formats.acfr_pose not available: no ACFR pose files for %s", stem)
     else:
         if left is not None and right is not None and len(left) == len(camera):
             write_stereo_pose_est(nav_dir / f"{stem}_stereo_pose_est.data", camera, left, right, alt, frame,

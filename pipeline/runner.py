@@ -92,7 +92,7 @@ def dask_client(cfg: Any, scheduler: str | None = None, workers: int | None = No
 
 
 def remove_stale_temporaries(products) -> int:
-    """Delete the temporaries (see pipeline/atomic.py) that a killed run left; they never hold a final product."""
+    """Delete the temporaries (see core/atomic.py) that a killed run left; they never hold a final product."""
     n = 0
     for p in products.rglob(".*.tmp*"):
         if p.is_file():

@@ -1,9 +1,12 @@
 """The stage framework: an explicit ordered list of small functions over a Dive, each skipped when fresh.
 
-A stage is fresh when its report records the same fingerprint (its config section, the seafloor version and the
-content of its declared inputs) and all its declared outputs exist. Per-item work goes through `Context.map`, which
-runs on Dask when a client is present and serially otherwise; items whose output is already on disk are skipped by
-the stage itself, so an interrupted stage resumes where it stopped.
+A stage declares the products it reads and writes (by their names in `pipeline.dive.LAYOUT`) and the settings it
+reads (`settings`: sections, subsections, single settings or globs of dotted names). It is fresh when its report
+records the same fingerprint (those settings, the seafloor version and the content of its declared inputs) and all
+its declared outputs exist. Per-item work goes through `Context.map`, which runs on Dask when a client is present and
+serially otherwise; each item's product carries a key (`item_key`) of exactly what made it (the item, the settings
+that change it and its input files), so an interrupted stage resumes where it stopped and a changed setting remakes
+only the items it changes.
 """
 
 from __future__ import annotations
@@ -21,10 +24,10 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import atomic_write_text
-from pipeline.config import section_dict
+from core.atomic import atomic_write_text
+from pipeline.config import settings_dict
 from pipeline.dive import Dive
-from pipeline.errors import ConfigError, StageError
+from core.errors import ConfigError, StageError
 
 logger = logging.getLogger(__name__)
 
@@ -32,7 +35,7 @@ VERSION = "0.1.0"
 PREPARE_PRIORITY = -10
 """Dask priority of prepare steps: below every stage's own tasks (priority 0), so they only take idle cores."""
 
-# Modules that contribute stages. Each defines STAGES = [(name, fn, inputs, outputs, section)].
+# Modules that contribute stages. Each defines STAGES = [Stage(name, fn, inputs, outputs, settings, ...)].
 STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
                  "pipeline.stages_evaluate", "pipeline.stages_report"]
 # The pipeline order (issue 7); a stage not named here runs after the named ones of its module.
@@ -45,12 +48,12 @@ class Stage:
     name: str
     fn: Callable[["Context"], dict]
     inputs: Sequence[str] = ()
-    """Product paths (relative to products/) or raw paths prefixed with 'raw:' ('raw:*' = every raw input that
-    dive.yaml names); folders are hashed whole."""
+    """Products it reads, by name (pipeline.dive.LAYOUT), or raw paths prefixed with 'raw:' ('raw:*' = every raw
+    input that dive.yaml names); folders are hashed whole."""
     outputs: Sequence[str] = ()
-    """Products the stage writes; one it cannot make for a dive is named, with why, in its result's "not_made"."""
-    section: str | None = None
-    """Config section whose values enter the fingerprint."""
+    """Products it writes, by name; one it cannot make for a dive is named, with why, in its result's "not_made"."""
+    settings: Sequence[str] = ()
+    """The settings it reads (config.settings_dict patterns): they, and nothing else, enter its fingerprint."""
     always: bool = False
     """Run every time (the report, which summarises the latest run)."""
     prepare: Callable[["Context"], list] | None = None
@@ -63,6 +66,11 @@ class Stage:
     prepare_after: str | None = None
     """A stage of the run that the prepare step waits for besides its inputs' makers: one whose serial work in the
     driver it would slow down by taking the cores that stage leaves idle only now and then."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.settings, str):
+            self.settings = [self.settings]
+        self.settings = list(self.settings or ())
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,8 @@ class Context:
     client: Any = None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("seafloor.stage"))
     stage: str = ""
+    settings_read: Sequence[str] = ()
+    """The stage's declared settings (Stage.settings)."""
     prepared: list | None = None
     """The futures of this stage's prepare step, None when it had none (serial runs)."""
     failures: list = field(default_factory=list)
@@ -88,6 +98,21 @@ class Context:
     deferred: list = field(default_factory=list)
     """Later stages' prepare steps to start once this stage has queued its own tasks (its first map), so that
     theirs wait behind this stage's at their lower priority instead of taking the cores that are idle at its start."""
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """The values of the settings this stage declares, by dotted name (what its fingerprint holds)."""
+        return settings_dict(self.cfg, self.settings_read)
+
+    def item_settings(self, *patterns: str) -> dict[str, Any]:
+        """The settings that change one item's product, by dotted name, for its `item_key`: each pattern must lie
+        within the stage's declared settings (a per-item key holds no more than the stage reads)."""
+        declared = self.settings
+        out = settings_dict(self.cfg, patterns)
+        extra = sorted(set(out) - set(declared))
+        if extra:
+            raise StageError(f"{self.stage}: per-item settings {extra} are not among the stage's declared settings")
+        return out
 
     def start_deferred(self) -> None:
         while self.deferred:
@@ -194,6 +219,48 @@ class Context:
                     nxt += 1
         finally:
             bar.close()
+
+
+def item_key(item: Any, *extra: Any, inputs: Sequence[str | Path] = ()) -> str:
+    """A fingerprint of one item's product: its description, the settings and arrays that change it (`extra`), and
+    the (size, mtime) of its input files."""
+    import numpy as np
+
+    h = hashlib.sha256(VERSION.encode())
+    h.update(json.dumps(item, sort_keys=True, default=str).encode())
+    for e in extra:
+        if isinstance(e, np.ndarray):
+            h.update(e.tobytes())
+        elif isinstance(e, dict):
+            h.update(json.dumps(e, sort_keys=True, default=str).encode())
+        else:
+            h.update(repr(e).encode())
+    for p in inputs:
+        st = Path(p).stat()
+        h.update(f"{p}|{st.st_size}|{st.st_mtime_ns}".encode())
+    return h.hexdigest()
+
+
+def _key_path(out: Path) -> Path:
+    return Path(str(out) + ".key")
+
+
+def item_done(outs: Sequence[Path], key: str) -> bool:
+    """The item's outputs exist and were made from the same inputs and settings (`<first output>.key`)."""
+    k = _key_path(Path(outs[0]))
+    return all(Path(o).exists() for o in outs) and k.exists() and k.read_text() == key
+
+
+def mark_item_done(outs: Sequence[Path], key: str) -> None:
+    """Record the key of a finished item, after its outputs were written (atomically: a crash leaves no key)."""
+    atomic_write_text(_key_path(Path(outs[0])), key)
+
+
+def forget_items(ctx: "Context", paths: Iterable[Path]) -> None:
+    """With --force, drop the item keys so that every item is recomputed."""
+    if ctx.force:
+        for p in paths:
+            _key_path(Path(p)).unlink(missing_ok=True)
 
 
 def reason_counts(reasons: Iterable[str]) -> dict[str, int]:
@@ -311,7 +378,7 @@ def _paths_under(p: Path) -> Iterable[Path]:
 def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
     h = hashlib.sha256()
     h.update(f"{VERSION}|{stage.name}".encode())
-    h.update(json.dumps(section_dict(cfg, stage.section), sort_keys=True, default=str).encode())
+    h.update(json.dumps(settings_dict(cfg, stage.settings), sort_keys=True, default=str).encode())
     for rel in stage.inputs:
         if rel.startswith("raw:"):
             # Raw inputs are read-only and large (images): size and mtime identify them.
@@ -320,7 +387,7 @@ def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
                 st = q.stat()
                 h.update(f"{q.relative_to(dive.root)}|{st.st_size}|{st.st_mtime_ns}".encode())
         else:
-            base = dive.products / rel
+            base = dive.path(rel, make_parent=False)
             if not base.exists():
                 h.update(f"{rel}|missing".encode())
             for q in _paths_under(base):
@@ -333,7 +400,7 @@ def is_fresh(dive: Dive, stage: Stage, fp: str) -> bool:
     if not report or report.get("fingerprint") != fp or report.get("status") != "done":
         return False
     not_made = (report.get("result") or {}).get("not_made") or {}
-    return all((dive.products / o).exists() or o in not_made for o in stage.outputs)
+    return all(dive.path(o, make_parent=False).exists() or o in not_made for o in stage.outputs)
 
 
 def _peak_rss_mb() -> float:
@@ -360,7 +427,7 @@ def _release_memory() -> float:
 
 def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False, client: Any = None) -> list[dict]:
     """Run `stages` in order, skipping fresh ones; returns one summary dict per stage."""
-    cache = HashCache(dive.products / ".cache" / "hashes.json")
+    cache = HashCache(dive.cache_dir / "hashes.json")
     summaries = []
     made_by = {o: s.name for s in stages for o in s.outputs}
     to_prepare = {s.name: s for s in stages if s.prepare is not None and client is not None}
@@ -376,7 +443,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 continue
             # its inputs are made: by a stage of this run that is done, or before this run
             if all(made_by.get(r) in finished | {None} for r in s.prepare_inputs) \
-                    and all((dive.products / r).exists() for r in s.prepare_inputs) \
+                    and all(dive.path(r, make_parent=False).exists() for r in s.prepare_inputs) \
                     and (s.prepare_after in finished or s.prepare_after not in names):
                 del to_prepare[name]
                 out.append(s)
@@ -384,7 +451,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
 
     def launch(s: Stage) -> None:
         pctx = Context(dive=dive, cfg=cfg, force=force, client=client, log=logging.getLogger(f"seafloor.{s.name}"),
-                       stage=s.name)
+                       stage=s.name, settings_read=s.settings)
         try:
             prepared[s.name] = s.prepare(pctx)
         except Exception as e:  # an optimisation only: the stage does the work itself
@@ -412,17 +479,17 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 launch(s)
             deferred = [s for s in deferred if s.name != stage.name]
             for rel in stage.inputs:
-                if not rel.startswith("raw:") and not (dive.products / rel).exists():
-                    raise StageError(f"{stage.name}: input {dive.products / rel} is missing "
+                if not rel.startswith("raw:") and not dive.path(rel, make_parent=False).exists():
+                    raise StageError(f"{stage.name}: input {dive.path(rel, make_parent=False)} is missing "
                                      f"(run the stage that makes it first, or drop --from)")
             # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release
             # the GIL), not before it: 2.3 s of the driver for the survey's 1,232 pair products
             fp_future = hasher.submit(fingerprint, dive, stage, cfg, cache) if fp is None else None
             ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
                           log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
-                          prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
+                          settings_read=stage.settings, prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
             deferred = []
-            logger.debug("%s: config %s", stage.name, section_dict(cfg, stage.section))
+            logger.debug("%s: settings %s", stage.name, settings_dict(cfg, stage.settings))
             t0 = time.perf_counter()
             cpu0 = time.process_time()
             # (a stage that raises leaves through the executor, which waits for the hashing first)
@@ -444,14 +511,14 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 "cpu_time_s": round(time.process_time() - cpu0, 3),
                 "peak_rss_mb": round(_peak_rss_mb(), 1),
                 "rss_after_mb": round(rss_after, 1),
-                "config": section_dict(cfg, stage.section),
+                "settings": settings_dict(cfg, stage.settings),
                 "result": result,
                 "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             }
             # a stage may leave out a declared output it cannot make for this dive, saying why under
             # result["not_made"] (evaluate without truth/): the job still makes every product it can
             not_made = result.get("not_made") or {} if isinstance(result, dict) else {}
-            missing = [o for o in stage.outputs if not (dive.products / o).exists() and o not in not_made]
+            missing = [o for o in stage.outputs if not dive.path(o, make_parent=False).exists() and o not in not_made]
             if missing:
                 raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
             dive.save_report(stage.name, report)

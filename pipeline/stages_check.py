@@ -5,8 +5,8 @@ from __future__ import annotations
 import html
 import json
 
-from pipeline.atomic import atomic_write_text
-from pipeline.errors import DiveLayoutError
+from core.atomic import atomic_write_text
+from core.errors import DiveLayoutError
 
 
 def check(ctx) -> dict:
@@ -37,4 +37,4 @@ def check(ctx) -> dict:
     }
 
 
-STAGES = [("check", check, ["raw:*"], ["check/check.json"], None)]
+STAGES = [("check", check, ["raw:*"], ["check"], ())]

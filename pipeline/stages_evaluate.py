@@ -9,7 +9,7 @@ import logging
 
 import numpy as np
 
-from pipeline.atomic import atomic_write_text
+from core.atomic import atomic_write_text
 from pipeline.stages import Stage
 
 logger = logging.getLogger(__name__)
@@ -72,9 +72,9 @@ def evaluate(ctx) -> dict:
         why = "no truth/ folder (a real dive): nothing to compare against"
         return {"not_made": {"evaluation/truth.json": why}, "summary": why}
     from navigation import metrics
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
     from pipeline import evaluate as ev
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     truth = read_tum(truth_dir / "camera_poses.tum")
     figures: dict[str, float] = {}
@@ -99,7 +99,7 @@ def evaluate(ctx) -> dict:
 
     lc_path = dive.products / "stereo" / "loop_closures.csv"
     if lc_path.exists():
-        from navigation.constraints_io import read_loop_closures_csv
+        from core.formats.constraints import read_loop_closures_csv
 
         calib = dive.calibration
         alt = 2.0
@@ -165,7 +165,7 @@ def _imaged_task(root: str, products: str) -> dict:
     """The true terrain points on the 5 cm lattice that a true stereo pair sees ("imaged") or a true left image
     sees ("left_only"), and their median depth: the truth alone decides them."""
     from meshing.export import read_ply
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
     from pipeline import evaluate as ev
     from pipeline.dive import Dive
 
@@ -227,5 +227,5 @@ def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, grids
     return figures
 
 
-STAGES = [Stage("evaluate", evaluate, [], ["evaluation/truth.json"], None, True, prepare=prepare_evaluate,
+STAGES = [Stage("evaluate", evaluate, [], ["evaluation"], (), True, prepare=prepare_evaluate,
                prepare_after="lod")]

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_open, atomic_path, atomic_write_text
-from pipeline.errors import StageError
+from core.atomic import atomic_open, atomic_path, atomic_write_text
+from core.errors import StageError
 from pipeline.stages import ItemFailure, Stage, _peak_rss_mb
-from pipeline.stages_stereo import pair_skip_reason
+from pipeline.pair_products import pair_skip_reason
 
 logger = logging.getLogger(__name__)
 
@@ -252,7 +252,7 @@ def _cells_of(pm, cfg) -> list:
 
 def pair_meshes(ctx) -> dict:
     """Per-pair Delaunay meshes placed by the SLAM trajectory: meshing/pairs/<stem>.ply."""
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
@@ -543,7 +543,7 @@ def _model_export_item(kind: str, parts: list[dict], products: str, frame, geore
 
 
 def _frame(dive):
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     o = dive.spec.origin
     return LocalFrame(o.latitude_deg, o.longitude_deg)
@@ -854,13 +854,11 @@ def ortho(ctx) -> dict:
 
 
 STAGES = [
-    Stage("pair_meshes", pair_meshes, [TRAJECTORY, PAIRS_DIR, COLOUR_MODEL],
-          ["meshing/pairs", "meshing/pairs_index.json", SURFACES_DIR], "mesh",
-          prepare=prepare_pair_meshes, prepare_inputs=[PAIRS_DIR], prepare_after="loop_closures"),
-    ("fuse", fuse, ["meshing/pairs_index.json", "meshing/pairs"], ["meshing/fused.ply"], "mesh"),
-    ("texture", texture, ["meshing/fused.ply", "meshing/pairs_index.json"],
-     ["meshing/model.ply", "meshing/model.obj", "meshing/model.glb", "meshing/model.crs.json"], "mesh"),
-    ("lod", lod, ["meshing/model.ply"], ["meshing/tiles/tileset.json"], "mesh"),
-    ("ortho", ortho, ["meshing/fused.ply", "meshing/pairs_index.json", "meshing/model.glb"],
-     ["ortho/orthomosaic.tif", "ortho/bathymetry.tif"], "mesh"),
+    Stage("pair_meshes", pair_meshes, ["slam.tum", "pairs", "colour_model"],
+          ["pair_meshes", "pairs_index", "surfaces"], "mesh",
+          prepare=prepare_pair_meshes, prepare_inputs=["pairs"], prepare_after="loop_closures"),
+    ("fuse", fuse, ["pairs_index", "pair_meshes"], ["fused"], "mesh"),
+    ("texture", texture, ["fused", "pairs_index"], ["model.ply", "model.obj", "model.glb", "model.crs.json"], "mesh"),
+    ("lod", lod, ["model.ply"], ["tileset"], "mesh"),
+    ("ortho", ortho, ["fused", "pairs_index", "model.glb"], ["orthomosaic", "bathymetry"], "mesh"),
 ]

@@ -29,7 +29,7 @@ def _altitudes(nav, stamps: np.ndarray) -> np.ndarray:
 
 
 def _frame(dive):
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     return LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
 
@@ -41,7 +41,7 @@ def _usbl_ne(nav):
 def dead_reckoning(ctx) -> dict:
     from navigation.consistency import dead_reckoning_consistency
     from navigation.dead_reckoning import dead_reckon
-    from pipeline.errors import DiveLayoutError
+    from core.errors import DiveLayoutError
     from pipeline.nav_export import write_solution
 
     dive, cfg = ctx.dive, ctx.cfg.nav
@@ -66,7 +66,7 @@ def dead_reckoning(ctx) -> dict:
 
 def save_residuals(path, sol) -> None:
     """Per-sensor residuals of a NavSolution as .npz (read by `seafloor compare`)."""
-    from pipeline.atomic import atomic_path
+    from core.atomic import atomic_path
 
     arrays = {}
     for name in ("usbl", "gps", "depth", "heading"):
@@ -90,7 +90,7 @@ def save_residuals(path, sol) -> None:
 def slam_initial(ctx) -> dict:
     from navigation.consistency import graph_consistency
     from navigation.graph import NavGraph
-    from pipeline.errors import DiveLayoutError
+    from core.errors import DiveLayoutError
     from pipeline.nav_export import write_solution
 
     dive, cfg = ctx.dive, ctx.cfg.nav
@@ -118,8 +118,8 @@ def slam_initial(ctx) -> dict:
 
 STAGES = [
     ("dead_reckoning", dead_reckoning, ["raw:*"],
-     ["nav/dead_reckoning.tum", "nav/dead_reckoning.csv", "nav/dead_reckoning.geojson"], "nav"),
+     ["dead_reckoning.tum", "dead_reckoning.csv", "dead_reckoning.geojson"], "nav"),
     ("slam_initial", slam_initial, ["raw:*"],
-     ["nav/slam_initial.tum", "nav/slam_initial.csv", "nav/slam_initial.geojson", "nav/slam_initial_residuals.npz"],
+     ["slam_initial.tum", "slam_initial.csv", "slam_initial.geojson", "slam_initial_residuals"],
      "nav"),
 ]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from pipeline.atomic import atomic_write_text
+from core.atomic import atomic_write_text
 from pipeline.report import build_report
 
 logger = logging.getLogger(__name__)
@@ -62,4 +62,4 @@ def _navigation_figures(ctx) -> list[str]:
 
 
 # The report reflects the latest stage reports, so it is re-made on every run.
-STAGES = [("report", make_report, [], ["report.html"], None, True)]
+STAGES = [("report", make_report, [], ["report"], (), True)]

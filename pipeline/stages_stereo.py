@@ -4,7 +4,7 @@ Products (relative to the dive's products folder):
   stereo/colour_model.npz         stereo.preprocess.ColourModel of the left camera
   stereo/pairs/<left_stem>.npz    per pair: points_cam_m, points_cov_m2, uv_left_px, descriptors, stamp_s,
                                   feature_scale (+ uv_rect_left_px, uv_rect_right_px, n_left, n_right)
-  stereo/loop_closures.csv        every verified hypothesis (navigation.constraints_io), accepted or not, with reason
+  stereo/loop_closures.csv        every verified hypothesis (core.formats.constraints), accepted or not, with reason
   stereo/pose_graph.npz           covariances of the pose-graph SLAM and the inliers of the accepted closures
   stereo/registration_errors.csv  per accepted closure, feature registration error under each trajectory
   nav/slam_pose_graph.tum         navigation + visual loop closures
@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.pair_products import pair_skip_reason, read_pair_product, write_pair_product
 from pipeline.stages import reason_counts
 
 logger = logging.getLogger(__name__)
@@ -29,50 +30,10 @@ VO_LINKS = "stereo/visual_odometry.npz"
 """The accepted relative poses of consecutive pairs as feature links (inlier indices), and every pair tried."""
 
 
-# --- per-pair product I/O -------------------------------------------------------------------------------------
-
-def write_pair_product(path: str | os.PathLike, sp) -> None:
-    """Write a stereo.pair.StereoPoints as the per-pair .npz product, atomically."""
-    from pipeline.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **sp.to_arrays())
-
-
-def read_pair_product(path: str | os.PathLike, geometry_only: bool = False):
-    """Read a per-pair .npz product -> stereo.pair.StereoPoints.
-
-    geometry_only: the points and image positions alone, without descriptors and covariances (0 rows): what the
-    bundle adjustment reads, a sixth of the bytes.
-    """
-    from pipeline.errors import SensorDataError
-    from stereo.pair import StereoPoints
-
-    try:
-        with np.load(path) as z:
-            if not geometry_only:
-                return StereoPoints.from_arrays(z)
-            return StereoPoints(np.asarray(z["points_cam_m"], float), np.zeros((0, 3, 3)),
-                                np.asarray(z["uv_left_px"], float), np.zeros((0, 128), np.float32),
-                                float(z["stamp_s"]), float(z["feature_scale"]),
-                                np.asarray(z["uv_rect_left_px"], float), np.asarray(z["uv_rect_right_px"], float))
-    except FileNotFoundError:
-        raise SensorDataError(f"{path}: missing per-pair stereo product (run the stereo_pairs stage)") from None
-    except (OSError, KeyError, ValueError) as e:
-        raise SensorDataError(f"{path}: not a per-pair stereo product ({e})") from e
-
-
-def pair_skip_reason(path: str | os.PathLike) -> str:
-    """Why `stereo_pairs` skipped the pair of this product ("" for a pair with points), without reading its arrays."""
-    with np.load(path) as z:
-        return str(z["skip_reason"]) if "skip_reason" in z.files else ""
-
-
 def _pairs(dive):
     pairs = dive.nav.images
     if pairs is None or len(pairs) == 0:
-        from pipeline.errors import DiveLayoutError
+        from core.errors import DiveLayoutError
 
         raise DiveLayoutError(f"{dive.image_dir}: no stereo image pairs found")
     return pairs
@@ -98,7 +59,7 @@ def _colour_grids_task(paths: list[str], bayer: str | None, levels=None,
     (H, W) they were made at, and {index: reason} for those that were not (unreadable, blank, over-exposed)."""
     import cv2
 
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
     from stereo.frames import assess
     from stereo.preprocess import ColourModel, load_raw_image, to_grey
 
@@ -128,7 +89,7 @@ def colour_model(ctx) -> dict:
     """Learn the left camera's colour / lighting model over images sampled evenly through the dive."""
     from collections import Counter
 
-    from pipeline.errors import StageError
+    from core.errors import StageError
     from stereo.preprocess import ColourModel
 
     dive, cfg = ctx.dive, ctx.cfg.stereo
@@ -171,7 +132,7 @@ def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None,
     A pair that cannot be used (an image unreadable, the wrong size, blank, over-exposed, too few points) is
     written as a `StereoPoints.skipped` product with its reason: later stages pass over it, and a rerun does not
     try it again."""
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
     from stereo.features import feature_scale
     from stereo.pair import StereoPoints, pair_problem, process_pair
     from stereo.preprocess import load_raw_grey
@@ -219,7 +180,7 @@ def stereo_pairs(ctx) -> dict:
         ctx.log.warning("stereo_pairs: ... and %d more pairs skipped (reports/stereo_pairs.json lists them all)",
                         len(skipped) - 20)
     if len(skipped) == len(items):
-        from pipeline.errors import StageError
+        from core.errors import StageError
 
         raise StageError(f"stereo_pairs: none of the {len(items)} pairs could be used "
                          f"({reason_counts(skipped.values())}); check images.white_level and the calibration")
@@ -239,7 +200,7 @@ def stereo_pairs(ctx) -> dict:
 
 def _write_nav(ctx, stem: str, cam) -> list[str]:
     """A camera trajectory in every navigation format (pipeline.nav_export), as the navigation stages write theirs."""
-    from navigation.trajectory import Trajectory, write_tum
+    from core.trajectory import Trajectory, write_tum
 
     dive = ctx.dive
     try:
@@ -272,7 +233,7 @@ def _vo_task(ij: tuple[int, int], pair_files: list[str], rp_cfg):
 
 def _as_cam_trajectory(sol):
     """The world_T_cam Trajectory in whatever the navigation solver returns."""
-    from navigation.trajectory import Trajectory
+    from core.trajectory import Trajectory
 
     if isinstance(sol, Trajectory):
         return sol
@@ -280,7 +241,7 @@ def _as_cam_trajectory(sol):
         t = getattr(sol, name, None)
         if isinstance(t, Trajectory):
             return t
-    from pipeline.errors import StageError
+    from core.errors import StageError
 
     raise StageError(f"navigation.graph.solve returned {type(sol).__name__} without a camera Trajectory")
 
@@ -288,7 +249,7 @@ def _as_cam_trajectory(sol):
 def _solver(ctx, n_pairs: int):
     """(initial trajectory, solve(constraints), name): the navigation graph (built once, re-solved with each new set
     of closures), or an odometry pose graph over nav/slam_initial.tum when the navigation graph cannot be used."""
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
 
     why = "navigation.graph not available"
     try:
@@ -311,7 +272,7 @@ def _solver(ctx, n_pairs: int):
 
     init = read_tum(ctx.dive.require("nav/slam_initial.tum"))
     if len(init) != n_pairs:
-        from pipeline.errors import StageError
+        from core.errors import StageError
 
         raise StageError(f"nav/slam_initial.tum has {len(init)} poses, expected one per pair ({n_pairs})")
     steps = np.linalg.norm(np.diff(init.world_T_x[:, :3, 3], axis=0), axis=1)
@@ -332,7 +293,7 @@ def _footprints(sp_list_alt: np.ndarray, calib) -> np.ndarray:
 
 
 def _truth(dive):
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
 
     t = dive.truth_dir
     if t is None or not (t / "camera_poses.tum").exists():
@@ -355,10 +316,10 @@ def _ate(traj, truth) -> dict:
 
 def loop_closures(ctx) -> dict:
     """Propose / verify / optimise visual loop closures -> loop_closures.csv and nav/slam_pose_graph.tum."""
-    from navigation.constraints_io import LoopClosureRow, write_loop_closures_csv
-    from navigation.measurements import RelativePoseConstraint
-    from navigation.trajectory import read_tum
-    from pipeline.atomic import atomic_path, atomic_write_text
+    from core.formats.constraints import LoopClosureRow, write_loop_closures_csv
+    from core.measurements import RelativePoseConstraint
+    from core.trajectory import read_tum
+    from core.atomic import atomic_path, atomic_write_text
     from stereo.bundle import Link
     from stereo.loops import close_loops, registration_errors
     from stereo.relative_pose import pose_error
@@ -460,7 +421,7 @@ def _bundle_nav(dive, cfg, n_pairs: int):
     try:
         import gtsam
 
-        from navigation.constraints_io import read_loop_closures_csv
+        from core.formats.constraints import read_loop_closures_csv
         from navigation.graph import NavGraph
         from stereo.bundle import NavFactors
 
@@ -506,9 +467,9 @@ def _bundle_solve(root: str, products: str, cfg, pg, packed_links: dict, pair_fi
 
     Returns (BundleResult, registration errors, how the navigation entered, a warning or None, the starting
     trajectory)."""
-    from navigation.trajectory import Trajectory
+    from core.trajectory import Trajectory
     from pipeline.dive import Dive
-    from pipeline.errors import StageError
+    from core.errors import StageError
     from stereo.bundle import bundle_adjust as run_bundle
     from stereo.loops import registration_errors
     from stereo.pair import feature_rectification
@@ -551,7 +512,7 @@ def _bundle_solve(root: str, products: str, cfg, pg, packed_links: dict, pair_fi
 
 def bundle_adjust(ctx) -> dict:
     """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
     from stereo.bundle import Link
 
     dive, cfg = ctx.dive, ctx.cfg.stereo
@@ -613,12 +574,11 @@ def bundle_adjust(ctx) -> dict:
 
 
 STAGES = [
-    ("colour_model", colour_model, ["raw:*"], ["stereo/colour_model.npz"], "stereo"),
-    ("stereo_pairs", stereo_pairs, ["raw:*"], [PAIRS_DIR], "stereo"),
-    ("loop_closures", loop_closures, [PAIRS_DIR, "nav/slam_initial.tum"],
-     ["stereo/loop_closures.csv", "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
-      "stereo/registration_errors.csv", VO_LINKS], "stereo"),
-    ("bundle_adjust", bundle_adjust, [PAIRS_DIR, "nav/slam_pose_graph.tum", "stereo/pose_graph.npz",
-                                      "stereo/loop_closures.csv", VO_LINKS],
-     ["nav/slam.tum"], "stereo"),
+    ("colour_model", colour_model, ["raw:*"], ["colour_model"], "stereo"),
+    ("stereo_pairs", stereo_pairs, ["raw:*"], ["pairs"], "stereo"),
+    ("loop_closures", loop_closures, ["pairs", "slam_initial.tum"],
+     ["loop_closures", "slam_pose_graph.tum", "pose_graph", "registration_errors", "visual_odometry"], "stereo"),
+    ("bundle_adjust", bundle_adjust, ["pairs", "slam_pose_graph.tum", "pose_graph", "loop_closures",
+                                      "visual_odometry"],
+     ["slam.tum"], "stereo"),
 ]

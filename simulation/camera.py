@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-from navigation.frames import rpy_to_matrix
+from core.frames import rpy_to_matrix
 from simulation.config import CameraConfig
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 SIRIUS_SIZE = (1360, 1024)
 

@@ -1,7 +1,7 @@
 """Configuration of the dive simulator: one frozen dataclass per part, a docstring under each field.
 
 `SimConfig` is what `seafloor simulate --preset NAME --set section.key=value` builds: presets (simulation/presets.py)
-are nested dicts of overrides applied to these code defaults with `pipeline.dataclass_yaml.from_dict`.
+are nested dicts of overrides applied to these code defaults with `core.dataclass_yaml.from_dict`.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from pipeline.dive_spec import LeverArms
+from core.dive_spec import LeverArms
 
 
 @dataclass(frozen=True)

@@ -9,17 +9,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navigation.frames import invert_pose, lever_arm_pose
-from navigation.measurements import ImagePairs, NavMeasurements
-from navigation.trajectory import Trajectory
-from pipeline.dive_spec import CalibrationSource, DiveSpec, ImageSource, NavSource, Origin
+from core.frames import invert_pose, lever_arm_pose
+from core.measurements import ImagePairs, NavMeasurements
+from core.trajectory import Trajectory
+from core.dive_spec import CalibrationSource, DiveSpec, ImageSource, NavSource, Origin
 from simulation.camera import field_of_view_rad, sirius_calibration
 from simulation.config import NoiseConfig, SimConfig
 from simulation.sensors import SensorErrors, sample_sensors
 from simulation.survey import SurveyPlan, footprint_at, plan_survey
 from simulation.terrain import Terrain, make_terrain
 from simulation.vehicle import VehicleMotion, fly
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 
@@ -60,7 +60,7 @@ def start_stamp(cfg: SimConfig) -> float:
 
 
 def image_name(stamp_s: float, side: str) -> str:
-    from pipeline.formats.acfr_images import acfr_image_name
+    from core.formats.acfr_images import acfr_image_name
 
     return acfr_image_name(stamp_s, side)  # type: ignore[arg-type]
 
@@ -150,7 +150,7 @@ def realised_coverage(sim: SimulatedNav) -> dict:
 
 def validate_config(cfg: SimConfig) -> None:
     """ConfigError naming the first setting that cannot be simulated."""
-    from pipeline.errors import ConfigError
+    from core.errors import ConfigError
 
     w, h = cfg.camera.width_px, cfg.camera.height_px
     if w < 16 or abs(h - round(1024 * w / 1360)) > 1:
@@ -180,6 +180,6 @@ def validate_config(cfg: SimConfig) -> None:
 
 
 def _merge_cfg(cfg: SimConfig, overrides: dict) -> dict:
-    from pipeline.dataclass_yaml import merge, to_dict
+    from core.dataclass_yaml import merge, to_dict
 
     return merge(to_dict(cfg), overrides)

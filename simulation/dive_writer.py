@@ -1,9 +1,9 @@
 """Write a simulated dive as an ACFR-layout dive folder, plus its ground truth.
 
-    <out>/dive.yaml                          pipeline/dive_spec.py schema (dump_dive_spec)
-    <out>/dRAWLOGS_cv/<name>.RAW.auv         pipeline.formats.acfr_raw.write_raw_auv (RDI, PAROSCI, PHINS_COMPASS,
+    <out>/dive.yaml                          core/dive_spec.py schema (dump_dive_spec)
+    <out>/dRAWLOGS_cv/<name>.RAW.auv         core.formats.acfr_raw.write_raw_auv (RDI, PAROSCI, PHINS_COMPASS,
                                              SSBL_FIX, GPS_FIX, VIS lines)
-    <out>/calib/stereo.calib                 pipeline.formats.acfr_calib.write_acfr_calib (57 numbers)
+    <out>/calib/stereo.calib                 core.formats.acfr_calib.write_acfr_calib (57 numbers)
     <out>/i<YYYYMMDD_HHMMSS>_cv/PR_..._LC16.tif, _RC16.tif   16-bit TIFF: 12-bit values << 4; left RGGB, right grey
     <out>/truth/camera_poses.tum             world_T_cam_left per pair (TUM), world = local NED of the origin
     <out>/truth/body_poses.tum               world_T_body at 10 Hz
@@ -17,7 +17,7 @@
     <out>/truth/coverage.json                coverage of the L x B area: predicted by the plan, realised by the images
     <out>/truth/sim_config.yaml              the full SimConfig and seed (used to resume an interrupted run)
 
-The GeoTIFFs use the dive's local transverse Mercator (pipeline.geo.LocalFrame.proj4: +proj=tmerc through the
+The GeoTIFFs use the dive's local transverse Mercator (core.geo.LocalFrame.proj4: +proj=tmerc through the
 origin), whose easting/northing are exactly the local frame's east/north, so a pixel's centre is
 (north, east) = (n_max - (row + 0.5) cell, e_min + (col + 0.5) cell).
 
@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_path, atomic_write_text
-from pipeline.errors import DiveLayoutError
+from core.atomic import atomic_path, atomic_write_text
+from core.errors import DiveLayoutError
 from simulation.config import SimConfig
 
 logger = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: i
     """Write an in-memory SimulatedNav as a dive folder (resuming a partial one made with the same settings)."""
     import yaml
 
-    from pipeline.dataclass_yaml import to_dict
+    from core.dataclass_yaml import to_dict
 
     t_wall = time.perf_counter()
     out = Path(out)
@@ -92,10 +92,10 @@ def write_nav_files(out: Path, sim) -> None:
     """dive.yaml, the RAW.auv log and the calibration."""
     import yaml
 
-    from pipeline.dive_spec import dump_dive_spec
-    from pipeline.formats.acfr_calib import write_acfr_calib
-    from pipeline.formats.acfr_raw import write_raw_auv
-    from pipeline.geo import LocalFrame
+    from core.dive_spec import dump_dive_spec
+    from core.formats.acfr_calib import write_acfr_calib
+    from core.formats.acfr_raw import write_raw_auv
+    from core.geo import LocalFrame
 
     header = (f"# Simulated Sirius-style dive (seafloor simulate, preset {sim.config.name}, seed {sim.seed}).\n"
               "# Ground truth is in truth/ (see docs/simulation.md).\n")
@@ -109,9 +109,9 @@ def write_nav_files(out: Path, sim) -> None:
 def write_truth(out: Path, sim) -> None:
     import yaml
 
-    from navigation.trajectory import write_tum
-    from pipeline.dataclass_yaml import to_dict
-    from pipeline.geo import LocalFrame
+    from core.trajectory import write_tum
+    from core.dataclass_yaml import to_dict
+    from core.geo import LocalFrame
     from simulation.survey import plan_csv_text, plan_geojson_text
 
     truth = out / "truth"

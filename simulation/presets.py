@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.dataclass_yaml import from_dict, merge, to_dict
-from pipeline.errors import ConfigError
+from core.dataclass_yaml import from_dict, merge, to_dict
+from core.errors import ConfigError
 from simulation.config import SimConfig
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -19,7 +19,7 @@ import numpy as np
 
 from simulation.config import RenderConfig
 from simulation.terrain import Terrain
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 

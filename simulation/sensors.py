@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navigation.measurements import AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, NavMeasurements, UsblFixes
+from core.measurements import AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, NavMeasurements, UsblFixes
 from simulation.config import NoiseConfig
 from simulation.terrain import Terrain
 from simulation.vehicle import VehicleMotion

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navigation.frames import rpy_to_matrix_batch
+from core.frames import rpy_to_matrix_batch
 from simulation.config import SurveyConfig, VehicleConfig
 from simulation.survey import SurveyPlan
 from simulation.terrain import Terrain

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navigation.trajectory import Trajectory
+from core.trajectory import Trajectory
 from stereo.config import BundleConfig
 from stereo.pair import StereoPoints
 from stereo.rectify import Rectification

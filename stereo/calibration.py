@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 from stereo.config import CalibrationConfig
 
 logger = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ def calibrate_stereo(views: list[tuple[str, np.ndarray, np.ndarray]], cfg: Calib
     """
     import cv2
 
-    from pipeline.errors import CalibrationError
+    from core.errors import CalibrationError
 
     if not views:
         raise CalibrationError("no chessboard views given")

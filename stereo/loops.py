@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navigation.frames import adjoint
-from navigation.measurements import RelativePoseConstraint
-from navigation.trajectory import Trajectory
+from core.frames import adjoint
+from core.measurements import RelativePoseConstraint
+from core.trajectory import Trajectory
 from stereo.config import LoopConfig, RelativePoseConfig
 from stereo.relative_pose import RelativePoseResult
 

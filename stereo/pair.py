@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 from stereo.config import StereoConfig
 from stereo.features import (describe, detect, detect_keypoints, extract, feature_scale, keypoint_positions,
                              to_detector_image)

@@ -110,7 +110,7 @@ def _imread(path: str | Path, bayer: str | None, levels: Levels | None = None) -
     a missing, empty or unreadable file, or a mosaic that is not one."""
     import cv2
 
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
 
     try:
         size = os.path.getsize(path)
@@ -331,7 +331,7 @@ class ColourModel:
 
     def save(self, path: str | Path) -> None:
         """Write the model as .npz, atomically."""
-        from pipeline.atomic import atomic_path
+        from core.atomic import atomic_path
 
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
@@ -341,7 +341,7 @@ class ColourModel:
 
     @classmethod
     def load(cls, path: str | Path) -> "ColourModel":
-        from pipeline.errors import SensorDataError
+        from core.errors import SensorDataError
 
         try:
             with np.load(path) as z:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 
 @dataclass
@@ -100,7 +100,7 @@ def rectify(calib: StereoCalibration, alpha: float = 0.0) -> Rectification:
     if P2[0, 3] > 0:
         # right camera to the left of the left camera (t_x > 0): mirror so that disparity stays positive is not
         # possible; such a rig is configured with left/right swapped.
-        from pipeline.errors import CalibrationError
+        from core.errors import CalibrationError
 
         raise CalibrationError(f"the right camera is left of the left camera (t = {calib.right_t_left_m}); "
                                "swap the cameras in the calibration")

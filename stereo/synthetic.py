@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navigation.frames import BODY_R_CAM_DOWN, make_pose, rot_z
-from navigation.trajectory import Trajectory
-from stereo.camera import StereoCalibration
+from core.frames import BODY_R_CAM_DOWN, make_pose, rot_z
+from core.trajectory import Trajectory
+from core.camera import StereoCalibration
 from stereo.pair import StereoPoints
 from stereo.rectify import Rectification, rectify
 from stereo.triangulation import triangulate_rectified

@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _pair_images(folder: Path, left_glob: str, right_glob: str) -> list[tuple[Path, Path]]:
-    from pipeline.errors import CalibrationError
+    from core.errors import CalibrationError
 
     lefts = sorted(p for p in folder.glob(left_glob) if p.is_file())
     rights = sorted(p for p in folder.glob(right_glob) if p.is_file())
@@ -61,10 +61,10 @@ def _grey_u8(path: Path, bayer: str | None):
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from pipeline.atomic import atomic_write_text
-    from pipeline.errors import CalibrationError
-    from pipeline.formats.acfr_calib import write_acfr_calib
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.atomic import atomic_write_text
+    from core.errors import CalibrationError
+    from core.formats.acfr_calib import write_acfr_calib
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
     from stereo.calibration import calibrate_stereo
     from stereo.config import CalibrationConfig
 

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     res = check_dive(args.dive, n_image_pairs=args.pairs, out=args.out)
     print(format_check(res))
     if args.json:
-        from pipeline.atomic import atomic_write_text
+        from core.atomic import atomic_write_text
 
         atomic_write_text(args.json, json.dumps(res.to_dict(), indent=2, default=float) + "\n")
     return 0 if res.ok else 1

@@ -31,7 +31,7 @@ def _load(path):
 def _expand(paths: list[str]) -> list:
     from pathlib import Path
 
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
 
     out = []
     for s in paths:
@@ -57,8 +57,8 @@ def compare(paths: list, truth_path=None, out_dir=None, loop_closures_path=None)
     import numpy as np
 
     from navigation import metrics, plots
-    from navigation.trajectory import read_tum
-    from pipeline.atomic import atomic_write_text
+    from core.trajectory import read_tum
+    from core.atomic import atomic_write_text
 
     paths = [Path(p) for p in paths]
     sols = {}
@@ -99,7 +99,7 @@ def compare(paths: list, truth_path=None, out_dir=None, loop_closures_path=None)
         "loop_closures.csv"
     closures = []
     if lc_path.exists():
-        from navigation.constraints_io import read_loop_closures_csv
+        from core.formats.constraints import read_loop_closures_csv
 
         closures = [r.constraint for r in read_loop_closures_csv(lc_path) if r.accepted]
 
@@ -153,7 +153,7 @@ def _html(table: dict[str, dict], figures: list[str], has_truth: bool) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.errors import SeafloorError
+    from core.errors import SeafloorError
 
     paths = _expand(args.solutions)
     if len(paths) < 1:

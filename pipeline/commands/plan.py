@@ -32,10 +32,10 @@ def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from pipeline.atomic import atomic_write_text
-    from pipeline.dataclass_yaml import merge
-    from pipeline.errors import ConfigError
-    from pipeline.geo import LocalFrame
+    from core.atomic import atomic_write_text
+    from core.dataclass_yaml import merge
+    from core.errors import ConfigError
+    from core.geo import LocalFrame
     from simulation.camera import field_of_view_rad
     from simulation.presets import make_config, parse_set
     from simulation.survey import footprint_at, plan_csv_text, plan_geojson_text, plan_survey

@@ -13,10 +13,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipeline.dive import LAYOUT
     from pipeline.stages import all_stages
 
     for s in all_stages():
-        print(f"{s.name:16s} {', '.join(s.outputs) or '-'}")
+        print(f"{s.name:16s} {', '.join(LAYOUT.get(o, o) for o in s.outputs) or '-'}")
         if s.inputs:
-            print(f"{'':16s}   from {', '.join(s.inputs)}")
+            print(f"{'':16s}   from {', '.join(LAYOUT.get(i, i) for i in s.inputs)}")
     return 0

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, ImagePairs,
+from core.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, ImagePairs,
                                      NavMeasurements, UsblFixes)
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 T0 = 1715483700.0  # 2024-05-12 03:15:00 UTC
 SHARED_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
@@ -17,7 +17,7 @@ SHARED_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 def make_nav(n_s: float = 20.0, seed: int = 0, n_pairs: int = 10) -> NavMeasurements:
     """A short, smooth dive: DVL 5 Hz, depth 2 Hz, attitude 10 Hz crossing north, USBL 0.2 Hz, GPS 1 fix, pairs 1 Hz."""
-    from pipeline.formats.acfr_images import acfr_image_name
+    from core.formats.acfr_images import acfr_image_name
 
     rng = np.random.default_rng(seed)
     t_dvl = T0 + np.arange(0, n_s, 0.2)
@@ -47,7 +47,7 @@ def make_calib(size=(64, 48)) -> StereoCalibration:
     f = 1.2 * w
     K1 = [[f, 0, w / 2 - 0.3], [0, f * 1.001, h / 2 + 0.2], [0, 0, 1]]
     K2 = [[f * 1.01, 0, w / 2 + 0.4], [0, f * 1.01, h / 2 - 0.1], [0, 0, 1]]
-    from navigation.frames import rpy_to_matrix
+    from core.frames import rpy_to_matrix
 
     R = rpy_to_matrix(*np.deg2rad([0.3, -0.2, 0.1]))
     return StereoCalibration(size, K1, [-0.05, 0.01, 1e-4, -2e-4, 0.001], K2, [-0.04, 0.012, -1e-4, 1e-4, 0.0],
@@ -59,8 +59,8 @@ def write_acfr_dive(root: Path, nav: NavMeasurements | None = None, size=(64, 48
     """A raw ACFR dive folder as a vehicle would leave it: logs, i<date>_cv/ images, .calib, mission.cfg."""
     import cv2
 
-    from pipeline.formats.acfr_calib import write_acfr_calib
-    from pipeline.formats.acfr_raw import write_raw_auv
+    from core.formats.acfr_calib import write_acfr_calib
+    from core.formats.acfr_raw import write_raw_auv
 
     nav = nav or make_nav()
     root.mkdir(parents=True, exist_ok=True)

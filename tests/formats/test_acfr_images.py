@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.formats.acfr_images import acfr_image_name, image_side, pair_images, parse_acfr_image_name
+from core.formats.acfr_images import acfr_image_name, image_side, pair_images, parse_acfr_image_name
 
 T0 = 1715483700.0  # 2024-05-12 03:15:00 UTC
 

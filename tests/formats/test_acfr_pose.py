@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from navigation.frames import BODY_R_CAM_DOWN, make_pose, rpy_to_matrix
-from navigation.trajectory import Trajectory
-from pipeline.errors import SensorDataError
-from pipeline.formats.acfr_pose import (read_stereo_pose_est, read_vehicle_pose_est, write_stereo_pose_est,
+from core.frames import BODY_R_CAM_DOWN, make_pose, rpy_to_matrix
+from core.trajectory import Trajectory
+from core.errors import SensorDataError
+from core.formats.acfr_pose import (read_stereo_pose_est, read_vehicle_pose_est, write_stereo_pose_est,
                                         write_vehicle_pose_est)
-from pipeline.geo import LocalFrame
+from core.geo import LocalFrame
 
 FRAME = LocalFrame(-33.8412345678, 151.2634567891)
 

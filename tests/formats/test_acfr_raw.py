@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.errors import SensorDataError
-from pipeline.formats.acfr_raw import RawReadOptions, read_raw_auv, write_raw_auv
+from core.errors import SensorDataError
+from core.formats.acfr_raw import RawReadOptions, read_raw_auv, write_raw_auv
 
 T0 = 1715483700.0
 
@@ -172,7 +172,7 @@ def test_invalid_bottom_track_and_both_sentinels(tmp_path):
 
 
 def test_time_offsets_and_dvl_mounting_rotation(tmp_path):
-    from navigation.frames import rot_z
+    from core.frames import rot_z
 
     text = (f"RDI: {T0:.3f} alt:2 vx:1.0 vy:0 vz:0 bt_status:0\nPAROSCI: {T0:.3f} 5\n"
             f"PHINS_COMPASS: {T0:.3f} r: 0 p: 0 h: 10\nVIS: {T0:.3f} [{T0:.3f}] PR_20240512_031500_000_LC16.tif\n"
@@ -189,7 +189,7 @@ def test_time_offsets_and_dvl_mounting_rotation(tmp_path):
 
 
 def test_options_from_dive_spec(tmp_path):
-    from pipeline.dive_spec import DiveSpec, LeverArms, NavSource, Origin, TimeOffsets
+    from core.dive_spec import DiveSpec, LeverArms, NavSource, Origin, TimeOffsets
 
     spec = DiveSpec(Origin(-33.8, 151.2), nav=NavSource(attitude_source="RDI"), time_offsets_s=TimeOffsets(dvl=1.5),
                     lever_arms=LeverArms(body_T_dvl=(0.1, 0, 0.3, 0, 0, 90)))
@@ -212,7 +212,7 @@ def test_multiple_files_are_merged_in_time_order(tmp_path):
 
 
 def test_gps_fix_with_lat_lon_only_uses_the_origin(tmp_path):
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     frame = LocalFrame(-33.84, 151.26)
     lat, lon = frame.to_lat_lon(np.array([100.0]), np.array([-50.0]))
@@ -240,7 +240,7 @@ def test_missing_empty_and_labelless_files_are_errors(tmp_path):
 
 
 def test_writer_3dm_dvl_compass_and_right_stamps(tmp_path, nav):
-    from navigation.measurements import AttitudeSamples
+    from core.measurements import AttitudeSamples
 
     a = nav.attitude
     nav.attitude = AttitudeSamples(a.stamp_s, a.roll_rad, a.pitch_rad, a.heading_rad, source="3DM")
@@ -263,7 +263,7 @@ def test_writer_3dm_dvl_compass_and_right_stamps(tmp_path, nav):
 
 
 def test_writer_interpolates_heading_across_north_for_rdi(tmp_path):
-    from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, NavMeasurements)
+    from core.measurements import (AttitudeSamples, DepthSamples, DvlSamples, NavMeasurements)
 
     t = T0 + np.array([0.0, 1.0])
     att = AttitudeSamples(t, np.zeros(2), np.zeros(2), np.deg2rad([359.0, 1.0]))

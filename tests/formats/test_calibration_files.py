@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import CalibrationError
-from pipeline.formats.acfr_calib import read_acfr_calib, rectify, write_acfr_calib
-from pipeline.formats.opencv_yaml import read_opencv_intrinsics, read_opencv_stereo_yaml, write_opencv_stereo_yaml
+from core.errors import CalibrationError
+from core.formats.acfr_calib import read_acfr_calib, rectify, write_acfr_calib
+from core.formats.opencv_yaml import read_opencv_intrinsics, read_opencv_stereo_yaml, write_opencv_stereo_yaml
 
 from .conftest import SHARED_DATA, make_calib
 
@@ -97,7 +97,7 @@ def test_calib_comment_or_missing_file_is_an_error(tmp_path):
 
 
 def test_calib_with_non_identity_left_camera_composes_the_extrinsics(tmp_path):
-    from navigation.frames import rpy_to_matrix
+    from core.frames import rpy_to_matrix
 
     calib = make_calib((640, 480))
     common_R_left = rpy_to_matrix(0.1, -0.2, 0.3)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from pipeline.errors import CalibrationError
-from pipeline.formats.acfr_calib import read_acfr_calib, write_acfr_calib
-from pipeline.formats.opencv_yaml import read_opencv_stereo_yaml
+from core.errors import CalibrationError
+from core.formats.acfr_calib import read_acfr_calib, write_acfr_calib
+from core.formats.opencv_yaml import read_opencv_stereo_yaml
 
 from .conftest import make_calib
 
@@ -113,7 +113,7 @@ def test_yaml_numbers_name_file_and_key_line(tmp_path, side, key, edit, match):
 
 def test_opencv_written_yaml_names_the_key_line(tmp_path):
     """Through OpenCV's own YAML (`%YAML:1.0`, !!opencv-matrix) the line is still the key's."""
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
 
     c = make_calib((1360, 1024))
     c.right_t_left_m = np.array([0.0002, 0.0, 0.0])
@@ -129,7 +129,7 @@ def test_valid_calibrations_read_exactly(tmp_path):
     c = make_calib((1360, 1024))
     write_acfr_calib(tmp_path / "a.calib", c, 57)
     a = read_acfr_calib(tmp_path / "a.calib")
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
 
     for layout in ("oplab", "opencv"):
         write_opencv_stereo_yaml(tmp_path / f"{layout}.yaml", a, layout=layout)

@@ -199,7 +199,7 @@ def test_a_readers_error_keeps_its_file_and_line(dive_and_nav, capsys):
 
 
 def test_opencv_yaml_calibration_with_nan_distortion(tmp_path, capsys):
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
 
     from .conftest import make_calib
 
@@ -224,7 +224,7 @@ def test_opencv_yaml_calibration_with_nan_distortion(tmp_path, capsys):
 # -------------------------------------------------------------------------------------------------- navigation
 
 def _write_log(dive: Path, nav) -> Path:
-    from pipeline.formats.acfr_raw import write_raw_auv
+    from core.formats.acfr_raw import write_raw_auv
 
     write_raw_auv(dive / LOG, nav)
     return dive / LOG

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from navigation.frames import rot_x
+from core.frames import rot_x
 from pipeline.inspect_dive import feature_rectification_error
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 
 W, H, F = 480, 360, 420.0
 
@@ -60,7 +60,7 @@ def test_check_warns_when_the_calibration_does_not_fit_the_images(tmp_path, caps
     import cv2
 
     from pipeline.cli import main
-    from pipeline.formats.acfr_calib import write_acfr_calib
+    from core.formats.acfr_calib import write_acfr_calib
 
     from .conftest import make_nav, write_acfr_dive
 

@@ -21,7 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.errors import SeafloorError
+from core.errors import SeafloorError
 
 settings.register_profile("ci", derandomize=True, database=None, deadline=None, max_examples=100,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -104,13 +104,13 @@ def expect_clean(fn, path: Path, *args, **kwargs):
 @pytest.fixture(scope="module")
 def valid(tmp_path_factory) -> dict[str, bytes]:
     """Valid files written by the project's writers (small, so each example is quick)."""
-    from navigation.trajectory import write_tum
-    from pipeline.formats.acfr_calib import write_acfr_calib
-    from pipeline.formats.acfr_pose import write_stereo_pose_est, write_vehicle_pose_est
-    from pipeline.formats.acfr_raw import write_raw_auv
-    from pipeline.formats.native import write_native_nav
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
-    from pipeline.geo import LocalFrame
+    from core.trajectory import write_tum
+    from core.formats.acfr_calib import write_acfr_calib
+    from core.formats.acfr_pose import write_stereo_pose_est, write_vehicle_pose_est
+    from core.formats.acfr_raw import write_raw_auv
+    from core.formats.native import write_native_nav
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.geo import LocalFrame
 
     from .conftest import make_calib, make_nav
 
@@ -136,8 +136,8 @@ def valid(tmp_path_factory) -> dict[str, bytes]:
                    "distortion_coefficients": m(calib.dist_right.reshape(1, 5))},
          "extrinsics": {"rotation_matrix": m(calib.right_R_left),
                         "translation_vector": calib.right_t_left_m.tolist()}}).encode()
-    from navigation.frames import make_pose, rpy_to_matrix
-    from navigation.trajectory import Trajectory
+    from core.frames import make_pose, rpy_to_matrix
+    from core.trajectory import Trajectory
 
     T = np.stack([make_pose(rpy_to_matrix(0.1 * i, -0.05, 0.3 * i), [i, -2.0 * i, 20 + i]) for i in range(4)])
     traj = Trajectory(1715483700.0 + np.arange(4) * 0.5, T, ids=np.arange(4) + 7)
@@ -186,7 +186,7 @@ def _write(work: Path, name: str, data: bytes) -> Path:
 # ------------------------------------------------------------------------------------------------- the readers
 
 def _raw(path):
-    from pipeline.formats.acfr_raw import read_raw_auv
+    from core.formats.acfr_raw import read_raw_auv
 
     nav, report = read_raw_auv(path, _raw_options())
     # Whatever survives must be usable: finite stamps, sorted.
@@ -196,26 +196,26 @@ def _raw(path):
 
 
 def _raw_options():
-    from pipeline.formats.acfr_raw import RawReadOptions
-    from pipeline.geo import LocalFrame
+    from core.formats.acfr_raw import RawReadOptions
+    from core.geo import LocalFrame
 
     return RawReadOptions(local_frame=LocalFrame(-33.84, 151.26))
 
 
 def _calib(path):
-    from pipeline.formats.acfr_calib import read_acfr_calib
+    from core.formats.acfr_calib import read_acfr_calib
 
     return _check_calib(read_acfr_calib(path))
 
 
 def _yaml(path):
-    from pipeline.formats.opencv_yaml import read_opencv_stereo_yaml
+    from core.formats.opencv_yaml import read_opencv_stereo_yaml
 
     return _check_calib(read_opencv_stereo_yaml(path, image_size=(1360, 1024)))
 
 
 def _intrinsics(path):
-    from pipeline.formats.opencv_yaml import read_opencv_intrinsics
+    from core.formats.opencv_yaml import read_opencv_intrinsics
 
     return read_opencv_intrinsics(path)
 
@@ -230,19 +230,19 @@ def _check_calib(c):
 
 
 def _stereo(path):
-    from pipeline.formats.acfr_pose import read_stereo_pose_est
+    from core.formats.acfr_pose import read_stereo_pose_est
 
     return read_stereo_pose_est(path)
 
 
 def _vehicle(path):
-    from pipeline.formats.acfr_pose import read_vehicle_pose_est
+    from core.formats.acfr_pose import read_vehicle_pose_est
 
     return read_vehicle_pose_est(path)
 
 
 def _tum(path):
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
 
     t = read_tum(path)
     assert np.all(np.isfinite(t.world_T_x))
@@ -250,7 +250,7 @@ def _tum(path):
 
 
 def _dive_spec(path):
-    from pipeline.dive_spec import load_dive_spec
+    from core.dive_spec import load_dive_spec
 
     return load_dive_spec(path)
 
@@ -303,7 +303,7 @@ def test_mutated_opencv_intrinsics_fail_cleanly(valid, work, muts):
 
 
 def _native(valid, work: Path, which: str, data: bytes):
-    from pipeline.formats.native import read_native_nav
+    from core.formats.native import read_native_nav
 
     folder = work / "native" / "nav"
     folder.mkdir(parents=True, exist_ok=True)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.dive_spec import load_dive_spec
-from pipeline.formats.acfr_calib import read_acfr_calib
-from pipeline.formats.load import load_calibration, load_nav
+from core.dive_spec import load_dive_spec
+from core.formats.acfr_calib import read_acfr_calib
+from core.formats.load import load_calibration, load_nav
 
 T0 = 1226464210.0  # 2008-11-12 04:30:10 UTC
 
@@ -57,7 +57,7 @@ def _log() -> str:
 def handwritten_dive(tmp_path):
     import cv2
 
-    from pipeline.formats.acfr_images import acfr_image_name
+    from core.formats.acfr_images import acfr_image_name
 
     d = tmp_path / "r20081112_043010_ng2"
     (d / "dRAWLOGS_cv").mkdir(parents=True)

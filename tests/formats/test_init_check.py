@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.dive_spec import load_dive_spec
-from pipeline.errors import DiveLayoutError
+from core.dive_spec import load_dive_spec
+from core.errors import DiveLayoutError
 
 from .conftest import T0, make_nav, snapshot, write_acfr_dive
 
@@ -61,8 +61,8 @@ def test_init_needs_an_origin_without_mission_cfg(tmp_path, capsys):
 
 
 def test_init_takes_the_origin_from_a_gps_fix_with_lat_lon(tmp_path):
-    from pipeline.formats.acfr_raw import write_raw_auv
-    from pipeline.geo import LocalFrame
+    from core.formats.acfr_raw import write_raw_auv
+    from core.geo import LocalFrame
 
     dive = write_acfr_dive(tmp_path / "d", with_mission_cfg=False)
     frame = LocalFrame(-42.5, 147.25)
@@ -123,12 +123,12 @@ def test_check_without_dive_yaml_says_run_init(tmp_path, capsys):
 
 
 def test_load_nav_finds_logs_and_pairs_images_from_the_folder(tmp_path):
-    from pipeline.formats.load import load_calibration, load_nav
+    from core.formats.load import load_calibration, load_nav
 
     nav = make_nav()
     dive = write_acfr_dive(tmp_path / "d", nav=nav)
     nav.images = None  # a log without VIS lines: pairs come from the image folder
-    from pipeline.formats.acfr_raw import write_raw_auv
+    from core.formats.acfr_raw import write_raw_auv
 
     write_raw_auv(dive / "dRAWLOGS_cv" / "combined.RAW.auv", nav)
     (dive / "dive.yaml").write_text("origin: {latitude_deg: -33.84, longitude_deg: 151.26}\n"
@@ -141,8 +141,8 @@ def test_load_nav_finds_logs_and_pairs_images_from_the_folder(tmp_path):
 
 
 def test_init_and_check_a_native_dive(tmp_path, capsys):
-    from pipeline.formats.native import write_native_nav
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.formats.native import write_native_nav
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
 
     from .conftest import make_calib
 
@@ -182,7 +182,7 @@ def test_check_counts_many_unpaired_and_images_missing_from_the_log(tmp_path, ca
 
 
 def test_reader_ignores_a_byte_order_mark(tmp_path):
-    from pipeline.formats.acfr_raw import read_raw_auv
+    from core.formats.acfr_raw import read_raw_auv
 
     p = tmp_path / "bom.RAW.auv"
     p.write_text(f"\ufeffPAROSCI: {T0:.3f} 12.5\nPAROSCI: {T0 + 1:.3f} 12.6\n", encoding="utf-8")
@@ -193,8 +193,8 @@ def test_reader_ignores_a_byte_order_mark(tmp_path):
 def test_init_finds_the_native_image_folder_from_images_csv(tmp_path):
     import cv2
 
-    from pipeline.formats.native import write_native_nav
-    from pipeline.formats.opencv_yaml import write_opencv_stereo_yaml
+    from core.formats.native import write_native_nav
+    from core.formats.opencv_yaml import write_opencv_stereo_yaml
 
     from .conftest import make_calib
 
@@ -228,7 +228,7 @@ def test_check_reports_loss_of_bottom_lock(tmp_path, capsys):
 def test_check_spots_a_clock_offset_between_images_and_navigation(tmp_path, capsys):
     import json
 
-    from pipeline.formats.acfr_raw import write_raw_auv
+    from core.formats.acfr_raw import write_raw_auv
 
     nav = make_nav()
     dive = write_acfr_dive(tmp_path / "d", nav=nav)
@@ -251,7 +251,7 @@ def test_check_spots_a_clock_offset_between_images_and_navigation(tmp_path, caps
 def test_check_reports_an_unreadable_image_as_an_image_problem(acfr_dive, capsys):
     assert main(["init", str(acfr_dive)]) == 0
     spec = load_dive_spec(acfr_dive / "dive.yaml")
-    from pipeline.formats.load import load_nav
+    from core.formats.load import load_nav
 
     first = load_nav(acfr_dive, spec).images.right[0]
     (acfr_dive / spec.images.folder / first).write_bytes(b"not a tiff")
@@ -273,7 +273,7 @@ def test_check_accepts_a_navigation_only_dive(tiny_dive, tmp_path, capsys):
     """A dive without its image folder (`seafloor simulate --no-images`, images not copied yet) checks with a warning."""
     import shutil
 
-    from pipeline.dive_spec import load_dive_spec
+    from core.dive_spec import load_dive_spec
 
     dive = tmp_path / "navonly"
     folder = load_dive_spec(tiny_dive / "dive.yaml").images.folder

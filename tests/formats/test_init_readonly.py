@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline.cli import main
-from pipeline.dive_spec import load_dive_spec
-from pipeline.errors import DiveLayoutError, SeafloorError
+from core.dive_spec import load_dive_spec
+from core.errors import DiveLayoutError, SeafloorError
 
 from .conftest import SHARED_DATA, snapshot, write_acfr_dive
 
@@ -121,7 +121,7 @@ camera1: {surge_m: 0.9, sway_m: -0.035, heave_m: 0.4, roll_deg: 0.0, pitch_deg: 
 
 
 def test_init_reads_vehicle_yaml_beside_the_dive(acfr_dive):
-    from navigation.frames import rot_x, rot_y, rot_z
+    from core.frames import rot_x, rot_y, rot_z
     from pipeline.dive import Dive
 
     (acfr_dive.parent / "vehicle.yaml").write_text(VEHICLE)
@@ -153,7 +153,7 @@ def test_a_bad_vehicle_yaml_is_noted_and_a_named_one_is_an_error(acfr_dive, caps
 def _write_images(folder: Path, n: int, make) -> list[str]:
     import cv2
 
-    from pipeline.formats.acfr_images import acfr_image_name
+    from core.formats.acfr_images import acfr_image_name
 
     folder.mkdir(parents=True, exist_ok=True)
     names = []

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import SensorDataError
-from pipeline.formats.native import read_native_nav, write_native_nav
+from core.errors import SensorDataError
+from core.formats.native import read_native_nav, write_native_nav
 
 
 def test_native_round_trip(tmp_path, nav):
@@ -25,8 +25,8 @@ def test_native_round_trip(tmp_path, nav):
 
 
 def test_native_dvl_mounting_round_trip(tmp_path, nav):
-    from navigation.frames import rpy_to_matrix
-    from pipeline.formats.acfr_raw import RawReadOptions
+    from core.frames import rpy_to_matrix
+    from core.formats.acfr_raw import RawReadOptions
 
     R = rpy_to_matrix(0.1, 0.2, 0.7)
     write_native_nav(tmp_path / "nav", nav, body_R_dvl=R)

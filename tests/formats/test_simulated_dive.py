@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 
 from pipeline.cli import main
-from pipeline.dive_spec import load_dive_spec
+from core.dive_spec import load_dive_spec
 from pipeline.inspect_dive import check_dive
 
 from .conftest import snapshot

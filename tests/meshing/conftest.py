@@ -90,9 +90,9 @@ def write_stereo_stand_in(dive_root: Path, products: Path, n_points: int = 1500,
 
     from meshing.export import read_ply
     from meshing.raycast import make_scene
-    from navigation.trajectory import read_tum, write_tum
+    from core.trajectory import read_tum, write_tum
     from pipeline.dive import Dive
-    from pipeline.formats.acfr_images import parse_acfr_image_name
+    from core.formats.acfr_images import parse_acfr_image_name
 
     dive = Dive(dive_root, products)
     calib = dive.calibration

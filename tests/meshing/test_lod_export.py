@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from meshing.config import MeshConfig
-from pipeline.geo import LocalFrame
+from core.geo import LocalFrame
 
 FRAME = LocalFrame(-33.84, 151.26)
 
@@ -214,7 +214,7 @@ def test_read_ply_fast_path_round_trips_and_other_plys_still_load(tmp_path):
     import trimesh
 
     from meshing.export import _read_own_ply, ply_bytes, read_ply
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
 
     rng = np.random.default_rng(0)
     V = rng.normal(size=(50, 3)) + 1000.0  # world coordinates: float64 keeps the millimetres

@@ -38,7 +38,7 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
 
     from meshing.export import read_ply
     from meshing.raycast import cast_down, make_scene
-    from navigation.trajectory import read_tum
+    from core.trajectory import read_tum
 
     dive, cfg, _, _ = processed
     truth = dive.root / "truth"
@@ -71,7 +71,7 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
         x, y = rasterio.transform.xy(src.transform, rr.ravel(), cc.ravel())
     from pyproj import Transformer
 
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     o = dive.spec.origin
     frame = LocalFrame(o.latitude_deg, o.longitude_deg)
@@ -151,7 +151,7 @@ def test_rerun_skips_fresh_stages(processed):
 def test_a_new_trajectory_remakes_the_pair_meshes_and_cells(processed):
     """Items on disk are reused only when made from the same inputs: a shifted trajectory moves the model."""
     from meshing.export import read_ply
-    from navigation.trajectory import Trajectory, read_tum, write_tum
+    from core.trajectory import Trajectory, read_tum, write_tum
     from pipeline.stages import run_stages
 
     dive, cfg, stages, _ = processed

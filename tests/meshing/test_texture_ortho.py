@@ -5,7 +5,7 @@ import pytest
 
 from meshing.blend import MultibandBlender
 from meshing.config import MeshConfig
-from pipeline.geo import LocalFrame
+from core.geo import LocalFrame
 
 FRAME = LocalFrame(-33.84, 151.26)
 

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from navigation.constraints_io import LoopClosureRow, read_loop_closures_csv, write_loop_closures_csv
-from navigation.frames import make_pose, rpy_to_matrix
-from navigation.measurements import RelativePoseConstraint
-from pipeline.errors import SensorDataError
+from core.formats.constraints import LoopClosureRow, read_loop_closures_csv, write_loop_closures_csv
+from core.frames import make_pose, rpy_to_matrix
+from core.measurements import RelativePoseConstraint
+from core.errors import SensorDataError
 
 
 def _rows():

@@ -5,7 +5,7 @@ import pytest
 from gtsam.symbol_shorthand import W, X
 
 from navigation import factors as F
-from navigation.frames import rpy_to_matrix
+from core.frames import rpy_to_matrix
 
 
 def _pose(seed=0):

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from navigation.trajectory import read_tum
+from core.trajectory import read_tum
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_compare_writes_table_plots_and_html(tiny_dive, tmp_path):
 
 def test_compare_cli_rejects_missing_file(tmp_path):
     from pipeline.commands.compare import _expand
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
 
     with pytest.raises(SensorDataError, match="no such trajectory"):
         _expand([str(tmp_path / "nope.tum")])

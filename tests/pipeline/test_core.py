@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.atomic import atomic_open, atomic_path
+from core.atomic import atomic_open, atomic_path
 from pipeline.config import RunConfig, config_class, load_config, parse_set
-from pipeline.dataclass_yaml import field_docs
-from pipeline.dive_spec import load_dive_spec
-from pipeline.errors import ConfigError, DiveLayoutError
+from core.dataclass_yaml import field_docs
+from core.dive_spec import load_dive_spec
+from core.errors import ConfigError, DiveLayoutError
 
 HEAVY = ["open3d", "gtsam", "cv2", "pymeshlab", "rasterio", "matplotlib", "dask", "scipy", "trimesh"]
 
@@ -118,7 +118,7 @@ def test_atomic_write_keeps_old_content_on_error(tmp_path):
 def test_local_frame_round_trip():
     import numpy as np
 
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     f = LocalFrame(-33.84, 151.26)
     n, e = f.to_north_east(np.array([-33.84, -33.839]), np.array([151.26, 151.261]))

@@ -33,7 +33,8 @@ def pair_items(faulty_dive):
 @pytest.mark.parametrize("k", sorted(FAULTS), ids=[FAULTS[k][0] for k in sorted(FAULTS)])
 def test_a_bad_pair_is_skipped_with_its_reason(pair_items, k, tmp_path):
     from pipeline.config import load_config
-    from pipeline.stages_stereo import _pair_task, read_pair_product
+    from pipeline.pair_products import read_pair_product
+    from pipeline.stages_stereo import _pair_task
 
     dive, items = pair_items
     cfg = load_config("default").stereo

@@ -47,7 +47,7 @@ def test_map_on_separate_scheduler_and_workers_matches_serial(tmp_path, loopback
 
     from dask.distributed import Client
 
-    from navigation.frames import rpy_to_matrix_batch
+    from core.frames import rpy_to_matrix_batch
 
     (tmp_path / "dive.yaml").write_text("origin: {latitude_deg: 0, longitude_deg: 0}\n")
     ctx = Context(Dive(tmp_path), load_config("default"))
@@ -76,7 +76,7 @@ def test_map_on_separate_scheduler_and_workers_matches_serial(tmp_path, loopback
 
 
 def _rotate_all(points, rotations):
-    from navigation.frames import rpy_to_matrix_batch  # imported on the worker: nothing is shared but arguments
+    from core.frames import rpy_to_matrix_batch  # imported on the worker: nothing is shared but arguments
 
     return np.einsum("kij,nj->kni", rotations, points) + rpy_to_matrix_batch(*points[:3].T).sum()
 

@@ -10,9 +10,9 @@ from pipeline import evaluate as ev
 def truth(tiny_dive):
     import trimesh
 
-    from navigation.trajectory import read_tum
-    from pipeline.formats.load import load_calibration
-    from pipeline.dive_spec import load_dive_spec
+    from core.trajectory import read_tum
+    from core.formats.load import load_calibration
+    from core.dive_spec import load_dive_spec
 
     mesh = trimesh.load(tiny_dive / "truth" / "terrain.ply", process=False)
     scene = ev.terrain_scene(mesh)

@@ -4,10 +4,10 @@ import json
 
 import pytest
 
-from pipeline.atomic import atomic_write_text
+from core.atomic import atomic_write_text
 from pipeline.config import load_config
 from pipeline.dive import Dive
-from pipeline.errors import ConfigError, StageError
+from core.errors import ConfigError, StageError
 from pipeline.stages import Context, Stage, run_stages, select
 
 CALLS: list[str] = []
@@ -16,14 +16,14 @@ CALLS: list[str] = []
 def _make_a(ctx):
     CALLS.append("a")
     n = ctx.cfg.run.workers
-    atomic_write_text(ctx.dive.product("a/out.txt"), f"a{n}")
+    atomic_write_text(ctx.dive.path("a_out"), f"a{n}")
     return {"summary": "wrote a"}
 
 
 def _make_b(ctx):
     CALLS.append("b")
-    text = ctx.dive.require("a/out.txt").read_text()
-    atomic_write_text(ctx.dive.product("b.txt"), text + "b")
+    text = ctx.dive.require("a_out").read_text()
+    atomic_write_text(ctx.dive.path("b"), text + "b")
     return {"n": 1}
 
 
@@ -31,7 +31,12 @@ def _square(x, offset):
     return x * x + offset
 
 
-STAGES = [Stage("a", _make_a, ["raw:raw.txt"], ["a/out.txt"], "run"), Stage("b", _make_b, ["a/out.txt"], ["b.txt"])]
+STAGES = [Stage("a", _make_a, ["raw:raw.txt"], ["a_out"], "run"), Stage("b", _make_b, ["a_out"], ["b"])]
+
+
+class _Dive(Dive):
+    layout = {"a_out": "a/out.txt", "b": "b.txt", "c": "c.txt", "c_one": "c/one.txt", "c_two": "c/two.txt", "d": "d.txt",
+              "reports": "reports", "cache": ".cache"}
 
 
 @pytest.fixture
@@ -39,7 +44,7 @@ def dive(tmp_path):
     (tmp_path / "dive.yaml").write_text("origin: {latitude_deg: 0, longitude_deg: 0}\n")
     (tmp_path / "raw.txt").write_text("raw")
     CALLS.clear()
-    return Dive(tmp_path)
+    return _Dive(tmp_path)
 
 
 def test_fresh_stages_are_skipped(dive):
@@ -126,17 +131,17 @@ def test_context_map_starts_the_costliest_items_first(dive):
 
 def _prepare_c(ctx):
     CALLS.append("prepare c")
-    assert ctx.dive.require("a/out.txt").read_text().startswith("a")  # started only once its input is made
+    assert ctx.dive.require("a_out").read_text().startswith("a")  # started only once its input is made
     return ctx.submit_map(_square, range(5), 0)
 
 
 def _make_c(ctx):
     CALLS.append(f"c {len(ctx.wait_prepared())}")
-    atomic_write_text(ctx.dive.product("c.txt"), "c")
+    atomic_write_text(ctx.dive.path("c"), "c")
     return {}
 
 
-PREPARED = STAGES + [Stage("c", _make_c, ["b.txt"], ["c.txt"], prepare=_prepare_c, prepare_inputs=["a/out.txt"])]
+PREPARED = STAGES + [Stage("c", _make_c, ["b"], ["c"], prepare=_prepare_c, prepare_inputs=["a_out"])]
 
 
 def test_prepare_steps_start_after_their_inputs_and_only_on_a_cluster(dive):
@@ -194,19 +199,19 @@ def test_context_map_isolates_failing_items_serial_and_on_dask(dive):
 
 def _make_partly(ctx):
     ctx.map(_fragile, range(4), name=lambda x: f"tile {x}")
-    atomic_write_text(ctx.dive.product("c/one.txt"), "one")
-    return {"not_made": {"c/two.txt": "no truth for it"}}
+    atomic_write_text(ctx.dive.path("c_one"), "one")
+    return {"not_made": {"c_two": "no truth for it"}}
 
 
 def test_a_stage_may_leave_out_an_output_it_says_it_cannot_make(dive):
     """A declared output named under result["not_made"] may be absent (evaluate without truth/), the item failures
     of its maps enter its report, and the stage is then fresh; an output missing without a word is an error."""
-    stage = Stage("c", _make_partly, ["raw:raw.txt"], ["c/one.txt", "c/two.txt"])
+    stage = Stage("c", _make_partly, ["raw:raw.txt"], ["c_one", "c_two"])
     run_stages(dive, load_config("default"), [stage])
     report = json.loads((dive.products / "reports" / "c.json").read_text())
     assert report["result"]["n_failed"] == 1 and report["result"]["failed"] == [
         {"item": "tile 3", "reason": "ValueError: item 3 is broken"}]
     assert run_stages(dive, load_config("default"), [stage])[0]["skipped"]
-    silent = Stage("d", lambda ctx: {}, [], ["d.txt"])
-    with pytest.raises(StageError, match="finished without writing d.txt"):
+    silent = Stage("d", lambda ctx: {}, [], ["d"])
+    with pytest.raises(StageError, match="finished without writing d"):
         run_stages(dive, load_config("default"), [silent])

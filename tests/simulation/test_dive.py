@@ -14,9 +14,9 @@ def tiny_sim():
 
 
 def test_tiny_dive_reads_back_as_simulated(tiny_dive, tiny_sim):
-    from navigation.trajectory import read_tum
-    from pipeline.dive_spec import load_dive_spec
-    from pipeline.formats.load import load_calibration, load_nav
+    from core.trajectory import read_tum
+    from core.dive_spec import load_dive_spec
+    from core.formats.load import load_calibration, load_nav
 
     sim = tiny_sim
     spec = load_dive_spec(tiny_dive / "dive.yaml")
@@ -43,7 +43,7 @@ def test_tiny_dive_reads_back_as_simulated(tiny_dive, tiny_sim):
 def test_truth_rasters_and_mesh(tiny_dive, tiny_sim):
     import rasterio
 
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     terrain = tiny_sim.terrain
     frame = LocalFrame(tiny_sim.config.origin_latitude_deg, tiny_sim.config.origin_longitude_deg)
@@ -81,7 +81,7 @@ def test_truth_rasters_and_mesh(tiny_dive, tiny_sim):
 
 
 def test_interrupted_simulate_resumes_and_refuses_other_settings(tmp_path):
-    from pipeline.errors import DiveLayoutError
+    from core.errors import DiveLayoutError
 
     sim = simulation.simulate_nav("tiny", 5, {"survey": {"length_m": 1.2, "width_m": 1.2, "turn_radius_m": 0.4,
                                                          "loop_overrun_m": 0.2}})

@@ -7,7 +7,7 @@ import pytest
 from scipy.interpolate import CubicSpline
 
 import simulation
-from navigation.frames import rpy_to_matrix_batch
+from core.frames import rpy_to_matrix_batch
 
 ONLY_DEVIATION = {"noise": {"dvl_sigma_mps": 0.0, "dvl_scale_error": 0.0, "roll_pitch_sigma_deg": 0.0,
                             "heading_sigma_deg": 0.0, "depth_sigma_m": 0.0}}
@@ -235,7 +235,7 @@ def test_nav4h_is_fast_and_long():
 def test_every_config_field_has_a_docstring():
     import dataclasses
 
-    from pipeline.dataclass_yaml import field_docs
+    from core.dataclass_yaml import field_docs
     from simulation import config
 
     for cls in (config.TerrainConfig, config.SurveyConfig, config.VehicleConfig, config.CameraConfig,
@@ -246,7 +246,7 @@ def test_every_config_field_has_a_docstring():
 
 
 def test_overrides_and_unknown_keys():
-    from pipeline.errors import ConfigError
+    from core.errors import ConfigError
     from simulation.presets import make_config, parse_set
 
     cfg = make_config("demo", parse_set(["area_m=20", "lines=3", "noise.usbl_outlier_fraction=0.1",
@@ -260,7 +260,7 @@ def test_overrides_and_unknown_keys():
 
 
 def test_impossible_settings_are_config_errors():
-    from pipeline.errors import ConfigError
+    from core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="aspect ratio"):
         simulation.simulate_nav("tiny", 0, {"camera": {"width_px": 300}})

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import simulation
-from navigation.frames import invert_pose
+from core.frames import invert_pose
 from simulation.render import demosaic_rggb, make_renderer, render_pair
 
 
@@ -141,8 +141,8 @@ def epipolar_errors(calib, left8: np.ndarray, right8: np.ndarray) -> tuple[np.nd
 
 def test_sift_matches_obey_the_epipolar_geometry(tiny_dive):
     """On the written tiny dive (noisy 12-bit Bayer images): SIFT left-right matches lie on their epipolar lines."""
-    from pipeline.dive_spec import load_dive_spec
-    from pipeline.formats.load import load_calibration, load_images
+    from core.dive_spec import load_dive_spec
+    from core.formats.load import load_calibration, load_images
 
     spec = load_dive_spec(tiny_dive / "dive.yaml")
     calib = load_calibration(tiny_dive, spec)
@@ -165,8 +165,8 @@ def test_sift_matches_obey_the_epipolar_geometry(tiny_dive):
 
 
 def test_sift_finds_plenty_of_features_on_every_tiny_image(tiny_dive):
-    from pipeline.dive_spec import load_dive_spec
-    from pipeline.formats.load import load_images
+    from core.dive_spec import load_dive_spec
+    from core.formats.load import load_images
 
     spec = load_dive_spec(tiny_dive / "dive.yaml")
     pairs = load_images(tiny_dive, spec)

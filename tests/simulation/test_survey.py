@@ -70,7 +70,7 @@ def test_square_loop_overlaps_itself():
 
 
 def test_geojson_and_csv_exports(tmp_path):
-    from pipeline.geo import LocalFrame
+    from core.geo import LocalFrame
 
     plan = plan_survey(SurveyConfig(length_m=10, width_m=6, lines=0, cross_lines=False), FP)
     frame = LocalFrame(-14.1, 121.8)

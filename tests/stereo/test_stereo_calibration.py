@@ -74,7 +74,7 @@ def test_corner_order_normalised_between_views():
 
 
 def test_calibration_rejects_too_few_views():
-    from pipeline.errors import CalibrationError
+    from core.errors import CalibrationError
 
     blank = np.zeros((120, 160), np.uint8)
     with pytest.raises(CalibrationError, match="usable chessboard views"):
@@ -82,7 +82,7 @@ def test_calibration_rejects_too_few_views():
 
 
 def test_calibrate_command_writes_products(stereo_data, tmp_path):
-    from pipeline.formats.acfr_calib import read_acfr_calib
+    from core.formats.acfr_calib import read_acfr_calib
     from pipeline.commands import calibrate
 
     d = stereo_data("stereo_chessboard_opencv")

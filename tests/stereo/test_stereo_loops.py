@@ -52,7 +52,7 @@ def test_propose_gates_on_the_relative_uncertainty_of_correlated_poses(survey):
     """A trajectory that is the truth shifted by one unknown world offset (0.5 m sigma): each pose is uncertain, but
     every pair's relative position is exact. With the joint posterior's samples only pairs whose footprints truly
     overlap are proposed; with the marginals alone, pairs up to a metre or more apart come too."""
-    from navigation.trajectory import Trajectory
+    from core.trajectory import Trajectory
     from stereo.loops import footprint_centres
 
     s = survey
@@ -174,7 +174,7 @@ def test_bundle_adjustment_keeps_navigation_factors(survey, loop_run, ba_links):
     """With the navigation's own factors (here odometry between body poses, camera on a lever arm) in the bundle."""
     import gtsam
 
-    from navigation.frames import make_pose, rot_z
+    from core.frames import make_pose, rot_z
     from stereo.bundle import NavFactors, bundle_adjust
     from stereo.config import BundleConfig
 

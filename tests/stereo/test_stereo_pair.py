@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stereo.camera import StereoCalibration
+from core.camera import StereoCalibration
 from stereo.config import MatchingConfig, StereoConfig
 from stereo.matching import match_descriptors
 from stereo.pair import process_pair

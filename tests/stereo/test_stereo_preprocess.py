@@ -72,7 +72,7 @@ def test_load_raw_grey_is_the_luminance_of_the_demosaiced_image(tmp_path):
 
 
 def test_load_raw_image_missing_file(tmp_path):
-    from pipeline.errors import SensorDataError
+    from core.errors import SensorDataError
 
     with pytest.raises(SensorDataError, match="cannot read"):
         load_raw_image(tmp_path / "nope.tif", "rggb")

@@ -10,8 +10,8 @@ import pytest
 
 def _drifted_nav(truth):
     """A navigation-only trajectory like dead reckoning's: 3 deg heading error and 2% scale about the start."""
-    from navigation.frames import rot_z
-    from navigation.trajectory import Trajectory
+    from core.frames import rot_z
+    from core.trajectory import Trajectory
 
     T = truth.world_T_x.copy()
     p0 = T[0, :3, 3].copy()
@@ -24,11 +24,11 @@ def _drifted_nav(truth):
 
 @pytest.mark.slow
 def test_stereo_stages_on_tiny_dive(tiny_dive, tmp_path):
-    from navigation.trajectory import read_tum, write_tum
+    from core.trajectory import read_tum, write_tum
     from pipeline.config import load_config
     from pipeline.dive import Dive
     from pipeline.stages import all_stages, run_stages
-    from pipeline.stages_stereo import read_pair_product
+    from pipeline.pair_products import read_pair_product
 
     dive = Dive(tiny_dive, tmp_path / "products")
     truth = read_tum(tiny_dive / "truth" / "camera_poses.tum")
@@ -64,8 +64,8 @@ def test_stereo_stages_on_tiny_dive(tiny_dive, tmp_path):
     rep = json.loads((out / "reports" / "stereo_pairs.json").read_text())["result"]
     assert rep["n_processed"] == 1
     # pair products remade behind the loop closures' back: a clear error, not an IndexError deep in the bundle
-    from pipeline.errors import StageError
-    from pipeline.stages_stereo import write_pair_product
+    from core.errors import StageError
+    from pipeline.pair_products import write_pair_product
 
     with np.load(out / "stereo" / "pose_graph.npz") as z:
         i = int(z["closure_ij"][0][0])

@@ -5,10 +5,10 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from navigation.measurements import ImagePairs, NavMeasurements, ReadReport
-from pipeline.dive_spec import DiveSpec
-from pipeline.errors import DiveLayoutError, SensorDataError
-from stereo.camera import StereoCalibration
+from core.measurements import ImagePairs, NavMeasurements, ReadReport
+from core.dive_spec import DiveSpec
+from core.errors import DiveLayoutError, SensorDataError
+from core.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 
@@ -36,7 +36,7 @@ def list_image_files(folder: Path) -> list[str]:
 def list_acfr_images(folder: Path, max_pair_dt_s: float, offset_s: float = 0.0,
                      report: ReadReport | None = None) -> tuple[ImagePairs, list[str]]:
     """Pair the ACFR-named images of a folder by their name times (+ offset). Other image names are counted."""
-    from pipeline.formats.acfr_images import is_acfr_image_name, pair_images, parse_acfr_image_name
+    from core.formats.acfr_images import is_acfr_image_name, pair_images, parse_acfr_image_name
 
     names = []
     for n in list_image_files(folder):
@@ -50,7 +50,7 @@ def list_acfr_images(folder: Path, max_pair_dt_s: float, offset_s: float = 0.0,
 
 def load_images(dive_root: Path, spec: DiveSpec, report: ReadReport | None = None) -> ImagePairs:
     """Stereo pairs from the image folder: ACFR names paired by time, or the native images.csv."""
-    from pipeline.formats.native import read_native_images
+    from core.formats.native import read_native_images
 
     folder = Path(dive_root) / spec.images.folder
     if spec.images.format == "native":
@@ -78,11 +78,11 @@ def load_nav(dive_root: Path, spec: DiveSpec) -> NavMeasurements:
     """
     dive_root = Path(dive_root)
     if spec.nav.format == "acfr_raw":
-        from pipeline.formats.acfr_raw import read_raw_auv
+        from core.formats.acfr_raw import read_raw_auv
 
         nav, report = read_raw_auv(raw_nav_files(dive_root, spec), spec, max_pair_dt_s=spec.images.max_pair_dt_s)
     elif spec.nav.format == "native":
-        from pipeline.formats.native import read_native_nav
+        from core.formats.native import read_native_nav
 
         nav, report = read_native_nav(dive_root / _native_folder(spec), spec)
     else:  # the schema's Literal keeps this out, but a hand-built spec might not
@@ -108,10 +108,10 @@ def load_calibration(dive_root: Path, spec: DiveSpec) -> StereoCalibration:
     """The stereo calibration that dive.yaml names (ACFR .calib or OpenCV YAML)."""
     path = Path(dive_root) / spec.calibration.file
     if spec.calibration.format == "acfr_calib":
-        from pipeline.formats.acfr_calib import read_acfr_calib
+        from core.formats.acfr_calib import read_acfr_calib
 
         return read_acfr_calib(path)
-    from pipeline.formats.opencv_yaml import read_opencv_stereo_yaml
+    from core.formats.opencv_yaml import read_opencv_stereo_yaml
 
     return read_opencv_stereo_yaml(path, image_size=_first_image_size(Path(dive_root) / spec.images.folder))
 

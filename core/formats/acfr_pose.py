@@ -2,7 +2,7 @@
 
 Frames and angles (docs/formats.md, shared ACFR.md):
 * X north, Y east, Z down (m) about ORIGIN_LATITUDE / ORIGIN_LONGITUDE. Since version 2 the local frame is a
-  transverse Mercator centred on the origin (`pipeline.geo.LocalFrame`) and rows carry lat/lon as well; version 1
+  transverse Mercator centred on the origin (`core.geo.LocalFrame`) and rows carry lat/lon as well; version 1
   used UTM grid offsets from the origin (inferred), which this module converts to and from with pyproj.
 * Stereo rows hold the LEFT camera's orientation: R_nav_cam = Rz(c10) Ry(c9) Rx(c8), rad. For a down-looking rig
   with the image top forward, c10 = heading + 90 deg. Vehicle rows hold roll, pitch, heading: Rz Ry Rx, rad.
@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.frames import make_pose, rpy_to_matrix_batch
-from navigation.trajectory import Trajectory
-from pipeline.atomic import atomic_open
-from pipeline.errors import SensorDataError
-from pipeline.formats.textio import parse_float
-from pipeline.geo import LocalFrame
+from core.frames import make_pose, rpy_to_matrix_batch
+from core.trajectory import Trajectory
+from core.atomic import atomic_open
+from core.errors import SensorDataError
+from core.formats.textio import parse_float
+from core.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ def _f(v: float) -> str:
 
 def _header(kind: str, version: int, stats: dict | None, columns: Sequence[str]) -> list[str]:
     s = stats or {}
-    lines = [f"% {kind}_POSE_FILE VERSION {version}", "%", "% Written by seafloor (pipeline/formats/acfr_pose.py)", "%",
+    lines = [f"% {kind}_POSE_FILE VERSION {version}", "%", "% Written by seafloor (core/formats/acfr_pose.py)", "%",
              "% SLAM statistics:",
              f"%    Number of augmented poses: {s.get('n_poses', 0)}",
              f"%    State vector size        : {s.get('state_size', 0)}",

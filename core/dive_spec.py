@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from pipeline.dataclass_yaml import from_dict, to_dict
-from pipeline.errors import ConfigError, DiveLayoutError
+from core.dataclass_yaml import from_dict, to_dict
+from core.errors import ConfigError, DiveLayoutError
 
 
 @dataclass(frozen=True)
@@ -170,7 +170,7 @@ def locate_dive_spec(dive_root: str | os.PathLike, products: str | os.PathLike |
 
 
 def load_dive_spec(path: str | os.PathLike) -> DiveSpec:
-    from pipeline.formats.textio import load_yaml, read_text
+    from core.formats.textio import load_yaml, read_text
 
     path = Path(path)
     if not path.exists():

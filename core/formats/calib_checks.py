@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import CalibrationError
+from core.errors import CalibrationError
 
 logger = logging.getLogger(__name__)
 

@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes,
+from core.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes,
                                      NavMeasurements, ReadReport, UsblFixes)
-from pipeline.atomic import atomic_open
-from pipeline.errors import SensorDataError
+from core.atomic import atomic_open
+from core.errors import SensorDataError
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ def write_raw_auv(path: str | os.PathLike, nav: NavMeasurements, *, dvl_attitude
         image_exposure_us: the `exp:` field of the VIS lines.
         body_R_dvl: DVL mounting rotation; the log then holds DVL-axis velocities v_dvl = body_R_dvl^T v_body
             (the reader undoes it with dive.yaml's body_T_dvl).
-        local_frame: a `pipeline.geo.LocalFrame`; when given, GPS_FIX lines also carry lat:/lon:.
+        local_frame: a `core.geo.LocalFrame`; when given, GPS_FIX lines also carry lat:/lon:.
         right_stamps_s: the right images' times (default: parsed from the right names, else the left time).
 
     Stamps are written with 3 decimals (1 ms), as ACFR loggers do.
@@ -135,7 +135,7 @@ def write_raw_auv(path: str | os.PathLike, nav: NavMeasurements, *, dvl_attitude
                 s += f" lat: {latlon[0][i]:.9f} lon: {latlon[1][i]:.9f}"
             rows.append((float(t), 4, s))
     if nav.images is not None:
-        from pipeline.formats.acfr_images import parse_acfr_image_name
+        from core.formats.acfr_images import parse_acfr_image_name
 
         im = nav.images
         for i, t in enumerate(im.stamp_s):
@@ -179,7 +179,7 @@ class RawReadOptions:
     max_bad_fraction: float = 0.5
     """A file with more malformed lines than this fraction of its lines is unreadable (SensorDataError)."""
     local_frame: object | None = None
-    """A pipeline.geo.LocalFrame, needed only for GPS_FIX lines that carry lat/lon and no north/east."""
+    """A core.geo.LocalFrame, needed only for GPS_FIX lines that carry lat/lon and no north/east."""
 
     @classmethod
     def coerce(cls, options) -> "RawReadOptions":
@@ -196,8 +196,8 @@ class RawReadOptions:
         stages apply body_T_dvl and body_T_attitude (navigation/dead_reckoning.py), and each must be applied exactly
         once. `apply_mountings=True` applies them in the reader instead (for consumers that use the lever arms'
         translations only)."""
-        from navigation.frames import lever_arm_pose
-        from pipeline.geo import LocalFrame
+        from core.frames import lever_arm_pose
+        from core.geo import LocalFrame
 
         lv = spec.lever_arms
         to = spec.time_offsets_s
@@ -327,7 +327,7 @@ def _parse_file(path: Path, opt: RawReadOptions, report: ReadReport, s: _Streams
                 bracket = next((p for p in pos if p.startswith("[")), None)
                 t_img = _num(bracket.strip("[]"), "image time") if bracket else t
                 try:
-                    from pipeline.formats.acfr_images import image_side
+                    from core.formats.acfr_images import image_side
 
                     stream = f"VIS_{image_side(name)}"
                 except ValueError:
@@ -465,7 +465,7 @@ def _attitude(a: np.ndarray, source: str, R_att: np.ndarray | None) -> AttitudeS
     """Rows (t, roll_deg, pitch_deg, heading_deg) -> AttitudeSamples with heading wrapped to [0, 2 pi)."""
     r, p, h = np.deg2rad(a[:, 1]), np.deg2rad(a[:, 2]), np.deg2rad(a[:, 3])
     if R_att is not None and len(a):
-        from navigation.frames import rpy_to_matrix_batch
+        from core.frames import rpy_to_matrix_batch
 
         Rw = rpy_to_matrix_batch(r, p, h) @ R_att.T
         p = -np.arcsin(np.clip(Rw[:, 2, 0], -1, 1))
@@ -542,7 +542,7 @@ def read_raw_auv(paths: str | os.PathLike | Iterable[str | os.PathLike], options
         gps = GpsFixes(g[:, 0].copy(), g[:, 1:3].copy())
     images = None
     if s.vis:
-        from pipeline.formats.acfr_images import pair_images
+        from core.formats.acfr_images import pair_images
 
         stamps = {name: t for t, name in s.vis}
         try:

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from navigation.measurements import (DepthSamples, DvlSamples, GpsFixes, ImagePairs,
+from core.measurements import (DepthSamples, DvlSamples, GpsFixes, ImagePairs,
                                      NavMeasurements, ReadReport, UsblFixes)
-from pipeline.atomic import atomic_write_text
-from pipeline.errors import SensorDataError
-from pipeline.formats.textio import read_text
+from core.atomic import atomic_write_text
+from core.errors import SensorDataError
+from core.formats.textio import read_text
 
 logger = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ def _col(t: dict, name: str, n: int) -> np.ndarray:
 
 def read_native_nav(folder: str | os.PathLike, options=None) -> tuple[NavMeasurements, ReadReport]:
     """Read a native navigation folder. `options`: a RawReadOptions or DiveSpec (offsets, origin; see RawReadOptions.from_spec)."""
-    from pipeline.formats.acfr_raw import RawReadOptions, _attitude
+    from core.formats.acfr_raw import RawReadOptions, _attitude
 
     opt = RawReadOptions.coerce(options)
     folder = Path(folder)

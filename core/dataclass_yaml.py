@@ -8,7 +8,7 @@ import types
 import typing
 from typing import Any
 
-from pipeline.errors import ConfigError
+from core.errors import ConfigError
 
 
 def field_docs(cls: type) -> dict[str, str]:

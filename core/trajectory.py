@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.atomic import atomic_open
-from pipeline.errors import SensorDataError
+from core.atomic import atomic_open
+from core.errors import SensorDataError
 
 
 @dataclass
@@ -90,7 +90,7 @@ def write_tum(path: str | os.PathLike, traj: Trajectory) -> None:
 def read_tum(path: str | os.PathLike) -> Trajectory:
     """Read a TUM trajectory; '#' comments and blank lines are skipped, anything else malformed is an error naming
     file:line (a wrong value count, a non-number, a non-finite value, a quaternion whose norm is not 1)."""
-    from pipeline.formats.textio import parse_float, read_text
+    from core.formats.textio import parse_float, read_text
 
     rows = []
     text = read_text(path, SensorDataError, "TUM trajectory file", controls=False)

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from navigation.measurements import ImagePairs
+from core.measurements import ImagePairs
 
 logger = logging.getLogger(__name__)
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from navigation.measurements import RelativePoseConstraint
-from pipeline.atomic import atomic_open
-from pipeline.errors import SensorDataError
+from core.measurements import RelativePoseConstraint
+from core.atomic import atomic_open
+from core.errors import SensorDataError
 
 COV_COLUMNS = [f"cov_{r}{c}" for r in range(6) for c in range(6)]
 COLUMNS = ["i", "j", "stamp_i_s", "stamp_j_s", "tx", "ty", "tz", "qx", "qy", "qz", "qw", *COV_COLUMNS,

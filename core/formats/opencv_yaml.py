@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_path
-from pipeline.errors import CalibrationError
-from pipeline.formats.acfr_calib import rectify
-from pipeline.formats.calib_checks import check_stereo
-from pipeline.formats.textio import load_yaml, read_text
-from stereo.camera import StereoCalibration
+from core.atomic import atomic_path
+from core.errors import CalibrationError
+from core.formats.acfr_calib import rectify
+from core.formats.calib_checks import check_stereo
+from core.formats.textio import load_yaml, read_text
+from core.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 

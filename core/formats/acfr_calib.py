@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_write_text
-from pipeline.errors import CalibrationError
-from pipeline.formats.calib_checks import CalibrationChecks, check_stereo
-from pipeline.formats.textio import parse_float, read_text
-from stereo.camera import StereoCalibration
+from core.atomic import atomic_write_text
+from core.errors import CalibrationError
+from core.formats.calib_checks import CalibrationChecks, check_stereo
+from core.formats.textio import parse_float, read_text
+from core.camera import StereoCalibration
 
 logger = logging.getLogger(__name__)
 
