@@ -6,6 +6,7 @@ import dataclasses
 import difflib
 import types
 import typing
+from collections.abc import Callable
 from typing import Any
 
 from core.errors import ConfigError
@@ -137,4 +138,37 @@ def merge(base: dict, override: dict) -> dict:
             out[k] = merge(out[k], v)
         else:
             out[k] = v
+    return out
+
+
+def parse_set(items: list[str] | None, shorthands: dict[str, Callable[[Any], dict]] | None = None,
+              example: str = "section.key=value") -> dict:
+    """`["nav.usbl_mode=all", "mesh.voxel_size_m=0.01"]` -> nested dict, values parsed as YAML scalars or lists.
+
+    shorthands: names that stand for one or more dotted keys, each a function of the value to {dotted key: value}
+    (the simulator's `area_m=20` sets both survey.length_m and survey.width_m).
+    """
+    import yaml
+
+    out: dict = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected {example}")
+        key, raw = item.split("=", 1)
+        try:
+            value = yaml.safe_load(raw) if raw != "" else ""
+        except (yaml.YAMLError, RecursionError):
+            value = raw
+        key = key.strip()
+        expand = (shorthands or {}).get(key)
+        for k, v in (expand(value) if expand else {key: value}).items():
+            parts = [p.strip() for p in k.split(".")]
+            if not all(parts):
+                raise ConfigError(f"--set {item!r}: {k!r} is not a section.key name")
+            node = out
+            for i, p in enumerate(parts[:-1]):
+                node = node.setdefault(p, {})
+                if not isinstance(node, dict):  # e.g. `run=1` then `run.workers=2`
+                    raise ConfigError(f"--set {item!r}: {'.'.join(parts[:i + 1])} was set to a value, not a section")
+            node[parts[-1]] = v
     return out

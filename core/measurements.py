@@ -32,6 +32,18 @@ class DvlSamples:
         _check_len("DvlSamples", len(self.stamp_s), velocity_body_mps=self.velocity_body_mps,
                    altitude_m=self.altitude_m, valid=self.valid)
 
+    def altitude_at(self, stamps: np.ndarray, *, extrapolate: bool = False) -> np.ndarray:
+        """The altitude above the seabed at `stamps` (s), linear between the valid positive readings: NaN where
+        there are fewer than two, and outside them unless `extrapolate` (which holds the first and last)."""
+        stamps = np.asarray(stamps, float)
+        alt = np.asarray(self.altitude_m, float)
+        ok = np.asarray(self.valid, bool) & np.isfinite(alt) & (alt > 0)
+        if ok.sum() < 2:
+            return np.full(len(stamps), np.nan)
+        if extrapolate:
+            return np.interp(stamps, self.stamp_s[ok], alt[ok])
+        return np.interp(stamps, self.stamp_s[ok], alt[ok], left=np.nan, right=np.nan)
+
 
 @dataclass
 class DepthSamples:

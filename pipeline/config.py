@@ -15,7 +15,7 @@ from pathlib import Path
 from collections.abc import Sequence
 from typing import Any
 
-from core.dataclass_yaml import from_dict, merge, to_dict
+from core.dataclass_yaml import from_dict, merge, parse_set, to_dict
 from core.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -49,31 +49,6 @@ def config_class() -> type:
             continue
         fields.append((name, cls, field(default_factory=cls)))
     return dataclasses.make_dataclass("Config", fields, frozen=True)
-
-
-def parse_set(items: list[str] | None) -> dict:
-    """`["nav.usbl_mode=all", "mesh.voxel_size_m=0.01"]` -> nested dict (values parsed as YAML scalars)."""
-    import yaml
-
-    out: dict = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
-        key, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw) if raw != "" else ""
-        except (yaml.YAMLError, RecursionError):
-            value = raw
-        node = out
-        parts = [p.strip() for p in key.strip().split(".")]
-        if not all(parts):
-            raise ConfigError(f"--set {item!r}: {key.strip()!r} is not a section.key name")
-        for i, p in enumerate(parts[:-1]):
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):  # e.g. `run=1` then `run.workers=2`
-                raise ConfigError(f"--set {item!r}: {'.'.join(parts[:i + 1])} was set to a value, not a section")
-        node[parts[-1]] = value
-    return out
 
 
 def _read_yaml(path: Path) -> dict:

@@ -74,32 +74,14 @@ def preset_dict(name: str) -> dict[str, Any]:
 
 
 def parse_set(items: list[str] | None) -> dict[str, Any]:
-    """`--set survey.length_m=20 --set noise.enabled=false` -> nested dict (values parsed as YAML scalars/lists).
+    """`--set survey.length_m=20 --set noise.enabled=false` -> nested dict (core.dataclass_yaml.parse_set).
 
     A few shorthands name the most used keys without their section: area_m (length and width), lines, altitude_m,
-    speed_mps, seed is not one (use --seed).
+    speed_mps, resolution (WxH); seed is not one (use --seed).
     """
-    import yaml
+    from core.dataclass_yaml import parse_set as parse
 
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value (e.g. survey.length_m=20)")
-        key, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError:
-            value = raw
-        key = key.strip()
-        for k, v in _SHORTHANDS.get(key, lambda v: {key: v})(value).items():
-            d = out
-            parts = k.split(".")
-            for p in parts[:-1]:
-                d = d.setdefault(p, {})
-                if not isinstance(d, dict):
-                    raise ConfigError(f"--set {item!r}: {p} is not a section")
-            d[parts[-1]] = v
-    return out
+    return parse(items, _SHORTHANDS, example="key=value (e.g. survey.length_m=20)")
 
 
 _SHORTHANDS = {

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from core.atomic import atomic_open, atomic_path
-from pipeline.config import RunConfig, config_class, load_config, parse_set
+from core.dataclass_yaml import parse_set
+from pipeline.config import RunConfig, config_class, load_config
 from core.dataclass_yaml import field_docs
 from core.dive_spec import load_dive_spec
 from core.errors import ConfigError, DiveLayoutError
