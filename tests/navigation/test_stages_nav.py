@@ -9,7 +9,8 @@ from core.trajectory import read_tum
 
 @pytest.fixture(scope="module")
 def tiny_dive(tmp_path_factory):
-    simulation = pytest.importorskip("simulation")
+    import simulation
+
     root = tmp_path_factory.mktemp("dive") / "tiny"
     simulation.write_dive(root, "tiny", seed=0, progress=False)
     return root
