@@ -85,9 +85,9 @@ def read_image_header(path: Path) -> ImageHeader:
                 return _png_header(f, size, head)
     except OSError as e:
         raise BadImage(UNREADABLE, f"cannot be read ({e.strerror})") from None
-    from pipeline.inspect_dive import _read_image
+    from pipeline.inspect_dive import read_image
 
-    img = _read_image(path)
+    img = read_image(path)
     if img is None:
         raise BadImage(UNREADABLE, f"not an image OpenCV can decode (starts with {head[:8]!r})")
     return ImageHeader(img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2], str(img.dtype), "other")

@@ -56,6 +56,8 @@ LAYOUT: dict[str, str] = {
     # evaluation against truth/ and the report
     "evaluation": "evaluation/truth.json",
     "evaluation_nav_html": "evaluation/navigation.html",
+    "evaluation_nav": "evaluation/nav",
+    "report_nav": "report/nav",
     "report": "report.html",
     "report_files": "report",
     "reports": "reports",

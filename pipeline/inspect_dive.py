@@ -83,7 +83,7 @@ def _scan_labels(path: Path) -> dict[str, int]:
     return counts
 
 
-def _printable(text: str, limit: int = 200) -> str:
+def printable(text: str, limit: int = 200) -> str:
     """`text` with every character YAML (or a terminal) would choke on escaped: safe inside a # comment."""
     out = "".join(c if c.isprintable() else c.encode("unicode_escape", "backslashreplace").decode("ascii")
                   for c in str(text)[:limit])
@@ -96,7 +96,7 @@ def _label_summary(labels: dict[str, int], limit: int = 12) -> str:
 
     known = sorted((k, v) for k, v in labels.items() if k in KNOWN_LABELS)
     other = sorted(((k, v) for k, v in labels.items() if k not in KNOWN_LABELS), key=lambda kv: -kv[1])
-    parts = [f"{k} {v}" for k, v in known] + [f"{_printable(k, 20)} {v}" for k, v in other[:limit]]
+    parts = [f"{k} {v}" for k, v in known] + [f"{printable(k, 20)} {v}" for k, v in other[:limit]]
     if len(other) > limit:
         parts.append(f"and {len(other) - limit} other labels ({sum(v for _, v in other[limit:])} lines)")
     return ", ".join(parts) or "none"
@@ -324,7 +324,7 @@ def read_vehicle_yaml(path: str | Path) -> VehicleArms:
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         raise DiveLayoutError(f"{path}{f':{mark.line + 1}' if mark else ''}: not valid YAML "
-                              f"({_printable(getattr(e, 'problem', e), 80)})") from None
+                              f"({printable(getattr(e, 'problem', e), 80)})") from None
     if not isinstance(data, dict):
         raise DiveLayoutError(f"{path}: expected a mapping of sensors (origin, ins, dvl, depth, usbl, camera1, ...)")
     res = VehicleArms(path)
@@ -335,7 +335,7 @@ def read_vehicle_yaml(path: str | Path) -> VehicleArms:
                 try:
                     v = float(node[k])
                 except (TypeError, ValueError):
-                    raise DiveLayoutError(f"{path}: {where}.{k} is {_printable(repr(node[k]), 40)}, "
+                    raise DiveLayoutError(f"{path}: {where}.{k} is {printable(repr(node[k]), 40)}, "
                                           "expected a number") from None
                 if not math.isfinite(v):
                     raise DiveLayoutError(f"{path}: {where}.{k} is {v}, expected a finite number")
@@ -381,7 +381,7 @@ class ImageLevels:
     black_note: str
 
 
-def _read_image(path: Path) -> np.ndarray | None:
+def read_image(path: Path) -> np.ndarray | None:
     """An image as stored (any depth), or None. Reads the bytes in Python, so that any file name works."""
     import cv2
 
@@ -413,7 +413,7 @@ def measure_image_levels(folder: Path, names: list[str], n: int = 32) -> ImageLe
             picks += [(g[i], side) for i in np.unique(np.linspace(0, len(g) - 1, k).round().astype(int))]
     mins, maxs, dtypes, sides = [], [], [], []
     for name, side in picks:
-        img = _read_image(folder / name)
+        img = read_image(folder / name)
         if img is None or img.size == 0:
             continue
         mins.append(float(img.min()))
@@ -470,7 +470,7 @@ def _comment(text: str, indent: str = "", width: int = 116) -> list[str]:
     """`text` as YAML comment lines, escaped and wrapped."""
     import textwrap
 
-    return [f"{indent}# {ln}" for ln in textwrap.wrap(_printable(text, 1000), width - len(indent) - 2)]
+    return [f"{indent}# {ln}" for ln in textwrap.wrap(printable(text, 1000), width - len(indent) - 2)]
 
 
 def _num(v: float) -> str:
@@ -494,14 +494,14 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
     lines = [
         "# dive.yaml written by `seafloor init`. REVIEW every value marked REVIEW before processing.",
         "# Schema: core/dive_spec.py; layout: docs/dive-folder.md; formats: docs/formats.md.",
-        *([f"# The dive folder is {_printable(dive_root, 400)}. This file lives in the products folder (`--out`),",
+        *([f"# The dive folder is {printable(dive_root, 400)}. This file lives in the products folder (`--out`),",
            "# and every path below is relative to the dive folder."] if dive_root else []),
         "# What init found:",
-        *[f"#   {_printable(n, 400)}" for n in det.notes],
+        *[f"#   {printable(n, 400)}" for n in det.notes],
         "version: 1",
         f"name: {_q(name)}",
         "vehicle: \"unknown\"            # REVIEW: e.g. sirius",
-        f"# origin from {_printable(det.origin_source)}",
+        f"# origin from {printable(det.origin_source)}",
         f"origin: {{latitude_deg: {_num(lat)}, longitude_deg: {_num(lon)}}}",
         "nav:",
         f"  format: {det.nav_format}",
@@ -538,7 +538,7 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
                 "body_T_cam_left": "down-looking, image top to the bow: yaw 90"}
     veh = det.vehicle
     if veh is not None and veh.arms:
-        lines += [f"# REVIEW: from {_printable(veh.path, 400)} (oplab surge/sway/heave m and roll/pitch/yaw deg, the "
+        lines += [f"# REVIEW: from {printable(veh.path, 400)} (oplab surge/sway/heave m and roll/pitch/yaw deg, the "
                   "same axes, angle order and", "# rotation; positions relative to its origin entry); entries "
                   "it lacks keep the defaults."]
     else:
@@ -1148,7 +1148,7 @@ def format_check(res: CheckResult) -> str:
                        f"{s.n_gaps:>4} {s.largest_gap_s:>7.1f}s  {s.extra}")
     if res.skipped_labels:
         out.append("  skipped labels (sensors seafloor does not use): "
-                   + ", ".join(f"{_printable(k, 30)} {v}" for k, v in sorted(res.skipped_labels.items())))
+                   + ", ".join(f"{printable(k, 30)} {v}" for k, v in sorted(res.skipped_labels.items())))
     if res.navigation is not None and res.streams:
         nv = res.navigation
         out.append("  navigation plausibility: " + ("; ".join(f"{k} {v['count']}" for k, v in nv.items())

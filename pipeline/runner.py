@@ -26,8 +26,8 @@ def _prepare_worker_process() -> None:
 
     glibc serves allocations above its mmap threshold (128 kB, raised dynamically unless any MALLOC_ setting such as
     the nanny's MALLOC_TRIM_THRESHOLD_ is present) with fresh mmaps that the kernel faults in and zeroes on every use.
-    Each stereo pair allocates hundreds of MB of pyramid levels and image buffers that way. With these thresholds a
-    demo pair takes 451 ms in one process, against 527 ms with glibc's defaults and 544 ms with the nanny's setting."""
+    Each stereo pair allocates hundreds of MB of pyramid levels and image buffers that way (docs/performance.md
+    has what the thresholds save)."""
     import cv2
 
     cv2.setNumThreads(1)
@@ -104,7 +104,7 @@ def remove_stale_temporaries(products) -> int:
 def process_dive(dive_path: str, *, out: str | None = None, preset: str = "default", overrides: list[str] = (),
                  start: str | None = None, stop: str | None = None, force: bool = False,
                  scheduler: str | None = None, workers: int | None = None) -> list[dict]:
-    from pipeline.cli import add_log_file
+    from pipeline.logs import add_log_file
     from pipeline.stages import all_stages, run_stages, select
 
     dive = Dive(dive_path, out)

@@ -26,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from pipeline.cli import main as cli_main
+    from pipeline.dive import Dive
     from pipeline.runner import process_dive
 
     dive = Path(args.dir)
@@ -39,6 +40,6 @@ def run(args: argparse.Namespace) -> int:
         logger.info("demo: %s already holds a dive; processing it (delete the folder to simulate anew)", dive)
     process_dive(str(dive), out=args.out, preset=args.preset, overrides=args.overrides, start=args.start,
                  stop=args.stop, force=args.force, scheduler=args.scheduler, workers=args.workers)
-    products = Path(args.out) if args.out else dive / "products"
-    logger.info("demo: done in %.0f s; open %s", time.perf_counter() - t0, products / "report.html")
+    report = Dive(dive, args.out).path("report", make_parent=False)
+    logger.info("demo: done in %.0f s; open %s", time.perf_counter() - t0, report)
     return 0

@@ -39,15 +39,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.inspect_dive import _printable, init_dive
+    from pipeline.inspect_dive import printable, init_dive
 
     out, det = init_dive(args.dive, origin=args.origin, force=args.force, name=args.name, out=args.out,
                          vehicle=args.vehicle)
     for n in det.notes:
-        logger.info("  %s", _printable(n, 400))
+        logger.info("  %s", printable(n, 400))
     if det.levels is not None:
         logger.info("  images: white level %s (REVIEW), black level %g; %s", det.levels.white_level,
-                    det.levels.black_level, _printable(det.levels.white_note, 400))
+                    det.levels.black_level, printable(det.levels.white_note, 400))
     then = f"seafloor check {args.dive}" + (f" --out {args.out}" if args.out else "")
-    logger.info("init: wrote %s (origin from %s); review it, then run `%s`", out, _printable(det.origin_source), then)
+    logger.info("init: wrote %s (origin from %s); review it, then run `%s`", out, printable(det.origin_source), then)
     return 0
