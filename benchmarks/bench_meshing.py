@@ -2,7 +2,7 @@
 ortho; accuracy against the synthetic truth; peak RSS of fusion + texturing per cell for two dive sizes; and the
 before/after blending images for docs/img/. Prints figures, asserts nothing.
 
-    nice python benchmarks/bench_meshing.py            # about 5 minutes on 2 shared cores
+    nice python benchmarks/bench_meshing.py            # the full run (docs/performance.md says how long)
     nice python benchmarks/bench_meshing.py --quick    # smaller dive, no memory runs
     nice python benchmarks/bench_meshing.py --steep [--cells DIR/meshing/cells/*.lod1.ply]   # steep cells
 """
@@ -307,7 +307,7 @@ def steep_timings(cells: list[str], xatlas_timeout_s: float) -> None:
           round(rows["steep"]["texture_us_per_face"] / rows["flat"]["texture_us_per_face"], 2))
     V, F = steep_mesh()
     print("xatlas on the synthetic steep mesh:", xatlas_time(V, F, cfg.texture_texel_m, xatlas_timeout_s))
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
 
     for path in cells:
         V, F, _ = read_ply(path)

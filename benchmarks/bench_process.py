@@ -1,4 +1,4 @@
-"""End-to-end throughput of `seafloor process` (issue 7): stereo pairs per second, stage by stage, peak memory.
+"""End-to-end throughput of `seafloor process`: stereo pairs per second, stage by stage, peak memory.
 
 Run by hand (it asserts nothing):
     .venv/bin/python benchmarks/bench_process.py --preset survey --dir /tmp/bench-survey

@@ -1,7 +1,7 @@
 """Simulator speed: navigation per preset, rendering pairs/s per resolution, and the whole demo dive written.
 
-    python benchmarks/bench_simulate.py            # navigation + rendering figures (about a minute)
-    python benchmarks/bench_simulate.py --demo     # also write the full demo dive (the < 3 min target)
+    python benchmarks/bench_simulate.py            # navigation + rendering figures
+    python benchmarks/bench_simulate.py --demo     # also write the full demo dive (against its time target)
     python benchmarks/bench_simulate.py --figures  # also print the truth figures (epipolar, sub-pixel, drift)
 
 Prints figures; asserts nothing.

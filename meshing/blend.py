@@ -27,7 +27,7 @@ def _up(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 def _channels(m: np.ndarray, like: np.ndarray) -> np.ndarray:
     """A per-pixel (h, w) array repeated to `like`'s channels: numpy broadcasting m[..., None] over a last axis of
-    3 runs a 3-long inner loop per pixel, 10x slower than OpenCV's same arithmetic on full arrays."""
+    3 runs a 3-long inner loop per pixel, far slower than OpenCV's same arithmetic on full arrays."""
     import cv2
 
     if like.ndim == 2:

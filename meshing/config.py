@@ -95,7 +95,7 @@ class MeshConfig:
     blend_levels: int = 5
     """Laplacian pyramid levels of the multi-band blending; 1 disables blending (hard seams)."""
 
-    # --- export (meshing/export.py) ---
+    # --- export (core/formats/mesh_files.py) ---
     crs_epsg: int | None = None
     """Projected CRS of the exports and maps; None = the UTM zone of the dive origin."""
 

@@ -59,7 +59,7 @@ class MapGrid:
     def local_ne_block(self, frame: LocalFrame, rows: slice, cols: slice,
                        step_px: int = 32) -> tuple[np.ndarray, np.ndarray]:
         """local_ne of the block np.mgrid[rows, cols], (h, w) each: exact on every step_px-th row and column (and
-        the last), bilinear in between. pyproj on every pixel of a 1024 px tile took a fifth of the ortho stage;
+        the last), bilinear in between: pyproj on every pixel of a tile was a large share of the ortho stage, and
         over step_px * 5 mm the CRS-to-local map is linear to far below a micrometre."""
         r = np.arange(rows.start, rows.stop)
         c = np.arange(cols.start, cols.stop)
@@ -228,41 +228,3 @@ def bathymetry_tile(grid: MapGrid, frame: LocalFrame, rows: slice, cols: slice, 
         count[ok] += 1
     unc = np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)
     return z, unc, count
-
-
-def write_geotiff(path, bands: np.ndarray, grid: MapGrid, nodata: float | None, descriptions: list[str],
-                  cog: bool = True) -> None:
-    """Write (C, h, w) bands as a (Cloud-Optimised) GeoTIFF with the grid's CRS, through a temp file.
-
-    `path` is the final file name; the caller wraps this in core.atomic.atomic_path.
-    """
-    import rasterio
-    from rasterio.crs import CRS
-    from rasterio.enums import Resampling
-
-    C, h, w = bands.shape
-    profile = dict(driver="GTiff", width=w, height=h, count=C, dtype=bands.dtype.name, crs=CRS.from_epsg(grid.epsg),
-                   transform=grid.transform, tiled=True, blockxsize=256, blockysize=256, compress="deflate")
-    if nodata is not None:
-        profile["nodata"] = nodata
-    if not cog:
-        with rasterio.open(path, "w", **profile) as dst:
-            dst.write(bands)
-            for i, d in enumerate(descriptions, 1):
-                dst.set_band_description(i, d)
-        return
-    # COG: write a tiled GTiff in memory, then copy with the COG driver (overviews, layout as the spec wants)
-    from rasterio.io import MemoryFile
-    from rasterio.shutil import copy as rio_copy
-
-    with MemoryFile() as mem:
-        with mem.open(**profile) as dst:
-            dst.write(bands)
-            for i, d in enumerate(descriptions, 1):
-                dst.set_band_description(i, d)
-            factors = [f for f in (2, 4, 8, 16, 32) if min(h, w) // f >= 64]
-            if factors:
-                dst.build_overviews(factors, Resampling.average)
-        with mem.open() as src:
-            rio_copy(src, str(path), driver="COG", compress="DEFLATE", overview_resampling="average")
-

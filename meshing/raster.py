@@ -1,7 +1,7 @@
 """Triangles onto an integer lattice, vectorised: the nodes that each triangle's box holds, and their weights.
 
-For a few 100,000 vertical rays onto a 15 M triangle model (the coverage figure), building a raycasting scene
-costs 15-30 s and this a few seconds.
+For a few 100,000 vertical rays onto a model of millions of triangles (the coverage figure), this costs a fraction
+of building a raycasting scene (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ def lattice_candidates(a: np.ndarray, b: np.ndarray, shape: tuple[int, int],
 
     a, b: (3, M) the corners' coordinates along the lattice's first and second axis, in lattice units (node (i, j)
     is at a = i, b = j); corner-major, so that each corner's row is contiguous."""
-    def lo_hi(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # row by row: 10x faster than .min(axis=0)
+    # row by row: three contiguous rows, not an axis-0 reduction
+    def lo_hi(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.minimum(np.minimum(c[0], c[1]), c[2]), np.maximum(np.maximum(c[0], c[1]), c[2])
 
     (a0, a1), (b0, b1) = lo_hi(a), lo_hi(b)

@@ -41,7 +41,7 @@ class View:
         if self.loader is None:
             raise ValueError("View has neither image nor loader")
         img = np.asarray(self.loader())
-        # a uint8 image (what the stages' loader gives) as it is: the float round trip took 15 ms a full-size view
+        # a uint8 image (what the stages' loader gives) as it is: a float round trip would cost a pass per view
         self.image = img if img.dtype == np.uint8 else np.clip(img.astype(np.float32), 0, 255).round().astype(np.uint8)
         return self.image
 
@@ -198,7 +198,7 @@ def sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     uv = np.asarray(uv, float)
     if img.dtype != np.float32 and np.isfinite(uv).all():
         # only the part of the image that the samples touch becomes float32 (a cell's samples cover a fraction of
-        # a view; converting all of a 1360x1024 view took 15 ms a pass): every bilinear tap stays inside the crop,
+        # a view, and converting all of it is a full pass over the image): every bilinear tap stays inside the crop,
         # and the crop meets the image's own border wherever the samples reach past it
         h, w = img.shape[:2]
         c0, r0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 1, 0, [w - 1, h - 1])

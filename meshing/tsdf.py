@@ -132,8 +132,8 @@ def fuse_meshes(meshes: list[PairMesh], K: np.ndarray, image_size: tuple[int, in
     area = 1.0 if bounds_xy is None else max(1.0, (bounds_xy[2] - bounds_xy[0]) * (bounds_xy[3] - bounds_xy[1]))
     block_m = cfg.voxel_size_m * cfg.block_resolution
     # The initial capacity only: Open3D's hash map grows when more blocks are touched (checked: the same meshes from
-    # 100 blocks). A survey cell touches about 0.9 blocks per block_m^2 of area; allocating 6 per block_m^2 cost
-    # 0.12 s a cell in zeroing 280 MB it never used.
+    # 100 blocks). A survey cell touches about 0.9 blocks per block_m^2 of area; a much larger first allocation is
+    # time spent zeroing memory the cell never uses (docs/performance.md).
     block_count = int(min(2_000_000, max(1000, 1.5 * area / block_m**2)))
     vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32),
                                         attr_channels=((1), (1)), voxel_size=cfg.voxel_size_m,
@@ -180,7 +180,7 @@ def canonical_order(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
     copy a face used depended on that visiting order, so copies are welded (and faces that collapse dropped)."""
     if len(V) == 0:
         return V, F
-    # rows sorted by x, then y, then z, exact copies welded (np.unique(axis=0), 3x faster)
+    # rows sorted by x, then y, then z, exact copies welded (what np.unique(axis=0) does, without its row views)
     order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
     Vs = V[order]
     first = np.r_[True, np.any(Vs[1:] != Vs[:-1], axis=1)]

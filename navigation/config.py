@@ -75,13 +75,14 @@ class NavConfig:
     """iSAM2: poses (with their factors) added per update."""
     python_factors: bool = False
     """Use the Python CustomFactors for depth, USBL and GPS (exact lever arms) instead of their C++ equivalents
-    (lever arm rotated once by the measured attitude); about 50x slower inside Levenberg-Marquardt."""
+    (lever arm rotated once by the measured attitude); much slower inside Levenberg-Marquardt, since every
+    linearisation calls back into Python (docs/performance.md)."""
     max_iterations: int = 50
     """Levenberg-Marquardt iteration limit."""
     relative_error_tol: float = 1e-3
     """Levenberg-Marquardt stops when the cost falls by less than this fraction in an iteration (the last 1e-3 of
-    the cost moves poses by far less than their uncertainty: on the 4-hour benchmark 1e-4 gives the same ATE and
-    flags, 1 s later; tighter tolerances mostly chase lambda)."""
+    the cost moves poses by far less than their uncertainty: a tighter tolerance gives the same ATE and flags on the
+    4-hour benchmark, only later; tighter tolerances mostly chase lambda)."""
     robust_max_iterations: int = 5
     """Iteration limit of the robust solve that only has to separate the outliers (the final solve converges)."""
     compute_covariances: bool = True

@@ -349,8 +349,8 @@ class NavGraph:
             return self._optimise_isam2(graph, initial)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations or self.cfg.max_iterations)
-        # METIS orders these survey graphs (a grid of tracks tied by closures) 5x faster than COLAMD, with as little
-        # fill; one ordering serves every run over the same keys.
+        # METIS orders these survey graphs (a grid of tracks tied by closures) much faster than COLAMD, with as
+        # little fill (docs/performance.md); one ordering serves every run over the same keys.
         params.setOrdering(ordering if ordering is not None else gtsam.Ordering.MetisNonlinearFactorGraph(graph))
         params.setRelativeErrorTol(self.cfg.relative_error_tol)
         params.setAbsoluteErrorTol(1e-6)

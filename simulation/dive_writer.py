@@ -151,52 +151,32 @@ def write_truth(out: Path, sim) -> None:
 
 def write_terrain_ply(path: Path, terrain) -> None:
     """Binary little-endian PLY: float32 x y z (NED, m), uchar RGB (albedo), triangles."""
+    from core.formats.ply import write_ply
+
     vertices, faces = terrain.mesh()
     gsd = terrain.cell_m
     rgb = np.empty((len(vertices), 3), np.float32)
     for i in range(0, len(vertices), 1 << 20):
         rgb[i:i + (1 << 20)] = terrain.albedo(vertices[i:i + (1 << 20), 0], vertices[i:i + (1 << 20), 1], gsd, 2.0)
-    v = np.empty(len(vertices), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
-                                       ("blue", "u1")])
-    v["x"], v["y"], v["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
     c8 = np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8)
-    v["red"], v["green"], v["blue"] = c8[:, 0], c8[:, 1], c8[:, 2]
-    f = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-    f["n"] = 3
-    f["i"] = faces
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              "comment seafloor simulate: true terrain, local NED (x north, y east, z down), metres\n"
-              f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-              f"element face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(header.encode("ascii"))
-            fh.write(v.tobytes())
-            fh.write(f.tobytes())
+    write_ply(path, vertices, faces, c8, coord="float",
+              comment="seafloor simulate: true terrain, local NED (x north, y east, z down), metres")
 
 
 def write_rasters(truth: Path, terrain, proj4: str) -> None:
     """texture_ortho.tif, habitat.tif and bathymetry.tif as GeoTIFFs in the local TM CRS."""
-    import rasterio
-    from rasterio.crs import CRS
     from rasterio.transform import from_origin
 
-    crs = CRS.from_proj4(proj4)
+    from core.formats.geotiff import write_geotiff
+
     n_max = terrain.north0_m + terrain.cell_m * (terrain.shape[0] - 1)
     # Terrain grid: cell centres at the grid nodes, north up (row 0 = northmost).
     tf = from_origin(terrain.east0_m - terrain.cell_m / 2, n_max + terrain.cell_m / 2, terrain.cell_m,
                      terrain.cell_m)
-    for name, data, dtype in (("habitat.tif", terrain.habitat[::-1], "uint8"),
-                              ("bathymetry.tif", terrain.depth_m[::-1].astype(np.float32), "float32")):
-        with atomic_path(truth / name) as tmp:
-            with rasterio.open(tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1], count=1,
-                               dtype=dtype, crs=crs, transform=tf, compress="deflate") as ds:
-                ds.write(data, 1)
-                if name == "habitat.tif":
-                    ds.update_tags(classes="0=sand,1=rubble,2=reef,3=rock")
-                else:
-                    ds.update_tags(units="m, depth positive down")
+    write_geotiff(truth / "habitat.tif", terrain.habitat[::-1], proj4, tf,
+                  tags={"classes": "0=sand,1=rubble,2=reef,3=rock"})
+    write_geotiff(truth / "bathymetry.tif", terrain.depth_m[::-1].astype(np.float32), proj4, tf,
+                  tags={"units": "m, depth positive down"})
     # Texture: finer than the terrain grid.
     ext_n = terrain.cell_m * (terrain.shape[0] - 1)
     ext_e = terrain.cell_m * (terrain.shape[1] - 1)
@@ -213,11 +193,8 @@ def write_rasters(truth: Path, terrain, proj4: str) -> None:
         N, E = np.meshgrid(north, east, indexing="ij")
         a = terrain.albedo(N.ravel(), E.ravel(), cell, 2.0).reshape(r1 - r0, nc, 3)
         img[:, r0:r1] = np.clip(np.round(a * 255), 0, 255).astype(np.uint8).transpose(2, 0, 1)
-    with atomic_path(truth / "texture_ortho.tif") as tmp:
-        with rasterio.open(tmp, "w", driver="GTiff", height=nr, width=nc, count=3, dtype="uint8", crs=crs,
-                           transform=tf, compress="deflate", photometric="RGB") as ds:
-            ds.write(img)
-            ds.update_tags(units="linear albedo x 255", ground_sample_distance_m=str(cell))
+    write_geotiff(truth / "texture_ortho.tif", img, proj4, tf, photometric="RGB",
+                  tags={"units": "linear albedo x 255", "ground_sample_distance_m": str(cell)})
 
 
 # ------------------------------------------------------------------------------------------------------- images
@@ -239,9 +216,8 @@ def _render_and_write(job: tuple) -> int:
     pair = _WORKER["renderer"].render(world_T_cam, world_R_body, index)
     for path, img in ((left_path, pair.left_bayer16), (right_path, pair.right16)):
         with atomic_path(path) as tmp:
-            # Uncompressed, as a camera logger writes raw frames. OpenCV's default (LZW) shrinks noisy 16-bit
-            # sensor data by 1 % and costs 16 ms to decode a 1360x1024 image, against 2 ms: about a minute of CPU
-            # time on the survey preset, which reads 4,400 images
+            # Uncompressed, as a camera logger writes raw frames. OpenCV's default (LZW) hardly shrinks noisy
+            # 16-bit sensor data and makes every read of the image decode it (docs/performance.md)
             if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_TIFF_COMPRESSION, cv2.IMWRITE_TIFF_COMPRESSION_NONE]):
                 raise OSError(f"{path}: cv2.imwrite failed")
     return index

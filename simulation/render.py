@@ -120,7 +120,7 @@ class Renderer:
         rays = np.empty((rays_cam.shape[1], 6), np.float32)
         rays[:, :3] = c
         d = rays[:, 3:]
-        d[:] = np.dot(R, rays_cam).T  # (3,3) @ (3,N): numpy's (N,3) @ (3,3) float32 is 10x slower
+        d[:] = np.dot(R, rays_cam).T  # (3,3) @ (3,N): numpy's (N,3) @ (3,3) float32 is far slower
         ans = self.scene.cast_rays(o3d.core.Tensor(rays))
         t = ans["t_hit"].numpy()
         normals = ans["primitive_normals"].numpy()

@@ -132,7 +132,7 @@ class SeafloorTexture:
         v0 = (s * ref[1] + c * ref[0] + self.offsets_px[k, 1]) % _TILE_PX
         u = np.float32(c) * de - np.float32(s) * dn + np.float32(u0)
         v = np.float32(s) * de + np.float32(c) * dn + np.float32(v0)
-        # remap's fixed-point maps saturate beyond 32767: wrap (np.mod is ten times slower than this)
+        # remap's fixed-point maps saturate beyond 32767: wrap (by a multiply and floor, cheaper than np.mod)
         u -= np.floor(u * np.float32(1.0 / _TILE_PX)) * np.float32(_TILE_PX)
         v -= np.floor(v * np.float32(1.0 / _TILE_PX)) * np.float32(_TILE_PX)
         return cv2.remap(self.tiles[k % 3], u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)

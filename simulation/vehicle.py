@@ -136,7 +136,7 @@ def fly(plan: SurveyPlan, terrain: Terrain, cfg: VehicleConfig, survey: SurveyCo
     zr = z_ref.tolist()
     zk = float(z[0])
     out = [zk]
-    for k in range(1, n):  # rate-limited first-order lag (a scalar loop: ~0.1 s per 100k steps)
+    for k in range(1, n):  # rate-limited first-order lag (a scalar loop: each step depends on the last)
         step = (zr[k] - zk) * k_lag
         zk += vmax_dt if step > vmax_dt else (-vmax_dt if step < -vmax_dt else step)
         out.append(zk)

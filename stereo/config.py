@@ -155,16 +155,16 @@ class BundleConfig:
     max_iterations: int = 30
     """Levenberg-Marquardt iterations."""
     relative_error_tol: float = 1e-3
-    """Levenberg-Marquardt stops when an iteration lowers the error by less than this fraction. Demo dive: 1e-3 stops
-    after 4 iterations (23 s) with the same aligned ATE as 1e-6 after 10 (55 s): 1.456 mm either way."""
+    """Levenberg-Marquardt stops when an iteration lowers the error by less than this fraction. On the demo dive 1e-3
+    stops after less than half the iterations of 1e-6 with the same aligned ATE (docs/performance.md)."""
     lambda_min: float = 1e-3
     """Least Levenberg-Marquardt damping. With less, GTSAM's Cholesky finds the bundle's linear systems
-    indeterminate, so after every accepted step LM would first try lambda/10, fail and solve again: survey dive, 26 s
-    instead of 38 s for the same four steps (each accepted at 1e-3) and the same poses to the bit."""
+    indeterminate, so after every accepted step LM would first try lambda/10, fail and solve again; with this floor
+    it takes the same steps to the same poses, to the bit, without the failed solves."""
     neighbour_links: int = 1
     """Each pair's features are matched to those of this many following pairs (with the loop closures, the links
-    that make the tracks). Demo dive: 2 gives an aligned ATE of 1.457 mm, 1 gives 1.463 mm in two thirds of the
-    stage's time (48 s instead of 71 s); tracks still run through k, k+1, k+2 by way of the chain."""
+    that make the tracks). On the demo dive 1 gives nearly the aligned ATE of 2 in clearly less of the stage's time
+    (docs/performance.md); tracks still run through k, k+1, k+2 by way of the chain."""
     nav_prior_scale: float = 10.0
     """Standard deviations of the per-pose navigation priors (the SLAM marginals) are multiplied by this: the
     marginals of one graph are correlated, so used as independent priors they would count the navigation N times;

@@ -14,9 +14,9 @@ def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
-    # cv2.gemm: for these large products (2400 x 2400) it is twice as fast as numpy with one BLAS thread, which
-    # Dask workers have (18 vs 39 ms; the small blocks of match_banded are the other way round). The norms are added
-    # in place (no N x M temporaries).
+    # cv2.gemm: for these large products (thousands by thousands) it beats numpy with one BLAS thread, which Dask
+    # workers have (the small blocks of match_banded are the other way round; docs/performance.md). The norms are
+    # added in place (no N x M temporaries).
     d = cv2.gemm(a, b, -2.0, None, 0.0, flags=cv2.GEMM_2_T)
     d += (a * a).sum(1)[:, None]
     d += (b * b).sum(1)[None, :]
@@ -42,7 +42,7 @@ def match_descriptors(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8
     if mask is not None:
         d2[~mask] = np.inf
     rows = np.arange(na)
-    # argmin / min along contiguous rows and a plain column min: argpartition and argmin(axis=0) are 5-10x slower
+    # argmin / min along contiguous rows and a plain column min: argpartition and argmin(axis=0) are much slower
     best = np.argmin(d2, axis=1)
     d_best = d2[rows, best].copy()
     col_min = d2.min(axis=0) if mutual else None
@@ -103,7 +103,7 @@ def match_banded(uv_rect_left: np.ndarray, desc_left: np.ndarray, uv_rect_right:
                  desc_right: np.ndarray, cfg: MatchingConfig) -> tuple[np.ndarray, np.ndarray]:
     """Ratio + mutual matching restricted to the epipolar band, in row blocks (never the full Nl x Nr matrix).
 
-    Same result as match_descriptors(..., mask=epipolar_mask(...)), about 10x faster for 4000 keypoints.
+    Same result as match_descriptors(..., mask=epipolar_mask(...)), without the distances outside the band.
     """
     import cv2
 
@@ -135,9 +135,9 @@ def match_banded(uv_rect_left: np.ndarray, desc_left: np.ndarray, uv_rect_right:
         if hi <= lo:
             continue
         ri = order_r[lo:hi]
-        # numpy, not cv2.gemm, for these small blocks (~60 x 90): cv2.gemm takes ~8 ms each after SIFT has run,
-        # numpy 0.07 ms (one BLAS thread, as Dask workers have: 0.86 -> 0.69 s per 1360x1024 pair). For the large
-        # products of _sq_dists it is the other way round (18 vs 39 ms for 2400 x 2400).
+        # numpy, not cv2.gemm, for these small blocks (tens by tens): cv2.gemm's per-call cost after SIFT has run
+        # dwarfs the product, with one BLAS thread as Dask workers have. For the large products of _sq_dists it is the
+        # other way round (docs/performance.md).
         D = nl2[li][:, None] + nr2[ri][None, :] - 2.0 * (dl[li] @ dr[ri].T)
         disp = uv_rect_left[li, 0][:, None] - uv_rect_right[ri, 0][None, :]
         ok = (np.abs(vl[li][:, None] - vr[ri][None, :]) <= band) & (disp >= cfg.min_disparity_px) \

@@ -321,7 +321,7 @@ class ColourModel:
         scale, offset = self._affine_maps(w, h)
         x = img[..., None] if grey_in else img
         # target_mean + target_std * (x / g - mean) / std, as one multiply-add on cached maps; the per-channel
-        # factor is tiled along whole rows (numpy's loop over a last axis of 3 took 12 ms, 6x the multiply)
+        # factor is tiled along whole rows (numpy's inner loop over a last axis of 3 costs several multiplies)
         k = np.tile((1.0 / (full * self.gain(altitude_m))).astype(np.float32), w)
         out = np.multiply(x.reshape(h, -1), k, dtype=np.float32).reshape(x.shape)
         out *= scale

@@ -131,7 +131,8 @@ def _ransac(P_i: np.ndarray, P_j: np.ndarray, s2: np.ndarray, cfg: RelativePoseC
 
 
 def _inv_sym3(C: np.ndarray) -> np.ndarray:
-    """Inverses of symmetric 3x3 matrices (N, 3, 3) by their adjugates: 5x faster than np.linalg.inv on a stack."""
+    """Inverses of symmetric 3x3 matrices (N, 3, 3) by their adjugates: vectorised over the stack, where
+    np.linalg.inv pays a LAPACK call per matrix."""
     a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 0, 2]
     d, e, f = C[:, 1, 1], C[:, 1, 2], C[:, 2, 2]
     A, B, Cc = d * f - e * e, c * e - b * f, b * e - c * d

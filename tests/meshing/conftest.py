@@ -88,7 +88,7 @@ def write_stereo_stand_in(dive_root: Path, products: Path, n_points: int = 1500,
     """
     import cv2
 
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
     from meshing.raycast import make_scene
     from core.trajectory import read_tum, write_tum
     from pipeline.dive import Dive

@@ -50,7 +50,8 @@ def test_lod_levels_shrink_with_bounded_error(cell_mesh, simplifier):
 
 
 def test_tileset_is_a_valid_refinement_tree(cell_mesh):
-    from meshing.lod import bounding_box, build_levels, enu_to_ecef, glb_tile, tileset
+    from core.formats.tiles3d import bounding_box, enu_to_ecef, glb_tile, tileset
+    from meshing.lod import build_levels
 
     _, V, F = cell_mesh
     levels = build_levels(V, F, None, MeshConfig())
@@ -88,7 +89,7 @@ def test_tileset_is_a_valid_refinement_tree(cell_mesh):
 def test_ned_to_crs_round_trips_and_defaults_to_utm():
     from pyproj import Transformer
 
-    from meshing.export import make_georef, ned_to_crs
+    from core.formats.mesh_files import make_georef, ned_to_crs
 
     g = make_georef(FRAME)
     assert g.epsg == 32756  # 151.26 E, 33.84 S: UTM zone 56 south
@@ -107,7 +108,8 @@ def test_ned_to_crs_round_trips_and_defaults_to_utm():
 def test_ply_obj_glb_files_load_back(cell_mesh, tmp_path):
     import trimesh
 
-    from meshing.export import TexturedPart, make_georef, ned_to_crs, obj_files, ply_bytes, read_ply
+    from core.formats.mesh_files import TexturedPart, make_georef, ned_to_crs, obj_files
+    from core.formats.ply import ply_bytes, read_ply
 
     _, V, F = cell_mesh
     C = (np.arange(len(V) * 3) % 255).astype(np.uint8).reshape(-1, 3)
@@ -146,7 +148,7 @@ def _trimesh_glb(parts) -> bytes:
 
 
 def test_streaming_ply_writer_welds_like_stitch(fused, tmp_path):
-    from meshing.export import StreamingPlyWriter, read_ply
+    from core.formats.ply import StreamingPlyWriter, read_ply
 
     path = tmp_path / "fused.ply"
     with StreamingPlyWriter(path, colours=True) as w:
@@ -163,7 +165,8 @@ def test_streamed_obj_and_glb_equal_the_in_memory_ones(cell_mesh, tmp_path):
     import cv2
     import trimesh
 
-    from meshing.export import StreamingGlbWriter, StreamingObjWriter, TexturedPart, make_georef, ned_to_crs, obj_files
+    from core.formats.mesh_files import (StreamingGlbWriter, StreamingObjWriter, TexturedPart, make_georef, ned_to_crs,
+                                         obj_files)
 
     _, V, F = cell_mesh
     g = make_georef(FRAME)
@@ -213,7 +216,7 @@ def test_simplifiers_agree_on_the_error_of_a_level(cell_mesh):
 def test_read_ply_fast_path_round_trips_and_other_plys_still_load(tmp_path):
     import trimesh
 
-    from meshing.export import _read_own_ply, ply_bytes, read_ply
+    from core.formats.ply import _read_own_ply, ply_bytes, read_ply
     from core.errors import SensorDataError
 
     rng = np.random.default_rng(0)

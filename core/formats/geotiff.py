@@ -1,0 +1,126 @@
+"""GeoTIFF rasters (rasterio): whole-raster writes, tile-by-tile assembly into a Cloud-Optimised GeoTIFF, and reads.
+
+Writers:
+* `write_geotiff`: a small raster in one go (the simulator's truth maps), deflate-compressed, strip layout.
+* `assembly_geotiff` + `write_window` + `copy_to_cog`: a map too large for memory (orthomosaic, bathymetry), written
+  window by window into an uncompressed tiled GTiff, then copied to a COG (deflate, average overviews) on every core.
+Readers:
+* `read_geotiff`: every band with its georeference; `open_geotiff` for windowed or resampled reads of a large map;
+  `pixel_centres` maps (row, col) to CRS coordinates.
+Every writer makes its file atomically (core.atomic).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.atomic import atomic_path
+from core.errors import SensorDataError
+
+
+def _crs(crs: int | str):
+    """A rasterio CRS from an EPSG code or a PROJ string / WKT."""
+    from rasterio.crs import CRS
+
+    return CRS.from_epsg(crs) if isinstance(crs, int) else CRS.from_user_input(crs)
+
+
+def write_geotiff(path: str | os.PathLike, bands: np.ndarray, crs: int | str, transform, *,
+                  tags: dict[str, str] | None = None, photometric: str | None = None) -> None:
+    """Write (C, h, w) or (h, w) `bands` as a deflate-compressed GeoTIFF.
+
+    Args:
+        crs: an EPSG code, or a PROJ string or WKT (the dive's local transverse Mercator).
+        transform: the affine pixel -> CRS transform (rasterio.transform.from_origin).
+        tags: dataset tags, written in their order.
+        photometric: e.g. "RGB" for three uint8 colour bands.
+    """
+    import rasterio
+
+    data = np.asarray(bands)
+    data = data[None] if data.ndim == 2 else data
+    extra = {} if photometric is None else {"photometric": photometric}
+    with atomic_path(path) as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", height=data.shape[1], width=data.shape[2], count=data.shape[0],
+                           dtype=data.dtype.name, crs=_crs(crs), transform=transform, compress="deflate",
+                           **extra) as ds:
+            ds.write(data)
+            if tags:
+                ds.update_tags(**tags)
+
+
+@contextlib.contextmanager
+def assembly_geotiff(path: str | os.PathLike, *, width: int, height: int, count: int, dtype: str, epsg: int,
+                     transform, nodata: float | None = None, descriptions: Sequence[str] = ()) -> Iterator:
+    """An uncompressed tiled (256 px) GTiff open for `write_window`, to be copied into a COG (`copy_to_cog`).
+
+    The band descriptions are set once every window is written. The file is scratch: not atomic, and the caller
+    removes it after the copy."""
+    import rasterio
+    from rasterio.crs import CRS
+
+    extra = {} if nodata is None else {"nodata": nodata}
+    with rasterio.open(path, "w", width=width, height=height, count=count, dtype=dtype, transform=transform,
+                       driver="GTiff", crs=CRS.from_epsg(epsg), tiled=True, blockxsize=256, blockysize=256,
+                       **extra) as ds:
+        yield ds
+        for i, d in enumerate(descriptions, 1):
+            ds.set_band_description(i, d)
+
+
+def write_window(ds, bands: np.ndarray, col0: int, row0: int) -> None:
+    """Write (C, h, w) `bands` at pixel (row0, col0) of a raster open for writing (`assembly_geotiff`)."""
+    from rasterio.windows import Window
+
+    ds.write(bands, window=Window(col0, row0, bands.shape[2], bands.shape[1]))
+
+
+def copy_to_cog(src: str | os.PathLike, path: str | os.PathLike) -> None:
+    """Copy a GeoTIFF into a Cloud-Optimised GeoTIFF at `path` (deflate, average overviews), atomically; the
+    compression runs on every core and gives the same bytes as one thread."""
+    from rasterio.shutil import copy as rio_copy
+
+    with atomic_path(path) as tmp:
+        rio_copy(str(src), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
+                 num_threads="ALL_CPUS")
+
+
+@dataclass
+class GeoRaster:
+    """Every band of a GeoTIFF with its georeference."""
+
+    bands: np.ndarray  # (C, h, w)
+    transform: object  # affine pixel -> CRS (rasterio's Affine)
+    crs: object  # rasterio CRS, or None
+    nodata: float | None
+    descriptions: list[str | None] = field(default_factory=list)
+    tags: dict[str, str] = field(default_factory=dict)
+
+
+def open_geotiff(path: str | os.PathLike):
+    """A rasterio dataset open for reading (windowed or resampled reads of a large map); use it as a context."""
+    import rasterio
+
+    try:
+        return rasterio.open(path)
+    except (rasterio.errors.RasterioIOError, OSError) as e:
+        raise SensorDataError(f"{path}: not a readable GeoTIFF ({e})") from None
+
+
+def read_geotiff(path: str | os.PathLike) -> GeoRaster:
+    """Every band of a GeoTIFF, its transform, CRS, nodata value, band descriptions and tags."""
+    with open_geotiff(path) as ds:
+        return GeoRaster(ds.read(), ds.transform, ds.crs, ds.nodata, list(ds.descriptions), dict(ds.tags()))
+
+
+def pixel_centres(transform, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CRS (x, y) of the centres of pixels (rows, cols), flat arrays."""
+    import rasterio.transform
+
+    xs, ys = rasterio.transform.xy(transform, np.ravel(rows), np.ravel(cols), offset="center")
+    return np.asarray(xs, float), np.asarray(ys, float)
