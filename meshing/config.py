@@ -8,6 +8,10 @@ from typing import Literal
 
 @dataclass(frozen=True)
 class MeshConfig:
+    """The `mesh.*` settings. Each meshing stage reads some of them, and only those enter its fingerprint and its
+    items' keys (pipeline/stages_mesh.py, STAGE_SETTINGS): a setting of one group leaves the products of the stages
+    that do not read it as they are."""
+
     # --- per-pair meshes (meshing/pair_mesh.py) ---
     pair_max_edge_m: float = 0.25
     """Triangles of a pair mesh with any edge longer than this are dropped (bridges over gaps and occlusions)."""
@@ -63,9 +67,9 @@ class MeshConfig:
     lod_min_faces: int = 200
     """No level is simplified below this many faces."""
     lod_simplifier: str = "fqmr"
-    """Quadric edge collapse by "fqmr" (pyfqmr, Fast Quadric Mesh Simplification: about 10x faster, borders kept
+    """Quadric edge collapse by "fqmr" (pyfqmr, Fast Quadric Mesh Simplification: much faster, borders kept
     exactly, vertex colours from the nearest vertex of the finer mesh) or "meshlab" (pymeshlab, with normal
-    preservation and planar quadrics; colours carried through the collapses)."""
+    preservation and planar quadrics; colours carried through the collapses). Texture makes level 1 with it too."""
 
     # --- texturing (meshing/texture.py, meshing/blend.py) ---
     texture_texel_m: float = 0.004
@@ -109,4 +113,4 @@ class MeshConfig:
     ortho_source: str = "atlas"
     """"atlas": each ground pixel is dropped onto its cell's textured (LOD 1) mesh and takes the blended atlas colour
     there, which the texture stage already chose from the best views; "views": every tile chooses and blends the
-    views again on the fused surface (the same method, about ten times the cost)."""
+    views again on the fused surface (the same method, at several times the cost; docs/meshing.md)."""

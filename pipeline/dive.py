@@ -29,6 +29,8 @@ LAYOUT: dict[str, str] = {
     "check_text": "check/check.txt",
     # navigation
     **{f"{t}.{ext}": f"nav/{t}.{ext}" for t in TRAJECTORIES for ext in ("tum", "csv", "geojson")},
+    # the same poses as ACFR pose files (core.formats.acfr_pose): the left camera's and the vehicle's
+    **{f"{t}.{kind}": f"nav/{t}_{kind}.data" for t in TRAJECTORIES for kind in ("stereo_pose_est", "vehicle_pose_est")},
     "slam_initial_residuals": "nav/slam_initial_residuals.npz",
     # stereo
     "colour_model": "stereo/colour_model.npz",
@@ -45,6 +47,7 @@ LAYOUT: dict[str, str] = {
     "fused": "meshing/fused.ply",
     "model.ply": "meshing/model.ply",
     "model.obj": "meshing/model.obj",
+    "model.mtl": "meshing/model.mtl",
     "model.glb": "meshing/model.glb",
     "model.crs.json": "meshing/model.crs.json",
     "model.prj": "meshing/model.prj",
@@ -53,6 +56,9 @@ LAYOUT: dict[str, str] = {
     # maps
     "orthomosaic": "ortho/orthomosaic.tif",
     "bathymetry": "ortho/bathymetry.tif",
+    "ortho_tiles": "ortho/tiles",
+    "orthomosaic_assembly": "ortho/.orthomosaic.assembly.tif",
+    "bathymetry_assembly": "ortho/.bathymetry.assembly.tif",
     # evaluation against truth/ and the report
     "evaluation": "evaluation/truth.json",
     "evaluation_nav_html": "evaluation/navigation.html",
@@ -228,7 +234,8 @@ class Dive:
         return p
 
     def trajectory(self, name: str, fmt: str = "tum") -> Path:
-        """nav/<name>.<fmt>: a trajectory product (TRAJECTORIES) as TUM, CSV or GeoJSON."""
+        """nav/<name>.<fmt>: a trajectory product (TRAJECTORIES) as TUM, CSV or GeoJSON, or as an ACFR pose file
+        (fmt stereo_pose_est or vehicle_pose_est: nav/<name>_<fmt>.data)."""
         if name not in TRAJECTORIES:
             raise KeyError(f"no trajectory named {name!r} (trajectories: {', '.join(TRAJECTORIES)})")
         return self.path(f"{name}.{fmt}")
@@ -252,6 +259,10 @@ class Dive:
     def tile(self, cell: str, level: int) -> Path:
         """meshing/tiles/<cell>_L<level>.glb: a cell's GLB tile at a level of detail (lod)."""
         return self._at(f"{LAYOUT['tiles']}/{cell}_L{level}.glb")
+
+    def ortho_tile(self, k: int) -> Path:
+        """ortho/tiles/tile_<k>.npz: one tile of the orthomosaic and bathymetry grids (ortho)."""
+        return self._at(f"{LAYOUT['ortho_tiles']}/tile_{k:05d}.npz")
 
     def report_file(self, name: str) -> Path:
         """report/<name>: a figure or page of report.html."""

@@ -367,9 +367,11 @@ class HashCache:
 
 
 def _paths_under(p: Path) -> Iterable[Path]:
+    """The files of a folder input (not hidden ones, nor the per-item keys beside its products: the products'
+    content is what a later stage reads), or the file itself."""
     if p.is_dir():
         for q in sorted(p.rglob("*")):
-            if q.is_file() and not q.name.startswith("."):
+            if q.is_file() and not q.name.startswith(".") and not q.name.endswith(".key"):
                 yield q
     elif p.exists():
         yield p
@@ -403,7 +405,8 @@ def is_fresh(dive: Dive, stage: Stage, fp: str) -> bool:
     return all(dive.path(o, make_parent=False).exists() or o in not_made for o in stage.outputs)
 
 
-def _peak_rss_mb() -> float:
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MB (a stage's, or one of its tasks')."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -509,7 +512,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 "fingerprint": fp,
                 "wall_time_s": round(wall, 3),
                 "cpu_time_s": round(time.process_time() - cpu0, 3),
-                "peak_rss_mb": round(_peak_rss_mb(), 1),
+                "peak_rss_mb": round(peak_rss_mb(), 1),
                 "rss_after_mb": round(rss_after, 1),
                 "settings": settings_dict(cfg, stage.settings),
                 "result": result,

@@ -1,10 +1,11 @@
-"""Meshing stages: pair_meshes -> fuse -> texture -> lod -> ortho (issue 6).
+"""Meshing stages: pair_meshes -> fuse -> texture -> lod -> ortho.
 
-Paths live here; the algorithms are in meshing/. Per-pair and per-cell work goes through `ctx.map` with top-level
-functions that take everything they need as arguments (picklable for Dask) and skip items already on disk.
-Intermediate products (beside the contract's): `meshing/pairs_index.json` (per pair: stem, stamp, pose, bounds),
-`meshing/cells/<cell>.ply` (fused, cropped cell), `meshing/cells/<cell>.colour.ply` (vertex colours),
-`meshing/cells/<cell>.tex.npz` + `.atlas.png` (textured simplified cell), `meshing/fused.ply` (stitched, uncoloured).
+The algorithms are in meshing/; the products' paths come from the Dive by name. Per-pair and per-cell work goes
+through `ctx.map` with top-level functions that take everything they need as arguments (picklable for Dask) and skip
+items already on disk whose key (`item_key`: the item, the settings that change it, its input files) is unchanged.
+Intermediate products (beside the contract's): `pairs_index` (per pair: stem, stamp, pose, bounds), per cell
+(`Dive.cell_product`) its fused, cropped mesh, its vertex colours, its textured simplified mesh and atlas, and its
+LOD level 1; `fused` (the cells stitched, uncoloured); the orthomosaic's tiles (`Dive.ortho_tile`).
 """
 
 from __future__ import annotations
@@ -20,15 +21,41 @@ import numpy as np
 
 from core.atomic import atomic_open, atomic_path, atomic_write_text
 from core.errors import StageError
-from pipeline.stages import ItemFailure, Stage, _peak_rss_mb
 from pipeline.pair_products import pair_skip_reason
+from pipeline.stages import ItemFailure, Stage, forget_items, item_done, item_key, mark_item_done, peak_rss_mb
 
 logger = logging.getLogger(__name__)
 
-TRAJECTORY = "nav/slam.tum"
-PAIRS_DIR = "stereo/pairs"
-COLOUR_MODEL = "stereo/colour_model.npz"
 STAMP_TOL_S = 0.05
+
+# The settings that the stages read (Stage.settings), by the meshing/ functions that read them, and those that
+# change one item's product (its item_key). What an item's description already holds (a cell's size and margin,
+# the fusion camera, the views chosen, the map grid, the tiles' rows and columns) is not repeated in its settings.
+PAIR_SURFACE_SETTINGS = ["mesh.pair_*", "mesh.dense*"]
+"""meshing.pair_mesh: a pair's cleaning, triangulation and (mesh.dense) SGBM points; they make its surface."""
+CELL_PLAN_SETTINGS = ["mesh.cell_size_m", "mesh.cell_margin_m"]
+"""meshing.cells.plan_cells: which cells there are, their bounds and their pairs."""
+FUSE_CELL_SETTINGS = ["mesh.voxel_size_m", "mesh.sdf_trunc_m", "mesh.block_resolution", "mesh.fuse_image_scale",
+                      "mesh.depth_max_m", "mesh.weight_threshold", "mesh.device"]
+"""meshing.tsdf.fuse_cell and the fusion camera: one cell's fused mesh."""
+VIEW_CHOICE_SETTINGS = ["mesh.view_nadir_weight", "mesh.view_centre_weight", "mesh.view_focus_weight",
+                        "mesh.view_label_step", "mesh.blend_levels"]
+"""meshing.texture.colour_surface: how the best view of a surface point is chosen and the views blended."""
+TEXTURE_CELL_SETTINGS = ["mesh.texture_*", *VIEW_CHOICE_SETTINGS]
+"""meshing.texture's colours and atlas of one cell (and mesh.lod_* for its LOD level 1, see _lod1_settings)."""
+
+STAGE_SETTINGS = {
+    "pair_meshes": [*PAIR_SURFACE_SETTINGS, "mesh.cell_size_m"],
+    "fuse": [*CELL_PLAN_SETTINGS, *FUSE_CELL_SETTINGS],
+    # mesh.voxel_size_m: the weld border of model.ply
+    "texture": [*CELL_PLAN_SETTINGS, "mesh.texture_*", "mesh.view_*", "mesh.blend_levels", "mesh.lod_*",
+                "mesh.crs_epsg", "mesh.voxel_size_m"],
+    "lod": [*CELL_PLAN_SETTINGS, "mesh.lod_*"],
+    # texture_image_scale and the view choice: mesh.ortho_source = "views" chooses and blends the views again
+    "ortho": [*CELL_PLAN_SETTINGS, "mesh.ortho_*", "mesh.bathymetry_resolution_m", "mesh.crs_epsg",
+              "mesh.texture_image_scale", *VIEW_CHOICE_SETTINGS],
+}
+"""The settings each meshing stage reads: they and nothing else make its fingerprint."""
 
 
 def _write_bytes(path: Path, data: bytes) -> None:
@@ -36,34 +63,24 @@ def _write_bytes(path: Path, data: bytes) -> None:
         f.write(data)
 
 
-def _item_key(item: dict, *extra, inputs: list[str] = ()) -> str:
-    """A fingerprint of one item: its description, settings and the (size, mtime) of its input files."""
-    import hashlib
-
-    h = hashlib.sha256(json.dumps(item, sort_keys=True, default=str).encode())
-    for e in extra:
-        h.update(repr(e).encode() if not isinstance(e, np.ndarray) else e.tobytes())
-    for p in inputs:
-        st = Path(p).stat()
-        h.update(f"{p}|{st.st_size}|{st.st_mtime_ns}".encode())
-    return h.hexdigest()
+def _surface_settings(ctx) -> dict:
+    """The settings that change a pair's surface (and so its placed mesh): the SGBM ones only with mesh.dense."""
+    return ctx.item_settings("mesh.pair_*", "mesh.dense*" if ctx.cfg.mesh.dense else "mesh.dense")
 
 
-def _done(outs: list[Path], key: str) -> bool:
-    """The item's outputs exist and were made from the same inputs and settings (`<first output>.key`)."""
-    k = Path(str(outs[0]) + ".key")
-    return all(o.exists() for o in outs) and k.exists() and k.read_text() == key
+def _lod1_settings(ctx) -> dict:
+    """The settings of a cell's LOD level 1, which texture makes for its atlas: those of every level but only
+    level 1's face fraction (another level's fraction leaves it, and the cell's texture, as they are)."""
+    s = ctx.item_settings("mesh.lod_*")
+    fractions = s.pop("mesh.lod_face_fractions")
+    return {**s, "mesh.lod_face_fractions[1]": fractions[1] if len(fractions) > 1 else None}
 
 
-def _mark(outs: list[Path], key: str) -> None:
-    atomic_write_text(Path(str(outs[0]) + ".key"), key)
-
-
-def _forget(ctx, paths: list) -> None:
-    """With --force, drop the item keys so that every item is recomputed."""
-    if ctx.force:
-        for p in paths:
-            Path(str(p) + ".key").unlink(missing_ok=True)
+def _existing(p: Path) -> Path:
+    """p, which an earlier stage made (a StageError naming it if not)."""
+    if not p.exists():
+        raise StageError(f"{p}: missing input product (run the stage that makes it, see `seafloor process --help`)")
+    return p
 
 
 def _right_name(left_stem: str) -> str:
@@ -110,15 +127,16 @@ def _cell_name(item: dict) -> str:
     return f"cell {item['name']}"
 
 
-def _existing_cells(ctx, plan: list, suffix: str, made_by: str) -> tuple[list, list[dict]]:
-    """The cells of the plan whose `<cell><suffix>` exists, and a skip record for each of the others (a cell that
-    failed in an earlier stage is left out of the later ones, not an error)."""
+def _existing_cells(ctx, plan: list, kind: str, made_by: str) -> tuple[list, list[dict]]:
+    """The cells of the plan whose product of `kind` (Dive.cell_product) exists, and a skip record for each of the
+    others (a cell that failed in an earlier stage is left out of the later ones, not an error)."""
     keep, skipped = [], []
     for cell, members in plan:
-        if (ctx.dive.products / f"meshing/cells/{cell.name}{suffix}").exists():
+        p = ctx.dive.cell_product(cell.name, kind)
+        if p.exists():
             keep.append((cell, members))
         else:
-            skipped.append({"item": f"cell {cell.name}", "reason": f"no meshing/cells/{cell.name}{suffix} "
+            skipped.append({"item": f"cell {cell.name}", "reason": f"no {p.relative_to(ctx.dive.products)} "
                                                                    f"(failed in {made_by})"})
     for r in skipped:
         ctx.log.warning("%s: %s left out: %s", ctx.stage, r["item"], r["reason"])
@@ -127,15 +145,13 @@ def _existing_cells(ctx, plan: list, suffix: str, made_by: str) -> tuple[list, l
 
 # --- pair_meshes ----------------------------------------------------------------------------------------------
 
-SURFACES_DIR = "meshing/surfaces"
-"""Per pair, its pose-independent surface (cleaned camera-frame points and triangles), `<stem>.npz`: made ahead of
-pair_meshes on idle workers (its prepare step), and kept so that a new trajectory only re-places the meshes."""
-
+# A pair's surface (Dive.surface: its pose-independent cleaned camera-frame points and triangles) is made ahead of
+# pair_meshes on idle workers (its prepare step), and kept so that a new trajectory only re-places the meshes.
 
 def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
     """One item per usable pair product: what its surface depends on (and where it goes), none of it the pose.
     Pairs that stereo_pairs skipped go into `skipped` ({stem: reason}) instead."""
-    npzs = sorted((dive.products / PAIRS_DIR).glob("*.npz"))
+    npzs = sorted(dive.path("pairs", make_parent=False).glob("*.npz"))
     bayer, levels = dive.bayer, _levels(dive)
     items = []
     for p in npzs:
@@ -145,7 +161,7 @@ def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
                 skipped[p.stem] = f"no stereo points ({why})"
             continue
         left = _find_image(dive.image_dir, p.stem)
-        item = {"npz": str(p), "stem": p.stem, "surface": str(dive.product(f"{SURFACES_DIR}/{p.stem}.npz")),
+        item = {"npz": str(p), "stem": p.stem, "surface": str(dive.surface(p.stem)),
                 "left": str(left) if left else None}
         if cfg.dense:
             right = _find_image(dive.image_dir, _right_name(p.stem))
@@ -158,14 +174,15 @@ def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
 _SURFACE_KEYS = ("npz", "stem", "surface", "left", "right", "bayer", "levels")
 
 
-def _surface(item: dict, cfg, calib) -> tuple[np.ndarray, np.ndarray, int, bool]:
-    """(points_cam_m, triangles, n_dense, made): a pair's surface, read from meshing/surfaces when it is fresh."""
+def _surface(item: dict, cfg, calib, settings: dict) -> tuple[np.ndarray, np.ndarray, int, bool]:
+    """(points_cam_m, triangles, n_dense, made): a pair's surface, read from its product when that is fresh.
+    settings: those that change it (_surface_settings)."""
     from meshing.pair_mesh import dense_points_sgbm, pair_surface
 
     out = Path(item["surface"])
     images = [item[k] for k in ("left", "right") if cfg.dense and item.get(k)]
-    key = _item_key({k: item.get(k) for k in _SURFACE_KEYS}, cfg, inputs=[item["npz"]] + images)
-    if _done([out], key):
+    key = item_key({k: item.get(k) for k in _SURFACE_KEYS}, settings, inputs=[item["npz"]] + images)
+    if item_done([out], key):
         try:
             with np.load(out) as z:
                 return z["points_cam_m"], z["triangles"], int(z["n_dense"]), False
@@ -186,13 +203,13 @@ def _surface(item: dict, cfg, calib) -> tuple[np.ndarray, np.ndarray, int, bool]
     pts_cam, tri = pair_surface(pts, uv, cfg)
     with atomic_open(out, "wb") as f:
         np.savez(f, points_cam_m=pts_cam, triangles=tri, n_dense=n_dense)
-    _mark([out], key)
+    mark_item_done([out], key)
     return pts_cam, tri, n_dense, True
 
 
-def _surface_item(item: dict, cfg, calib) -> bool:
+def _surface_item(item: dict, cfg, calib, settings: dict) -> bool:
     """pair_meshes' prepare task: make one pair's surface if it is not fresh; True when it was made."""
-    return _surface(item, cfg, calib)[3]
+    return _surface(item, cfg, calib, settings)[3]
 
 
 def prepare_pair_meshes(ctx) -> list:
@@ -201,28 +218,30 @@ def prepare_pair_meshes(ctx) -> list:
     the driver between rounds would lose half a core to them."""
     cfg = ctx.cfg.mesh
     items = _surface_items(ctx.dive, cfg)
-    _forget(ctx, [it["surface"] for it in items])
-    return ctx.submit_map(_surface_item, items, cfg, ctx.dive.calibration if cfg.dense else None)
+    forget_items(ctx, [it["surface"] for it in items])
+    return ctx.submit_map(_surface_item, items, cfg, ctx.dive.calibration if cfg.dense else None,
+                          _surface_settings(ctx))
 
 
-def _pair_mesh_item(item: dict, cfg, calib) -> dict:
-    from meshing.export import ply_bytes, read_ply
+def _pair_mesh_item(item: dict, cfg, calib, settings: dict) -> dict:
+    """One pair's mesh placed in the world: its surface (made with `settings`) at its pose."""
+    from core.formats.ply import ply_bytes, read_ply
     from meshing.pair_mesh import PairMesh, place_pair_mesh
 
     out = Path(item["out"])
     T = np.asarray(item["world_T_cam"])
     images = [item[k] for k in ("left", "right") if cfg.dense and item.get(k)]
-    key = _item_key(item, cfg, inputs=[item["npz"]] + images)
-    if _done([out], key):
+    key = item_key(item, settings, inputs=[item["npz"]] + images)
+    if item_done([out], key):
         V, F, _ = read_ply(out)
         pm = PairMesh(V, F, T, item["stamp_s"])
         return {"stem": item["stem"], "n_triangles": len(F), "bounds_xy": pm.bounds_xy, "skipped": True,
                 "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm)}
-    pts_cam, tri, n_dense, _ = _surface(item, cfg, calib)
+    pts_cam, tri, n_dense, _ = _surface(item, cfg, calib, settings)
     pm = place_pair_mesh(pts_cam, tri, T, item["stamp_s"])
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(pm.vertices_world, pm.triangles))
-    _mark([out], key)
+    mark_item_done([out], key)
     return {"stem": item["stem"], "n_triangles": len(pm.triangles), "n_dense": n_dense, "bounds_xy": pm.bounds_xy,
             "skipped": False, "cells": _cells_of(pm, cfg), "footprint_ne": _footprint(pm)}
 
@@ -251,16 +270,18 @@ def _cells_of(pm, cfg) -> list:
 
 
 def pair_meshes(ctx) -> dict:
-    """Per-pair Delaunay meshes placed by the SLAM trajectory: meshing/pairs/<stem>.ply."""
+    """Per-pair Delaunay meshes placed by the SLAM trajectory (Dive.pair_mesh), and their index."""
     from core.trajectory import read_tum
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
-    traj = read_tum(dive.require(TRAJECTORY))
+    traj_path = dive.require("slam.tum")
+    traj = read_tum(traj_path)
     skipped: dict[str, str] = {}
     base = _surface_items(dive, cfg, skipped)
     if not base:
-        raise StageError(f"{dive.products / PAIRS_DIR}: no per-pair stereo points (run stereo_pairs first)")
+        raise StageError(f"{dive.path('pairs', make_parent=False)}: no per-pair stereo points (run stereo_pairs "
+                         "first)")
     stamps = []
     for it in base:
         with np.load(it["npz"]) as z:
@@ -269,27 +290,25 @@ def pair_meshes(ctx) -> dict:
             stamps.append(float(z["stamp_s"]))
     rows = _match_poses(np.asarray(stamps), traj)
     calib = dive.calibration if cfg.dense else None
-    from pipeline.stages_stereo import _altitudes_at
-
     # The colour model's attenuation is fitted on DVL altitudes: each view is corrected at its own
-    altitudes = _altitudes_at(dive.nav, np.asarray(stamps))
+    altitudes = dive.nav.dvl.altitude_at(np.asarray(stamps))
     items, unmatched = [], 0
     for it, t, r, alt in zip(base, stamps, rows, altitudes):
         if r < 0:
             unmatched += 1
             continue
         items.append({**it, "stamp_s": t, "world_T_cam": traj.world_T_x[r].tolist(),
-                      "out": str(dive.product(f"meshing/pairs/{it['stem']}.ply")),
+                      "out": str(dive.pair_mesh(it["stem"])),
                       "altitude_m": float(alt) if np.isfinite(alt) else None})
     if unmatched:
         ctx.log.warning("pair_meshes: %d of %d pairs have no pose in %s within %.2f s; skipped", unmatched,
-                        len(base), TRAJECTORY, STAMP_TOL_S)
+                        len(base), traj_path, STAMP_TOL_S)
     n_ahead = len(ctx.wait_prepared())
     if ctx.prepared is None:  # nothing made ahead (serial run): --force redoes the surfaces here
-        _forget(ctx, [it["surface"] for it in items])
+        forget_items(ctx, [it["surface"] for it in items])
     t0 = time.perf_counter()
-    _forget(ctx, [it["out"] for it in items])
-    results = ctx.map(_pair_mesh_item, items, cfg, calib, desc="pair meshes", unit="pair",
+    forget_items(ctx, [it["out"] for it in items])
+    results = ctx.map(_pair_mesh_item, items, cfg, calib, _surface_settings(ctx), desc="pair meshes", unit="pair",
                       name=lambda it: f"pair {it['stem']}")
     items, results = _succeeded(items, results)
     index = [{"stem": it["stem"], "stamp_s": it["stamp_s"], "world_T_cam": it["world_T_cam"],
@@ -297,7 +316,7 @@ def pair_meshes(ctx) -> dict:
               "cell_size_m": cfg.cell_size_m, "left_image": it.get("left"),
               "altitude_m": it["altitude_m"], "footprint_ne": r["footprint_ne"]}
              for it, r in zip(items, results)]
-    atomic_write_text(dive.product("meshing/pairs_index.json"), json.dumps(index))
+    atomic_write_text(dive.path("pairs_index"), json.dumps(index))
     wall = time.perf_counter() - t0
     n_tri = int(sum(r["n_triangles"] for r in results))
     ctx.log.info("pair_meshes: %d pairs -> %d triangles in %.1f s", len(items), n_tri, wall)
@@ -312,23 +331,24 @@ def pair_meshes(ctx) -> dict:
 # --- fuse -----------------------------------------------------------------------------------------------------
 
 def _load_index(dive) -> list[dict]:
-    p = dive.require("meshing/pairs_index.json")
+    p = dive.require("pairs_index")
     return json.loads(p.read_text())
 
 
-def _fuse_cell_item(item: dict, K: np.ndarray, image_size: tuple[int, int], cfg) -> dict:
+def _fuse_cell_item(item: dict, K: np.ndarray, image_size: tuple[int, int], cfg, settings: dict) -> dict:
+    """One cell's fused mesh, cropped to its core; `settings`: those that change it (FUSE_CELL_SETTINGS)."""
     from meshing.cells import Cell
-    from meshing.export import ply_bytes, read_ply
+    from core.formats.ply import ply_bytes, read_ply
     from meshing.pair_mesh import PairMesh
     from meshing.tsdf import fuse_cell
 
     out = Path(item["out"])
     cell = Cell(**item["cell"])
-    key = _item_key(item, K, image_size, cfg, inputs=item["plys"])
-    if _done([out], key):
+    key = item_key(item, K, image_size, settings, inputs=item["plys"])
+    if item_done([out], key):
         V, F, _ = read_ply(out)
         return {"cell": cell.name, "n_vertices": len(V), "n_triangles": len(F), "skipped": True,
-                "peak_rss_mb": _peak_rss_mb()}
+                "peak_rss_mb": peak_rss_mb()}
     meshes = []
     for ply, T in zip(item["plys"], item["poses"]):
         V, F, _ = read_ply(ply)
@@ -336,9 +356,9 @@ def _fuse_cell_item(item: dict, K: np.ndarray, image_size: tuple[int, int], cfg)
     V, F = fuse_cell(cell, meshes, K, image_size, cfg)
     with atomic_path(out) as tmp:
         tmp.write_bytes(ply_bytes(V, F))
-    _mark([out], key)
+    mark_item_done([out], key)
     return {"cell": cell.name, "n_vertices": len(V), "n_triangles": len(F), "skipped": False,
-            "peak_rss_mb": _peak_rss_mb()}
+            "peak_rss_mb": peak_rss_mb()}
 
 
 def _cell_plan(dive, cfg) -> tuple[list[dict], list]:
@@ -346,17 +366,18 @@ def _cell_plan(dive, cfg) -> tuple[list[dict], list]:
 
     index = _load_index(dive)
     if any(r.get("cell_size_m") != cfg.cell_size_m for r in index):
-        raise StageError("meshing/pairs_index.json was made for another mesh.cell_size_m; rerun pair_meshes")
+        raise StageError(f"{dive.path('pairs_index', make_parent=False)} was made for another mesh.cell_size_m; "
+                         "rerun pair_meshes")
     plan = plan_cells([tuple(r["bounds_xy"]) for r in index], cfg, [np.asarray(r["cells"]) for r in index])
     return index, plan
 
 
 def fuse(ctx) -> dict:
-    """TSDF fusion in cells: meshing/cells/<cell>.ply, stitched into meshing/fused.ply."""
+    """TSDF fusion in cells (Dive.cell_product(cell, "mesh")), stitched into the fused mesh."""
     from dataclasses import asdict
 
     from meshing.cells import Cell
-    from meshing.export import StreamingPlyWriter, read_ply
+    from core.formats.ply import StreamingPlyWriter, read_ply
     from meshing.tsdf import fusion_camera
 
     cfg = ctx.cfg.mesh
@@ -367,17 +388,18 @@ def fuse(ctx) -> dict:
     items = []
     for cell, members in plan:
         items.append({"name": cell.name, "cell": asdict(cell),
-                      "out": str(dive.product(f"meshing/cells/{cell.name}.ply")),
-                      "plys": [str(dive.products / "meshing/pairs" / f"{index[k]['stem']}.ply") for k in members],
+                      "out": str(dive.cell_product(cell.name, "mesh")),
+                      "plys": [str(dive.pair_mesh(index[k]["stem"])) for k in members],
                       "poses": [index[k]["world_T_cam"] for k in members]})
     t0 = time.perf_counter()
-    _forget(ctx, [it["out"] for it in items])
+    forget_items(ctx, [it["out"] for it in items])
     # Cells are stitched into one welded PLY in their order as they come (memory: one cell, whatever the dive's
-    # size), here while the cluster fuses the rest: after the last cell, 6.6 s of stitching for the survey is done
+    # size), here while the cluster fuses the rest: after the last cell, most of the stitching is done
     results = []
-    with atomic_path(dive.product("meshing/fused.ply")) as tmp:
+    with atomic_path(dive.path("fused")) as tmp:
         with StreamingPlyWriter(tmp, colours=False, border_m=max(0.05, 4 * cfg.voxel_size_m)) as w:
-            for it, r in zip(items, ctx.imap(_fuse_cell_item, items, K_fuse, size_fuse, cfg, desc="fuse cells",
+            for it, r in zip(items, ctx.imap(_fuse_cell_item, items, K_fuse, size_fuse, cfg,
+                                             ctx.item_settings(*FUSE_CELL_SETTINGS), desc="fuse cells",
                                              unit="cell", name=_cell_name)):
                 if isinstance(r, ItemFailure):
                     Path(it["out"]).unlink(missing_ok=True)  # later stages leave the cell out
@@ -428,7 +450,7 @@ def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour
 def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
     cal = dive.calibration.scaled(cfg.texture_image_scale)
     bayer, levels = dive.bayer, _levels(dive)
-    cm = dive.products / COLOUR_MODEL
+    cm = dive.path("colour_model", make_parent=False)
     out = []
     for k in members:
         r = index[k]
@@ -442,6 +464,12 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
     return out
 
 
+def _view_files(view_specs: list[dict]) -> list[str]:
+    """The files that views read, for an item's key: their images and the colour model that corrects them."""
+    models = sorted({v["colour_model"] for v in view_specs if v.get("colour_model")})
+    return [v["path"] for v in view_specs] + models
+
+
 def _make_views(view_specs: list[dict], altitude_m: float | None):
     """Views of the specs; each is colour-corrected at its own DVL altitude, else at altitude_m."""
     from meshing.texture import View, image_sharpness, normalise_sharpness
@@ -453,18 +481,19 @@ def _make_views(view_specs: list[dict], altitude_m: float | None):
                          v.get("levels"))
         view = View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
                     loader=loader)
-        # Measured on the image that the cell loads anyway: loading every image for it once in pair_meshes took
-        # 60 % of that stage, and an image serves 1.4 cells on average
+        # Measured on the image that the cell loads anyway, not once per image in pair_meshes: most images serve
+        # more than one cell, but loading each there cost that stage more (docs/meshing.md)
         view.sharpness = image_sharpness(view.pixels())
         views.append(view)
     normalise_sharpness(views)
     return views
 
 
-def _texture_cell_item(item: dict, cfg) -> dict:
+def _texture_cell_item(item: dict, cfg, settings: dict) -> dict:
+    """One cell's vertex colours, LOD level 1 and textured atlas; `settings`: those that change them."""
     import cv2
 
-    from meshing.export import ply_bytes, read_ply
+    from core.formats.ply import ply_bytes, read_ply
     from meshing.lod import level_target, simplify
     from meshing.raycast import make_scene
     from meshing.texture import texture_mesh, vertex_colours, vertex_normals
@@ -472,9 +501,9 @@ def _texture_cell_item(item: dict, cfg) -> dict:
     col_out, tex_out, png_out = Path(item["colour_out"]), Path(item["tex_out"]), Path(item["png_out"])
     lod1_out = Path(item["lod1_out"])
     outs = [col_out, tex_out, png_out, lod1_out]
-    key = _item_key(item, cfg, inputs=[item["ply"]] + [v["path"] for v in item["views"]])
-    if _done(outs, key):
-        return {"cell": item["name"], "skipped": True, "peak_rss_mb": _peak_rss_mb()}
+    key = item_key(item, settings, inputs=[item["ply"]] + _view_files(item["views"]))
+    if item_done(outs, key):
+        return {"cell": item["name"], "skipped": True, "peak_rss_mb": peak_rss_mb()}
     V, F, _ = read_ply(item["ply"])
     if len(F) == 0:
         with atomic_path(col_out) as tmp:
@@ -486,8 +515,8 @@ def _texture_cell_item(item: dict, cfg) -> dict:
             cv2.imwrite(str(tmp), np.zeros((1, 1, 3), np.uint8))
         with atomic_path(lod1_out) as tmp:
             tmp.write_bytes(ply_bytes(V, F, np.zeros((len(V), 3), np.uint8)))
-        _mark(outs, key)
-        return {"cell": item["name"], "skipped": False, "n_views": 0, "peak_rss_mb": _peak_rss_mb()}
+        mark_item_done(outs, key)
+        return {"cell": item["name"], "skipped": False, "n_views": 0, "peak_rss_mb": peak_rss_mb()}
     poses = np.array([v["world_T_cam"] for v in item["views"]]) if item["views"] else np.zeros((0, 4, 4))
     altitude = float(np.median(V[:, 2]) - np.median(poses[:, 2, 3])) if len(poses) else None
     views = _make_views(item["views"], altitude)
@@ -508,27 +537,28 @@ def _texture_cell_item(item: dict, cfg) -> dict:
         np.savez(tmp, vertices=tm.vertices, triangles=tm.triangles, uv=tm.uv, valid_bits=np.packbits(tm.valid))
     with atomic_path(png_out) as tmp:
         cv2.imwrite(str(tmp), tm.atlas[..., ::-1])
-    _mark(outs, key)
+    mark_item_done(outs, key)
     return {"cell": item["name"], "skipped": False, "n_views": len(views), "atlas_px": int(tm.atlas.shape[0]),
-            "peak_rss_mb": _peak_rss_mb()}
+            "peak_rss_mb": peak_rss_mb()}
 
 
-def _model_export_item(kind: str, parts: list[dict], products: str, frame, georef, border_m: float) -> dict:
-    """One of the textured model's exports from the cells: "ply" (meshing/model.ply, NED with vertex colours,
-    welded at the cell borders) or "obj_glb" (meshing/model.obj/.mtl/atlases and model.glb in the CRS)."""
-    from meshing.export import (StreamingGlbWriter, StreamingObjWriter, StreamingPlyWriter, TexturedPart,
-                                ned_to_crs, read_ply)
+def _model_export_item(kind: str, parts: list[dict], paths: dict[str, str], frame, georef, border_m: float) -> dict:
+    """One of the textured model's exports from the cells: "ply" (model.ply, NED with vertex colours, welded at the
+    cell borders) or "obj_glb" (model.obj, its .mtl and atlases beside it, and model.glb, in the CRS).
+    paths: the products' paths by name (model.ply, model.obj, model.mtl, model.glb)."""
+    from core.formats.mesh_files import StreamingGlbWriter, StreamingObjWriter, TexturedPart, ned_to_crs
+    from core.formats.ply import StreamingPlyWriter, read_ply
 
-    meshing = Path(products) / "meshing"
     if kind == "ply":
-        with atomic_path(meshing / "model.ply") as tmp:
+        with atomic_path(Path(paths["model.ply"])) as tmp:
             with StreamingPlyWriter(tmp, colours=True, border_m=border_m) as w:
                 for part in parts:
                     V, F, C = read_ply(part["colour"])
                     w.add(V, F, C, tuple(part["core"]))
         return {"n_vertices": w.n_vertices, "n_triangles": w.n_faces}
     # OBJ and GLB cell by cell: only one cell's textured mesh is in memory at a time
-    with atomic_path(meshing / "model.obj") as obj_tmp, atomic_path(meshing / "model.glb") as glb_tmp, \
+    obj_path = Path(paths["model.obj"])
+    with atomic_path(obj_path) as obj_tmp, atomic_path(Path(paths["model.glb"])) as glb_tmp, \
             StreamingObjWriter(obj_tmp, "model") as obj, StreamingGlbWriter(glb_tmp) as glb:
         for p in parts:
             with np.load(p["tex"]) as z:
@@ -536,31 +566,23 @@ def _model_export_item(kind: str, parts: list[dict], products: str, frame, geore
                     continue
                 part = TexturedPart(ned_to_crs(z["vertices"], frame, georef), z["triangles"], z["uv"],
                                     Path(p["png"]).read_bytes(), p["name"])
-            _write_bytes(meshing / obj.add(part), part.atlas_png)
+            _write_bytes(obj_path.with_name(obj.add(part)), part.atlas_png)  # the OBJ names its atlases
             glb.add(part)
-        atomic_write_text(meshing / "model.mtl", obj.mtl_text)
+        atomic_write_text(Path(paths["model.mtl"]), obj.mtl_text)
     return {}
 
 
-def _frame(dive):
-    from core.geo import LocalFrame
-
-    o = dive.spec.origin
-    return LocalFrame(o.latitude_deg, o.longitude_deg)
-
-
 def texture(ctx) -> dict:
-    """Vertex colours and atlases per cell; meshing/model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
-    from meshing.export import make_georef, prj_text, sidecar_json
+    """Vertex colours and atlases per cell; model.ply (NED, colours), model.obj/.mtl/png, model.glb."""
+    from core.formats.mesh_files import make_georef, prj_text, sidecar_json
     from meshing.texture import select_views
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     index, plan = _cell_plan(dive, cfg)
-    plan, skipped = _existing_cells(ctx, plan, ".ply", "fuse")
+    plan, skipped = _existing_cells(ctx, plan, "mesh", "fuse")
     items = []
     for cell, members in plan:
-        base = f"meshing/cells/{cell.name}"
         x0, y0, x1, y1 = cell.core_bounds
         if "footprint_ne" in index[0]:
             pick = select_views([index[k]["footprint_ne"] for k in members],
@@ -572,16 +594,17 @@ def texture(ctx) -> dict:
             members = sorted(members, key=lambda k: float(np.hypot(*(np.array(index[k]["world_T_cam"])[:2, 3]
                                                                       - centre))))
             members = sorted(members[: cfg.view_max_candidates])
-        items.append({"name": cell.name, "ply": str(dive.require(f"{base}.ply")),
-                      "colour_out": str(dive.product(f"{base}.colour.ply")),
-                      "tex_out": str(dive.product(f"{base}.tex.npz")),
-                      "png_out": str(dive.product(f"{base}.atlas.png")),
-                      "lod1_out": str(dive.product(f"{base}.lod1.ply")),
+        items.append({"name": cell.name, "ply": str(_existing(dive.cell_product(cell.name, "mesh"))),
+                      "colour_out": str(dive.cell_product(cell.name, "colour")),
+                      "tex_out": str(dive.cell_product(cell.name, "texture")),
+                      "png_out": str(dive.cell_product(cell.name, "atlas")),
+                      "lod1_out": str(dive.cell_product(cell.name, "lod1")),
                       "views": _cell_views(dive, cfg, index, members)})
     t0 = time.perf_counter()
-    _forget(ctx, [it["colour_out"] for it in items])
+    forget_items(ctx, [it["colour_out"] for it in items])
+    settings = {**ctx.item_settings(*TEXTURE_CELL_SETTINGS), **_lod1_settings(ctx)}
     # a cell's cost grows with its mesh (texels, vertices, ray casts) and its views
-    results = ctx.map(_texture_cell_item, items, cfg, desc="texture cells", unit="cell",
+    results = ctx.map(_texture_cell_item, items, cfg, settings, desc="texture cells", unit="cell",
                       costs=[os.path.getsize(it["ply"]) * (1 + len(it["views"])) for it in items], name=_cell_name)
     for it, r in zip(items, results):
         if isinstance(r, ItemFailure):  # later stages leave the cell out
@@ -589,16 +612,17 @@ def texture(ctx) -> dict:
     plan = [pc for pc, r in zip(plan, results) if not isinstance(r, ItemFailure)]
     items, results = _succeeded(items, results)
     wall = time.perf_counter() - t0
-    frame = _frame(dive)
+    frame = dive.local_frame
     georef = make_georef(frame, cfg.crs_epsg)
     # The two exports are independent: one worker stitches model.ply while the other writes the OBJ and the GLB
     parts = [{"colour": it["colour_out"], "tex": it["tex_out"], "png": it["png_out"], "name": it["name"],
               "core": list(cell.core_bounds)} for it, (cell, _) in zip(items, plan)]
-    made = ctx.map(_model_export_item, ["ply", "obj_glb"], parts, str(dive.products), frame, georef,
+    paths = {name: str(dive.path(name)) for name in ("model.ply", "model.obj", "model.mtl", "model.glb")}
+    made = ctx.map(_model_export_item, ["ply", "obj_glb"], parts, paths, frame, georef,
                    max(0.05, 4 * cfg.voxel_size_m), desc="model files", unit="file")
     n_vertices, n_triangles = made[0]["n_vertices"], made[0]["n_triangles"]
-    atomic_write_text(dive.product("meshing/model.crs.json"), sidecar_json(georef, frame))
-    atomic_write_text(dive.product("meshing/model.prj"), prj_text(georef.epsg))
+    atomic_write_text(dive.path("model.crs.json"), sidecar_json(georef, frame))
+    atomic_write_text(dive.path("model.prj"), prj_text(georef.epsg))
     ctx.log.info("texture: %d cells, %d vertices -> model.ply/obj/glb (EPSG:%d) in %.1f s", len(items), n_vertices,
                  georef.epsg, wall)
     return {"summary": f"{len(items)} cells textured -> model.ply/obj/glb (EPSG:{georef.epsg})",
@@ -610,15 +634,17 @@ def texture(ctx) -> dict:
 
 # --- lod ------------------------------------------------------------------------------------------------------
 
-def _lod_cell_item(item: dict, cfg) -> dict:
-    from meshing.export import read_ply
-    from meshing.lod import bounding_box, build_levels, glb_tile
+def _lod_cell_item(item: dict, cfg, settings: dict) -> dict:
+    """One cell's levels of detail as GLB tiles; `settings`: those that change them (mesh.lod_*)."""
+    from core.formats.ply import read_ply
+    from core.formats.tiles3d import bounding_box, glb_tile
+    from meshing.lod import build_levels
 
     outs = [Path(p) for p in item["outs"]]
     info_out = Path(str(outs[0]) + ".json")  # the levels' errors and sizes, for the tileset of a resumed run
     lod1 = item.get("lod1")
-    key = _item_key(item, cfg, inputs=[item["ply"]] + ([lod1] if lod1 else []))
-    if _done(outs + [info_out], key):
+    key = item_key(item, settings, inputs=[item["ply"]] + ([lod1] if lod1 else []))
+    if item_done(outs + [info_out], key):
         return json.loads(info_out.read_text())
     V, F, C = read_ply(item["ply"])
     if len(F) == 0:
@@ -633,31 +659,31 @@ def _lod_cell_item(item: dict, cfg) -> dict:
                      "n_triangles": len(lev["triangles"])})
     result = {"name": item["name"], "box": bounding_box(V), "levels": info}
     atomic_write_text(info_out, json.dumps(result, default=float))
-    _mark(outs + [info_out], key)
+    mark_item_done(outs + [info_out], key)
     return result
 
 
 def lod(ctx) -> dict:
-    """Simplified levels per cell as GLB tiles and a 3D Tiles tileset.json (meshing/tiles/)."""
-    from meshing.lod import tileset
+    """Simplified levels per cell as GLB tiles (Dive.tile) and a 3D Tiles tileset.json."""
+    from core.formats.tiles3d import tileset
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
     _, plan = _cell_plan(dive, cfg)
-    plan, skipped = _existing_cells(ctx, plan, ".colour.ply", "fuse or texture")
+    plan, skipped = _existing_cells(ctx, plan, "colour", "fuse or texture")
     items = []
     for cell, _ in plan:
-        ply = dive.products / f"meshing/cells/{cell.name}.colour.ply"
-        lod1 = dive.products / f"meshing/cells/{cell.name}.lod1.ply"
+        ply = dive.cell_product(cell.name, "colour")
+        lod1 = dive.cell_product(cell.name, "lod1")
         items.append({"name": cell.name, "ply": str(ply), "lod1": str(lod1) if lod1.exists() else None,
-                      "outs": [str(dive.product(f"meshing/tiles/{cell.name}_L{k}.glb"))
-                               for k in range(len(cfg.lod_face_fractions))]})
-    _forget(ctx, [it["outs"][0] for it in items])
-    results = ctx.map(_lod_cell_item, items, cfg, desc="lod cells", unit="cell", name=_cell_name)
+                      "outs": [str(dive.tile(cell.name, k)) for k in range(len(cfg.lod_face_fractions))]})
+    forget_items(ctx, [it["outs"][0] for it in items])
+    results = ctx.map(_lod_cell_item, items, cfg, ctx.item_settings("mesh.lod_*"), desc="lod cells", unit="cell",
+                      name=_cell_name)
     cells = [r for r in _succeeded(items, results)[1] if r["levels"]]
     o = dive.spec.origin
     ts = tileset(cells, o.latitude_deg, o.longitude_deg)
-    atomic_write_text(dive.product("meshing/tiles/tileset.json"), json.dumps(ts, indent=1))
+    atomic_write_text(dive.path("tileset"), json.dumps(ts, indent=1))
     n_tiles = sum(len(r["levels"]) for r in cells)
     ctx.log.info("lod: %d cells -> %d tiles", len(cells), n_tiles)
     return {"summary": f"{len(cells)} cells -> {n_tiles} tiles", "n_cells": len(cells), "n_tiles": n_tiles,
@@ -667,6 +693,11 @@ def lod(ctx) -> dict:
 
 
 # --- ortho ----------------------------------------------------------------------------------------------------
+
+def _overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> bool:
+    """Whether boxes (x_min, y_min, x_max, y_max) overlap, touching included (as meshing.cells plans its cells)."""
+    return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
+
 
 def _cells_near(cell_plys: list[tuple[tuple[float, float, float, float], str]], bounds, margin: float) -> list[str]:
     x0, y0, x1, y1 = bounds
@@ -686,17 +717,18 @@ def _atlas_part(a: dict):
     return AtlasPart(V, F, uv, atlas, valid, tuple(a["core"]))
 
 
-def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
+def _ortho_tile_item(item: dict, grid, frame, cfg, settings: dict) -> dict:
+    """One tile of the orthomosaic and the bathymetry; `settings`: those that change it beyond the grid's."""
     from meshing.cells import stitch
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
     from meshing.ortho import bathymetry_tile, ortho_tile, ortho_tile_from_atlases
     from meshing.raycast import make_scene
 
     out = Path(item["out"])
     atlas_files = [f for a in item["atlases"] for f in (a["tex"], a["png"])]
-    key = _item_key(item, grid, frame, cfg, inputs=item["cells"] + [v["path"] for v in item["views"]] + atlas_files)
-    if _done([out], key):
-        return {"out": str(out), "skipped": True, "peak_rss_mb": _peak_rss_mb()}
+    key = item_key(item, grid, frame, settings, inputs=item["cells"] + _view_files(item["views"]) + atlas_files)
+    if item_done([out], key):
+        return {"out": str(out), "skipped": True, "peak_rss_mb": peak_rss_mb()}
     parts = [read_ply(p)[:2] for p in item["cells"]]
     V, F, _ = stitch(parts)
     rs, cs = slice(*item["rows"]), slice(*item["cols"])
@@ -729,30 +761,29 @@ def _ortho_tile_item(item: dict, grid, frame, cfg) -> dict:
             kw = {"depth": bathy[0], "uncertainty": bathy[1], "count": bathy[2]}
         with open(tmp, "wb") as f:
             np.savez(f, rgb=np.clip(rgb, 0, 255).round().astype(np.uint8), valid=valid, **kw)
-    _mark([out], key)
-    return {"out": str(out), "skipped": False, "peak_rss_mb": _peak_rss_mb()}
+    mark_item_done([out], key)
+    return {"out": str(out), "skipped": False, "peak_rss_mb": peak_rss_mb()}
 
 
 def ortho(ctx) -> dict:
-    """Orthomosaic (RGB COG, ortho/orthomosaic.tif) and bathymetry (depth, uncertainty, count; ortho/bathymetry.tif)."""
+    """Orthomosaic (RGB COG) and bathymetry (depth, uncertainty, count), each tile by tile (Dive.ortho_tile)."""
     import rasterio
 
-    from meshing.cells import _overlaps
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
     from meshing.ortho import MapGrid, make_grid, tiles
 
     cfg = ctx.cfg.mesh
     dive = ctx.dive
-    frame = _frame(dive)
+    frame = dive.local_frame
     if cfg.ortho_source not in ("atlas", "views"):
         raise StageError(f"mesh.ortho_source = {cfg.ortho_source!r}: expected 'atlas' or 'views'")
     index, plan = _cell_plan(dive, cfg)
-    plan, skipped = _existing_cells(ctx, plan, ".colour.ply" if cfg.ortho_source == "atlas" else ".ply",
+    plan, skipped = _existing_cells(ctx, plan, "colour" if cfg.ortho_source == "atlas" else "mesh",
                                     "fuse or texture")
     cell_plys, lo, hi = [], np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
     cell_atlases = []
     for cell, _ in plan:
-        p = dive.require(f"meshing/cells/{cell.name}.ply")
+        p = _existing(dive.cell_product(cell.name, "mesh"))
         V, F, _ = read_ply(p)
         if len(F) == 0:
             continue
@@ -760,8 +791,8 @@ def ortho(ctx) -> dict:
         lo, hi = np.minimum(lo, b[:2]), np.maximum(hi, b[2:])
         cell_plys.append((tuple(float(v) for v in b), str(p)))
         if cfg.ortho_source == "atlas":
-            cell_atlases.append({"tex": str(dive.require(f"meshing/cells/{cell.name}.tex.npz")),
-                                 "png": str(dive.require(f"meshing/cells/{cell.name}.atlas.png")),
+            cell_atlases.append({"tex": str(_existing(dive.cell_product(cell.name, "texture"))),
+                                 "png": str(_existing(dive.cell_product(cell.name, "atlas"))),
                                  "core": [float(v) for v in cell.core_bounds]})
     if not cell_plys:
         raise StageError("ortho: the fused model is empty (see the fuse report)")
@@ -786,31 +817,31 @@ def ortho(ctx) -> dict:
         br = (r0 // ratio, -(-(rows.start + inner_r.stop) // ratio))
         bc = (c0 // ratio, -(-(cols.start + inner_c.stop) // ratio))
         atlases = [a for a in cell_atlases if _overlaps(a["core"], tb)]
-        items.append({"out": str(dive.product(f"ortho/tiles/tile_{k:05d}.npz")), "cells": near,
+        items.append({"out": str(dive.ortho_tile(k)), "cells": near,
                       "rows": (rows.start, rows.stop), "cols": (cols.start, cols.stop),
                       "inner": ((inner_r.start, inner_r.stop), (inner_c.start, inner_c.stop)),
                       "views": _cell_views(dive, cfg, index, members) if cfg.ortho_source == "views" else [],
                       "atlases": atlases,
                       "bathy": {"grid": bgrid, "rows": br, "cols": bc,
-                                "pair_plys": [str(dive.products / "meshing/pairs" / f"{index[j]['stem']}.ply")
-                                              for j in members]}})
+                                "pair_plys": [str(dive.pair_mesh(index[j]["stem"])) for j in members]}})
     t0 = time.perf_counter()
-    _forget(ctx, [it["out"] for it in items])
+    forget_items(ctx, [it["out"] for it in items])
+    settings = ctx.item_settings("mesh.ortho_source",
+                                 *(VIEW_CHOICE_SETTINGS if cfg.ortho_source == "views" else []))
     # a tile's cost is mostly its pair meshes' ray casts (bathymetry) and its cells' atlases or views
-    results = ctx.map(_ortho_tile_item, items, grid, frame, cfg, desc="ortho tiles", unit="tile",
+    results = ctx.map(_ortho_tile_item, items, grid, frame, cfg, settings, desc="ortho tiles", unit="tile",
                       costs=[1 + len(it["bathy"]["pair_plys"]) + len(it["atlases"]) + len(it["views"])
                              for it in items], name=lambda it: f"tile {Path(it['out']).stem}")
     items, results = _succeeded(items, results)  # a failed tile stays transparent in the maps
     wall = time.perf_counter() - t0
     # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs. The assembly files are temporary
-    # and left uncompressed; the COG copy compresses on every core (the same bytes as one thread, 4.5 s less of
-    # serial work on the survey preset)
+    # and left uncompressed; the COG copy compresses on every core (the same bytes as one thread, less serial work)
     from rasterio.crs import CRS
     from rasterio.windows import Window
 
     prof = dict(driver="GTiff", crs=CRS.from_epsg(grid.epsg), tiled=True, blockxsize=256, blockysize=256)
-    tmp_rgb = dive.product("ortho/.orthomosaic.assembly.tif")
-    tmp_bat = dive.product("ortho/.bathymetry.assembly.tif")
+    tmp_rgb = dive.path("orthomosaic_assembly")
+    tmp_bat = dive.path("bathymetry_assembly")
     n_valid = 0
     with rasterio.open(tmp_rgb, "w", width=grid.width, height=grid.height, count=4, dtype="uint8",
                        transform=grid.transform, **prof) as dst_rgb, \
@@ -835,10 +866,10 @@ def ortho(ctx) -> dict:
             dst_bat.set_band_description(i, d)
     from rasterio.shutil import copy as rio_copy
 
-    with atomic_path(dive.product("ortho/orthomosaic.tif")) as tmp:
+    with atomic_path(dive.path("orthomosaic")) as tmp:
         rio_copy(str(tmp_rgb), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
                  num_threads="ALL_CPUS")
-    with atomic_path(dive.product("ortho/bathymetry.tif")) as tmp:
+    with atomic_path(dive.path("bathymetry")) as tmp:
         rio_copy(str(tmp_bat), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
                  num_threads="ALL_CPUS")
     tmp_rgb.unlink()
@@ -854,11 +885,14 @@ def ortho(ctx) -> dict:
 
 
 STAGES = [
-    Stage("pair_meshes", pair_meshes, ["slam.tum", "pairs", "colour_model"],
-          ["pair_meshes", "pairs_index", "surfaces"], "mesh",
+    Stage("pair_meshes", pair_meshes, ["slam.tum", "pairs"], ["pair_meshes", "pairs_index", "surfaces"],
+          STAGE_SETTINGS["pair_meshes"],
           prepare=prepare_pair_meshes, prepare_inputs=["pairs"], prepare_after="loop_closures"),
-    ("fuse", fuse, ["pairs_index", "pair_meshes"], ["fused"], "mesh"),
-    ("texture", texture, ["fused", "pairs_index"], ["model.ply", "model.obj", "model.glb", "model.crs.json"], "mesh"),
-    ("lod", lod, ["model.ply"], ["tileset"], "mesh"),
-    ("ortho", ortho, ["fused", "pairs_index", "model.glb"], ["orthomosaic", "bathymetry"], "mesh"),
+    ("fuse", fuse, ["pairs_index", "pair_meshes"], ["fused"], STAGE_SETTINGS["fuse"]),
+    ("texture", texture, ["fused", "pairs_index", "colour_model"],
+     ["model.ply", "model.obj", "model.mtl", "model.glb", "model.crs.json", "model.prj"], STAGE_SETTINGS["texture"]),
+    ("lod", lod, ["model.ply"], ["tileset"], STAGE_SETTINGS["lod"]),
+    # the pair meshes for the bathymetry's spread, the colour model for mesh.ortho_source = "views"
+    ("ortho", ortho, ["fused", "pairs_index", "pair_meshes", "model.glb", "colour_model"],
+     ["orthomosaic", "bathymetry"], STAGE_SETTINGS["ortho"]),
 ]
