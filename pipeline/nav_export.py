@@ -1,11 +1,12 @@
 """Trajectory products of the navigation stages, in every format they are written in.
 
-`write_solution(dive, stem, camera, body, ...)` writes, under `products/nav/`:
-  <stem>.tum                      stamp tx ty tz qx qy qz qw: the LEFT camera, local NED (evo reads it)
-  <stem>.csv                      the same poses with lat/lon, Euler angles and the 21 unique covariance values
-  <stem>_stereo_pose_est.data     ACFR stereo pose file (left camera), via core.formats.acfr_pose
-  <stem>_vehicle_pose_est.data    ACFR vehicle pose file (body), via core.formats.acfr_pose
-  <stem>.geojson                  the camera track as a LineString of lon/lat (WGS84), plus USBL fixes as points
+`write_dive_solution(dive, name, camera, body, ...)` writes the trajectory product `name` (pipeline.dive.TRAJECTORIES)
+in each of its formats, at the paths `dive.trajectory(name, fmt)` gives:
+  tum              stamp tx ty tz qx qy qz qw: the LEFT camera, local NED (evo reads it)
+  csv              the same poses with lat/lon, Euler angles and the 21 unique covariance values
+  stereo_pose_est  ACFR stereo pose file (left camera), via core.formats.acfr_pose
+  vehicle_pose_est ACFR vehicle pose file (body), via core.formats.acfr_pose
+  geojson          the camera track as a LineString of lon/lat (WGS84), plus USBL fixes as points
 
 CSV columns (docs/navigation.md): `pose_id,stamp_s,x_north_m,y_east_m,z_down_m,qx,qy,qz,qw,latitude_deg,
 longitude_deg,roll_deg,pitch_deg,yaw_deg,cov_00,cov_01,...,cov_55` (the upper triangle, row by row, 21 values) of the
@@ -16,7 +17,6 @@ solution has no covariances.
 from __future__ import annotations
 
 import json
-import logging
 import os
 from pathlib import Path
 
@@ -27,8 +27,6 @@ from core.trajectory import Trajectory, write_tum
 from core.atomic import atomic_open, atomic_write_text
 from core.errors import SensorDataError
 from core.geo import LocalFrame
-
-logger = logging.getLogger(__name__)
 
 _IU = np.triu_indices(6)
 COV_COLS = [f"cov_{r}{c}" for r, c in zip(*_IU)]
@@ -130,32 +128,45 @@ def track_geojson(traj: Trajectory, frame: LocalFrame, name: str, usbl_ne: np.nd
     return {"type": "FeatureCollection", "features": feats}
 
 
-def write_solution(nav_dir: str | os.PathLike, stem: str, camera: Trajectory, body: Trajectory | None,
-                   frame: LocalFrame, left: list[str] | None = None, right: list[str] | None = None,
+def usbl_north_east(nav) -> np.ndarray | None:
+    """The USBL fixes' north and east (m, local frame) of NavMeasurements, None without USBL: the GeoJSON's points."""
+    return None if nav.usbl is None else np.asarray(nav.usbl.position_ned_m)[:, :2]
+
+
+def write_solution(dive, name: str, camera: Trajectory, body: Trajectory | None,
+                   left: list[str] | None = None, right: list[str] | None = None,
                    altitude_m: np.ndarray | None = None, usbl_ne: np.ndarray | None = None,
                    usbl_outlier: np.ndarray | None = None, stats: dict | None = None) -> list[Path]:
-    """Write every format of one solution; returns the paths written."""
-    nav_dir = Path(nav_dir)
+    """Write every format of the trajectory product `name` of a pipeline.dive.Dive; returns the paths written."""
+    from core.formats.acfr_pose import write_stereo_pose_est, write_vehicle_pose_est
+
+    frame = dive.local_frame
     out = []
-    write_tum(nav_dir / f"{stem}.tum", camera)
-    out.append(nav_dir / f"{stem}.tum")
-    write_trajectory_csv(nav_dir / f"{stem}.csv", camera, frame)
-    out.append(nav_dir / f"{stem}.csv")
+    write_tum(dive.trajectory(name, "tum"), camera)
+    out.append(dive.trajectory(name, "tum"))
+    write_trajectory_csv(dive.trajectory(name, "csv"), camera, frame)
+    out.append(dive.trajectory(name, "csv"))
     alt = np.zeros(len(camera)) if altitude_m is None else altitude_m
-    try:
-        from core.formats.acfr_pose import write_stereo_pose_est, write_vehicle_pose_est
-    except ImportError:
-        logger.warning("core.formats.acfr_pose not available: no ACFR pose files for %s", stem)
-    else:
-        if left is not None and right is not None and len(left) == len(camera):
-            write_stereo_pose_est(nav_dir / f"{stem}_stereo_pose_est.data", camera, left, right, alt, frame,
-                                  stats=stats)
-            out.append(nav_dir / f"{stem}_stereo_pose_est.data")
-        if body is not None:
-            balt = np.interp(body.stamp_s, camera.stamp_s, alt) if len(camera) else np.zeros(len(body))
-            write_vehicle_pose_est(nav_dir / f"{stem}_vehicle_pose_est.data", body, balt, frame, stats=stats)
-            out.append(nav_dir / f"{stem}_vehicle_pose_est.data")
-    gj = track_geojson(camera, frame, stem, usbl_ne, usbl_outlier)
-    atomic_write_text(nav_dir / f"{stem}.geojson", json.dumps(gj) + "\n")
-    out.append(nav_dir / f"{stem}.geojson")
+    if left is not None and right is not None and len(left) == len(camera):
+        write_stereo_pose_est(dive.trajectory(name, "stereo_pose_est"), camera, left, right, alt, frame,
+                              stats=stats)
+        out.append(dive.trajectory(name, "stereo_pose_est"))
+    if body is not None:
+        balt = np.interp(body.stamp_s, camera.stamp_s, alt) if len(camera) else np.zeros(len(body))
+        write_vehicle_pose_est(dive.trajectory(name, "vehicle_pose_est"), body, balt, frame, stats=stats)
+        out.append(dive.trajectory(name, "vehicle_pose_est"))
+    gj = track_geojson(camera, frame, name, usbl_ne, usbl_outlier)
+    atomic_write_text(dive.trajectory(name, "geojson"), json.dumps(gj) + "\n")
+    out.append(dive.trajectory(name, "geojson"))
     return out
+
+
+def write_dive_solution(dive, name: str, camera: Trajectory, body: Trajectory | None,
+                        stats: dict | None = None) -> list[str]:
+    """`write_solution` of a camera trajectory at the dive's image pairs, with the DVL altitude at each pose (0 where
+    the DVL gives none) and the dive's USBL fixes; returns the paths written, relative to the products folder."""
+    nav = dive.nav
+    alt = np.nan_to_num(nav.dvl.altitude_at(camera.stamp_s, extrapolate=True), nan=0.0)
+    paths = write_solution(dive, name, camera, body, nav.images.left, nav.images.right, alt, usbl_north_east(nav),
+                           None, stats=stats)
+    return [str(p.relative_to(dive.products)) for p in paths]

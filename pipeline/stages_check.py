@@ -12,16 +12,15 @@ from core.errors import DiveLayoutError
 def check(ctx) -> dict:
     from pipeline.inspect_dive import check_dive, format_check
 
-    res = check_dive(ctx.dive.root, n_image_pairs=3, out=ctx.dive.products)
+    dive = ctx.dive
+    res = check_dive(dive.root, n_image_pairs=3, out=dive.products)
     text = format_check(res)
-    atomic_write_text(ctx.dive.product("check/check.txt"), text + "\n")
-    atomic_write_text(ctx.dive.product("check/check.json"),
-                      json.dumps(res.to_dict(), indent=2, default=float) + "\n")
-    atomic_write_text(ctx.dive.product("check/check.html"),
-                      f"<pre>{html.escape(text)}</pre>\n")
+    atomic_write_text(dive.path("check_text"), text + "\n")
+    atomic_write_text(dive.path("check"), json.dumps(res.to_dict(), indent=2, default=float) + "\n")
+    atomic_write_text(dive.path("check_html"), f"<pre>{html.escape(text)}</pre>\n")
     if not res.ok:
         fatal = [str(p) for p in res.problems if p.fatal]
-        raise DiveLayoutError(f"{ctx.dive.root}: the dive has fatal problems (see `seafloor check`): "
+        raise DiveLayoutError(f"{dive.root}: the dive has fatal problems (see `seafloor check`): "
                               + "; ".join(fatal[:3]))
     streams = {s.name: s.count for s in res.streams}
     return {
@@ -32,9 +31,10 @@ def check(ctx) -> dict:
                     **{k: v["count"] for k, v in (res.images.get("problems", {}) if res.images else {}).items()},
                     **{k: v["count"] for k, v in res.navigation.items()},
                     **{f"skipped {k} lines": n for k, n in res.skipped_labels.items()}},
-        "html": ["check/check.html"],
+        "html": [str(dive.path("check_html").relative_to(dive.products))],
         "warnings": [str(p) for p in res.problems if not p.fatal],
     }
 
 
+# no settings: check_dive takes none of the run's configuration (it reads the dive's own config.yaml, a raw input)
 STAGES = [("check", check, ["raw:*"], ["check"], ())]

@@ -1,9 +1,9 @@
 """Navigation stages of `seafloor process`: dead_reckoning and slam_initial.
 
-Products (relative to the dive's products folder), each in every format of pipeline/nav_export.py:
-  nav/dead_reckoning.{tum,csv,geojson,_stereo_pose_est.data,_vehicle_pose_est.data}
-  nav/slam_initial.{...}          the nav-only SLAM (DVL, depth, attitude, GPS, USBL as nav.usbl_mode says)
-  nav/slam_initial_residuals.npz  per-sensor residuals and outlier flags (for `seafloor compare` plots)
+Products (pipeline.dive names), the trajectories in every format of pipeline/nav_export.py (Dive.trajectory):
+  dead_reckoning.{tum,csv,geojson,stereo_pose_est,vehicle_pose_est}
+  slam_initial.{...}              the nav-only SLAM (DVL, depth, attitude, GPS, USBL as nav.usbl_mode says)
+  slam_initial_residuals          per-sensor residuals and outlier flags (for `seafloor compare` plots)
 
 Each report carries `consistency` (navigation/consistency.py: per-sensor variance factors of the residuals and
 innovations, windowed USBL innovations) and `suggest`, the nav settings the data say are too optimistic
@@ -20,29 +20,31 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 
-def _altitudes(nav, stamps: np.ndarray) -> np.ndarray:
-    dvl = nav.dvl
-    ok = np.asarray(dvl.valid, bool) & np.isfinite(dvl.altitude_m)
-    if ok.sum() < 2:
-        return np.zeros(len(stamps))
-    return np.interp(stamps, dvl.stamp_s[ok], dvl.altitude_m[ok])
+DEAD_RECKONING_SETTINGS = [
+    "nav.dvl_velocity_sigma_mps", "nav.dvl_rate_hz", "nav.dvl_scale_sigma", "nav.dvl_max_gap_s",
+    "nav.dvl_dropout_sigma_mps", "nav.depth_sigma_m", "nav.roll_pitch_sigma_deg", "nav.heading_sigma_deg",
+    "nav.heading_bias_sigma_deg", "nav.usbl_range_sigma_m", "nav.usbl_bearing_sigma_deg", "nav.usbl_sigma_m",
+    "nav.usbl_max_range_m", "nav.gps_sigma_m", "nav.start_at", "nav.outlier_chi2_quantile",
+]
+"""What navigation.dead_reckoning.dead_reckon and navigation.consistency.dead_reckoning_consistency read."""
 
-
-def _frame(dive):
-    from core.geo import LocalFrame
-
-    return LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
-
-
-def _usbl_ne(nav):
-    return None if nav.usbl is None else np.asarray(nav.usbl.position_ned_m)[:, :2]
+NAV_GRAPH_SETTINGS = DEAD_RECKONING_SETTINGS + [
+    "nav.estimate_heading_bias", "nav.heading_bias_interval_s", "nav.heading_bias_step_sigma_deg",
+    "nav.odometry_rotation_sigma_deg", "nav.odometry_velocity_floor_mps", "nav.gps_max_depth_m", "nav.usbl_mode",
+    "nav.robust_kernel", "nav.robust_k", "nav.max_pose_gap_s", "nav.solver", "nav.isam2_batch_poses",
+    "nav.python_factors", "nav.max_iterations", "nav.relative_error_tol", "nav.robust_max_iterations",
+    "nav.compute_covariances", "nav.posterior_samples",
+]
+"""What navigation.graph.NavGraph (which dead-reckons for its initial values), its solve and
+navigation.consistency.graph_consistency read: every stage that builds the navigation graph declares these. The
+metrics' settings (nav.rpe_distance_m, nav.crossover_radius_m) are evaluate's."""
 
 
 def dead_reckoning(ctx) -> dict:
     from navigation.consistency import dead_reckoning_consistency
     from navigation.dead_reckoning import dead_reckon
     from core.errors import DiveLayoutError
-    from pipeline.nav_export import write_solution
+    from pipeline.nav_export import write_dive_solution
 
     dive, cfg = ctx.dive, ctx.cfg.nav
     nav = dive.nav
@@ -51,11 +53,10 @@ def dead_reckoning(ctx) -> dict:
     t = time.perf_counter()
     dr = dead_reckon(nav, dive.body_T_sensors, cfg)
     cons = dead_reckoning_consistency(dr, nav, dive.body_T_sensors, cfg)
-    paths = write_solution(dive.product("nav"), "dead_reckoning", dr.camera, dr.at_images, _frame(dive),
-                           nav.images.left, nav.images.right, _altitudes(nav, dr.camera.stamp_s), _usbl_ne(nav),
-                           stats={"solution": "dead_reckoning"})
+    written = write_dive_solution(dive, "dead_reckoning", dr.camera, dr.at_images,
+                                  stats={"solution": "dead_reckoning"})
     rep = {"n_poses": len(dr.camera), "wall_s": time.perf_counter() - t, **dr.report, "consistency": cons,
-           "suggest": cons["suggest"], "outputs": [str(p.relative_to(dive.products)) for p in paths]}
+           "suggest": cons["suggest"], "outputs": written}
     for f in cons["findings"]:
         ctx.log.warning("dead_reckoning: %s", f)
     ctx.log.info("dead_reckoning: %d poses, %.0f m travelled, %d DVL dropouts (longest gap %.1f s), final 1-sigma "
@@ -91,7 +92,7 @@ def slam_initial(ctx) -> dict:
     from navigation.consistency import graph_consistency
     from navigation.graph import NavGraph
     from core.errors import DiveLayoutError
-    from pipeline.nav_export import write_solution
+    from pipeline.nav_export import write_dive_solution
 
     dive, cfg = ctx.dive, ctx.cfg.nav
     nav = dive.nav
@@ -101,13 +102,13 @@ def slam_initial(ctx) -> dict:
     graph = NavGraph(nav, dive.body_T_sensors, cfg, usbl_mode=cfg.usbl_mode)
     sol = graph.solve()
     cons = graph_consistency(graph, sol)
-    paths = write_solution(dive.product("nav"), "slam_initial", sol.camera, sol.at_images, _frame(dive),
-                           nav.images.left, nav.images.right, _altitudes(nav, sol.camera.stamp_s), _usbl_ne(nav),
-                           None, stats={"solution": "slam_initial", "usbl_mode": cfg.usbl_mode})
-    save_residuals(dive.product("nav/slam_initial_residuals.npz"), sol)
+    written = write_dive_solution(dive, "slam_initial", sol.camera, sol.at_images,
+                                  stats={"solution": "slam_initial", "usbl_mode": cfg.usbl_mode})
+    residuals = dive.path("slam_initial_residuals")
+    save_residuals(residuals, sol)
     rep = {"n_poses": len(sol.camera), "wall_s": time.perf_counter() - t, **sol.report,
            "heading_bias_sigma_deg": sol.heading_bias_sigma_deg, "consistency": cons, "suggest": cons["suggest"],
-           "outputs": [str(p.relative_to(dive.products)) for p in paths] + ["nav/slam_initial_residuals.npz"]}
+           "outputs": written + [str(residuals.relative_to(dive.products))]}
     ctx.log.info("slam_initial: %d poses, USBL %s (%d used, %d outliers), heading bias %.2f deg, in %.1f s",
                  len(sol.camera), cfg.usbl_mode, sol.report["usbl_used"], sol.report["usbl_outliers"],
                  sol.heading_bias_deg, rep["wall_s"])
@@ -118,8 +119,8 @@ def slam_initial(ctx) -> dict:
 
 STAGES = [
     ("dead_reckoning", dead_reckoning, ["raw:*"],
-     ["dead_reckoning.tum", "dead_reckoning.csv", "dead_reckoning.geojson"], "nav"),
+     ["dead_reckoning.tum", "dead_reckoning.csv", "dead_reckoning.geojson"], DEAD_RECKONING_SETTINGS),
     ("slam_initial", slam_initial, ["raw:*"],
      ["slam_initial.tum", "slam_initial.csv", "slam_initial.geojson", "slam_initial_residuals"],
-     "nav"),
+     NAV_GRAPH_SETTINGS),
 ]

@@ -1,33 +1,45 @@
 """Stereo stages of `seafloor process`: colour_model, stereo_pairs, loop_closures, bundle_adjust.
 
-Products (relative to the dive's products folder):
-  stereo/colour_model.npz         stereo.preprocess.ColourModel of the left camera
-  stereo/pairs/<left_stem>.npz    per pair: points_cam_m, points_cov_m2, uv_left_px, descriptors, stamp_s,
-                                  feature_scale (+ uv_rect_left_px, uv_rect_right_px, n_left, n_right)
-  stereo/loop_closures.csv        every verified hypothesis (core.formats.constraints), accepted or not, with reason
-  stereo/pose_graph.npz           covariances of the pose-graph SLAM and the inliers of the accepted closures
-  stereo/registration_errors.csv  per accepted closure, feature registration error under each trajectory
-  nav/slam_pose_graph.tum         navigation + visual loop closures
-  nav/slam.tum                    refined by stereo bundle adjustment
+Products (pipeline.dive names):
+  colour_model           stereo.preprocess.ColourModel of the left camera
+  pairs                  per pair (Dive.pair_product): points_cam_m, points_cov_m2, uv_left_px, descriptors, stamp_s,
+                         feature_scale (+ uv_rect_left_px, uv_rect_right_px, n_left, n_right), keyed by item_key
+  loop_closures          every verified hypothesis (core.formats.constraints), accepted or not, with reason
+  pose_graph             covariances of the pose-graph SLAM and the inliers of the accepted closures
+  registration_errors    per accepted closure, feature registration error under each trajectory
+  visual_odometry        the accepted relative poses of consecutive pairs as feature links (inlier indices), and
+                         every pair tried
+  slam_pose_graph.*      navigation + visual loop closures
+  slam.*                 refined by stereo bundle adjustment
+
+Only `evaluate` compares them with truth/.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.pair_products import pair_skip_reason, read_pair_product, write_pair_product
-from pipeline.stages import reason_counts
+from pipeline.stages import forget_items, item_done, item_key, mark_item_done, reason_counts
+from pipeline.stages_nav import NAV_GRAPH_SETTINGS
 
 logger = logging.getLogger(__name__)
 
-PAIRS_DIR = "stereo/pairs"
-VO_LINKS = "stereo/visual_odometry.npz"
-"""The accepted relative poses of consecutive pairs as feature links (inlier indices), and every pair tried."""
+COLOUR_MODEL_SETTINGS = ["stereo.colour_model_images", "stereo.frames.min_contrast", "stereo.frames.dark_gain_max",
+                         "stereo.frames.max_saturated_share"]
+"""What colour_model reads: the sample size and stereo.frames.assess's checks of each image."""
+
+PAIR_SETTINGS = ["stereo.features", "stereo.matching", "stereo.frames", "stereo.calibration.rectify_alpha"]
+"""What one pair's product depends on (stereo.pair.pair_problem and process_pair): its item key holds them."""
+
+LOOP_SETTINGS = ["stereo.loops.min_index_gap", "stereo.loops.footprint_overlap", "stereo.loops.gate_sigma",
+                 "stereo.loops.max_candidates_per_pair", "stereo.loops.max_iterations",
+                 "stereo.loops.prior_gate_sigma", "stereo.loops.visual_odometry"]
+"""What loop_closures reads of stereo.loops (stereo.loops.close_loops and the stage; not camera_fov_deg)."""
 
 
 def _pairs(dive):
@@ -41,14 +53,6 @@ def _pairs(dive):
 
 def _pair_stems(pairs) -> list[str]:
     return [Path(name).stem for name in pairs.left]
-
-
-def _altitudes_at(nav, stamps: np.ndarray) -> np.ndarray:
-    dvl = nav.dvl
-    ok = np.asarray(dvl.valid, bool) & np.isfinite(dvl.altitude_m) & (np.asarray(dvl.altitude_m) > 0)
-    if ok.sum() < 2:
-        return np.full(len(stamps), np.nan)
-    return np.interp(stamps, dvl.stamp_s[ok], dvl.altitude_m[ok], left=np.nan, right=np.nan)
 
 
 # --- colour_model ---------------------------------------------------------------------------------------------
@@ -96,9 +100,9 @@ def colour_model(ctx) -> dict:
     pairs = _pairs(dive)
     n = min(max(cfg.colour_model_images, 1), len(pairs))
     idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
-    alts = _altitudes_at(dive.nav, pairs.stamp_s[idx])
+    alts = dive.nav.dvl.altitude_at(pairs.stamp_s[idx])
     paths = [str(dive.image_path(pairs.left[k])) for k in idx]
-    # reading the images is the work (6 s serially for 200): chunks of them on the cluster, the fit here
+    # reading the images is the work: chunks of them on the cluster, the fit here
     starts = list(range(0, len(paths), 20))
     done = ctx.map(_colour_grids_task, [paths[k:k + 20] for k in starts], dive.bayer, dive.image_levels, cfg.frames,
                    desc="colour model", unit="chunk")
@@ -116,7 +120,7 @@ def colour_model(ctx) -> dict:
         else:
             skipped.update({paths[start + k]: "image size unlike the others" for k, _ in grids})
     model = ColourModel.fit_grids([g for _, g in used], shape, alts[[k for k, _ in used]])
-    model.save(dive.product("stereo/colour_model.npz"))
+    model.save(dive.path("colour_model"))
     return {"n_images": len(used), "n_skipped": len(skipped), "skipped_reasons": reason_counts(skipped.values()),
             "skipped": [{"item": f"image {Path(p).name}", "reason": why} for p, why in skipped.items()],
             "atten_per_m": model.atten_per_m.tolist(), "ref_altitude_m": model.ref_altitude_m,
@@ -126,19 +130,23 @@ def colour_model(ctx) -> dict:
 
 # --- stereo_pairs ---------------------------------------------------------------------------------------------
 
-def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None, levels=None) -> dict:
+def _pair_task(item: tuple, calib, cfg, bayer: str | None, levels=None) -> dict:
     """One pair: load, check, SIFT, match, triangulate, write. Top-level so that Dask can pickle it.
 
+    item: (left image, right image, product path, stamp_s[, key]); with its item_key, a product made from the same
+    inputs and settings is kept (and its key written once the product is), without one it is always made.
+
     A pair that cannot be used (an image unreadable, the wrong size, blank, over-exposed, too few points) is
-    written as a `StereoPoints.skipped` product with its reason: later stages pass over it, and a rerun does not
-    try it again."""
+    written as a `StereoPoints.skipped` product with its reason: later stages pass over it, and a rerun with the
+    same key does not try it again."""
     from core.errors import SensorDataError
     from stereo.features import feature_scale
     from stereo.pair import StereoPoints, pair_problem, process_pair
     from stereo.preprocess import load_raw_grey
 
-    left_path, right_path, out_path, stamp = item
-    if os.path.exists(out_path):
+    left_path, right_path, out_path, stamp, *rest = item
+    key = rest[0] if rest else None
+    if key is not None and item_done([out_path], key):
         return {"existing": True, "skip_reason": pair_skip_reason(out_path)}
     t0 = time.perf_counter()
     scale = feature_scale(calib.image_size[0], cfg.features)
@@ -156,22 +164,41 @@ def _pair_task(item: tuple[str, str, str, float], calib, cfg, bayer: str | None,
               else process_pair(left, right, calib, cfg, stamp, gains=gains))
     t2 = time.perf_counter()
     write_pair_product(out_path, sp)
+    if key is not None:
+        mark_item_done([out_path], key)
     return {"existing": False, "n_points": len(sp), "n_left": sp.n_left, "n_right": sp.n_right,
             "skip_reason": sp.skip_reason, "time_s": (t1 - t0, t2 - t1, time.perf_counter() - t2)}
 
 
+def _pair_key(left: Path, right: Path, stamp: float, calib, levels, bayer: str | None, settings: dict) -> str:
+    """The item key of one pair's product: the pair (its images' names, size and mtime, its stamp), the calibration,
+    the image levels and Bayer pattern, and the settings of PAIR_SETTINGS. A missing image is left out of the
+    inputs (the pair is then skipped as unreadable), so its appearing changes the key."""
+    arrays = [np.asarray(a, float) for a in (calib.K_left, calib.dist_left, calib.K_right, calib.dist_right,
+                                              calib.right_R_left, calib.right_t_left_m)]
+    return item_key({"left": left.name, "right": right.name, "stamp_s": stamp}, *arrays,
+                    (calib.image_size, calib.image_size_right), levels, bayer, settings,
+                    inputs=[p for p in (left, right) if p.exists()])
+
+
 def stereo_pairs(ctx) -> dict:
-    """SIFT stereo per pair -> stereo/pairs/<left_stem>.npz; pairs already on disk are skipped (resumable)."""
+    """SIFT stereo per pair -> Dive.pair_product(left stem); a pair whose product was made from the same inputs and
+    settings (its item key) is kept, so an interrupted run resumes and a changed setting remakes every pair."""
     dive, cfg = ctx.dive, ctx.cfg.stereo
     pairs = _pairs(dive)
     calib = dive.calibration
-    out_dir = dive.product(f"{PAIRS_DIR}/x").parent
     if ctx.force:
-        for p in out_dir.glob("*.npz"):
+        for p in dive.path("pairs").glob("*.npz"):
             p.unlink()
-    items = [(str(dive.image_path(l)), str(dive.image_path(r)), str(out_dir / f"{Path(l).stem}.npz"), float(t))
-             for l, r, t in zip(pairs.left, pairs.right, pairs.stamp_s)]
-    results = ctx.map(_pair_task, items, calib, cfg, dive.bayer, dive.image_levels, desc="stereo pairs", unit="pair")
+    settings = ctx.item_settings(*PAIR_SETTINGS)
+    levels, bayer = dive.image_levels, dive.bayer
+    items = []
+    for l, r, t in zip(pairs.left, pairs.right, pairs.stamp_s):
+        lp, rp, out = dive.image_path(l), dive.image_path(r), dive.pair_product(Path(l).stem)
+        items.append((str(lp), str(rp), str(out), float(t), _pair_key(lp, rp, float(t), calib, levels, bayer,
+                                                                        settings)))
+    forget_items(ctx, [it[2] for it in items])
+    results = ctx.map(_pair_task, items, calib, cfg, bayer, levels, desc="stereo pairs", unit="pair")
     done = [r for r in results if not r["existing"]]
     skipped = {k: r["skip_reason"] for k, r in enumerate(results) if r["skip_reason"]}
     for k, why in list(skipped.items())[:20]:
@@ -198,23 +225,15 @@ def stereo_pairs(ctx) -> dict:
 
 # --- loop_closures --------------------------------------------------------------------------------------------
 
-def _write_nav(ctx, stem: str, cam) -> list[str]:
+def _write_nav(ctx, name: str, cam) -> list[str]:
     """A camera trajectory in every navigation format (pipeline.nav_export), as the navigation stages write theirs."""
-    from core.trajectory import Trajectory, write_tum
+    from core.trajectory import Trajectory
+    from pipeline.nav_export import write_dive_solution
 
     dive = ctx.dive
-    try:
-        from pipeline.nav_export import write_solution
-        from pipeline.stages_nav import _altitudes, _frame, _usbl_ne
-    except ImportError:
-        write_tum(dive.product(f"nav/{stem}.tum"), cam)
-        return [f"nav/{stem}.tum"]
-    nav = dive.nav
     body_T_cam = dive.body_T_sensors.get("cam_left", np.eye(4))
     body = Trajectory(cam.stamp_s, cam.world_T_x @ np.linalg.inv(body_T_cam), None, cam.ids, {"frame": "body"})
-    paths = write_solution(dive.product("nav"), stem, cam, body, _frame(dive), nav.images.left, nav.images.right,
-                           _altitudes(nav, cam.stamp_s), _usbl_ne(nav), None, stats={"solution": stem})
-    return [str(p.relative_to(dive.products)) for p in paths]
+    return write_dive_solution(dive, name, cam, body, stats={"solution": name})
 
 
 def _verify_task(h, pair_files: list[str], rp_cfg, gate_sigma: float):
@@ -248,7 +267,7 @@ def _as_cam_trajectory(sol):
 
 def _solver(ctx, n_pairs: int):
     """(initial trajectory, solve(constraints), name): the navigation graph (built once, re-solved with each new set
-    of closures), or an odometry pose graph over nav/slam_initial.tum when the navigation graph cannot be used."""
+    of closures), or an odometry pose graph over slam_initial.tum when the navigation graph cannot be used."""
     from core.trajectory import read_tum
 
     why = "navigation.graph not available"
@@ -270,18 +289,19 @@ def _solver(ctx, n_pairs: int):
         why = f"navigation.graph failed: {str(e).strip().splitlines()[0][:200]}"
     from stereo.loops import odometry_pose_graph
 
-    init = read_tum(ctx.dive.require("nav/slam_initial.tum"))
+    init_path = ctx.dive.require("slam_initial.tum")
+    init = read_tum(init_path)
     if len(init) != n_pairs:
         from core.errors import StageError
 
-        raise StageError(f"nav/slam_initial.tum has {len(init)} poses, expected one per pair ({n_pairs})")
+        raise StageError(f"{init_path}: has {len(init)} poses, expected one per pair ({n_pairs})")
     steps = np.linalg.norm(np.diff(init.world_T_x[:, :3, 3], axis=0), axis=1)
     # dead-reckoning-like step noise: 0.1 deg per step and 1% of the step + 2 mm
     sig = np.column_stack([np.full((len(steps), 3), np.radians(0.1)),
                            np.repeat((0.01 * steps + 0.002)[:, None], 3, axis=1)])
     solve = odometry_pose_graph(init, sig, np.array([np.radians(0.5)] * 3 + [0.5] * 3))
-    ctx.log.warning("loop_closures: %s; using an odometry pose graph over nav/slam_initial.tum instead "
-                    "(not georeferenced by USBL)", why)
+    ctx.log.warning("loop_closures: %s; using an odometry pose graph over %s instead (not georeferenced by USBL)",
+                    why, init_path.name)
     return solve([]), solve, f"odometry_pose_graph ({why})"
 
 
@@ -292,42 +312,20 @@ def _footprints(sp_list_alt: np.ndarray, calib) -> np.ndarray:
     return sp_list_alt * np.tan(half_angle)
 
 
-def _truth(dive):
-    from core.trajectory import read_tum
-
-    t = dive.truth_dir
-    if t is None or not (t / "camera_poses.tum").exists():
-        return None
-    return read_tum(t / "camera_poses.tum")
-
-
-def _ate(traj, truth) -> dict:
-    """Unaligned and rigidly aligned (Umeyama, no scale) position RMSE, m, matched by index."""
-    A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
-    if len(A) != len(B):
-        return {}
-    from navigation.metrics import umeyama_rigid
-
-    T = umeyama_rigid(A, B)
-    al = A @ T[:3, :3].T + T[:3, 3]
-    return {"ate_m": float(np.sqrt(np.mean(np.sum((A - B) ** 2, 1)))),
-            "ate_aligned_m": float(np.sqrt(np.mean(np.sum((al - B) ** 2, 1))))}
-
-
 def loop_closures(ctx) -> dict:
-    """Propose / verify / optimise visual loop closures -> loop_closures.csv and nav/slam_pose_graph.tum."""
+    """Propose / verify / optimise visual loop closures -> loop_closures, pose_graph, visual_odometry,
+    registration_errors and the slam_pose_graph trajectory."""
     from core.formats.constraints import LoopClosureRow, write_loop_closures_csv
     from core.measurements import RelativePoseConstraint
     from core.trajectory import read_tum
     from core.atomic import atomic_path, atomic_write_text
     from stereo.bundle import Link
     from stereo.loops import close_loops, registration_errors
-    from stereo.relative_pose import pose_error
 
     dive, cfg = ctx.dive, ctx.cfg.stereo
     pairs = _pairs(dive)
     n = len(pairs)
-    pair_files = [str(dive.products / PAIRS_DIR / f"{s}.npz") for s in _pair_stems(pairs)]
+    pair_files = [str(dive.pair_product(s)) for s in _pair_stems(pairs)]
     alt = np.full(n, np.nan)
     for k, f in enumerate(pair_files):
         sp = read_pair_product(f, geometry_only=True)  # the descriptors are five sixths of the bytes
@@ -343,7 +341,7 @@ def loop_closures(ctx) -> dict:
         fixed = [RelativePoseConstraint(r.i, r.j, r.cam_i_T_cam_j, r.covariance, "visual_odometry", r.n_inliers)
                  for r in vo if r.accepted]
     # the accepted links between consecutive pairs, for the bundle adjustment's tracks (the same _vo_task)
-    with atomic_path(dive.product(VO_LINKS)) as tmp:
+    with atomic_path(dive.path("visual_odometry")) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **_pack_links([Link(r.i, r.j, r.inliers_i, r.inliers_j) for r in vo if r.accepted]),
                      tried=np.array([(r.i, r.j) for r in vo], np.int64).reshape(-1, 2))
@@ -357,10 +355,10 @@ def loop_closures(ctx) -> dict:
     stamps = pairs.stamp_s
     rows = [LoopClosureRow(RelativePoseConstraint(h.i, h.j, h.cam_i_T_cam_j, h.covariance, "visual", h.n_inliers),
                            float(stamps[h.i]), float(stamps[h.j]), h.accepted, h.reason) for h in res.hypotheses]
-    write_loop_closures_csv(dive.product("stereo/loop_closures.csv"), rows)
+    write_loop_closures_csv(dive.path("loop_closures"), rows)
     written = _write_nav(ctx, "slam_pose_graph", traj)
     acc = [h for h in res.hypotheses if h.accepted]
-    with atomic_path(dive.product("stereo/pose_graph.npz")) as tmp:
+    with atomic_path(dive.path("pose_graph")) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, covariance=traj.covariance if traj.covariance is not None else np.zeros((0, 6, 6)),
                      closure_ij=np.array([[h.i, h.j] for h in acc], dtype=np.int64).reshape(-1, 2),
@@ -376,7 +374,7 @@ def loop_closures(ctx) -> dict:
         return cache[k]
 
     trajs = {"slam_initial": initial, "slam_pose_graph": traj}
-    dr_path = dive.products / "nav/dead_reckoning.tum"
+    dr_path = dive.trajectory("dead_reckoning")
     if dr_path.exists():
         dr = read_tum(dr_path)
         if len(dr) == n:
@@ -385,7 +383,7 @@ def loop_closures(ctx) -> dict:
     lines = ["i,j," + ",".join(f"{k}_m" for k in reg)]
     for k, h in enumerate(acc):
         lines.append(f"{h.i},{h.j}," + ",".join(f"{reg[name][k]:.6f}" for name in reg))
-    atomic_write_text(dive.product("stereo/registration_errors.csv"), "\n".join(lines) + "\n")
+    atomic_write_text(dive.path("registration_errors"), "\n".join(lines) + "\n")
     reasons: dict[str, int] = {}
     for h in res.hypotheses:
         key = h.reason.split(":")[0].split("(")[0].strip()
@@ -395,19 +393,6 @@ def loop_closures(ctx) -> dict:
            "rounds": res.iterations, "reasons": reasons, "n_visual_odometry": len(fixed),
            "verify_time_s_median": float(np.median(verify_times)) if verify_times else None,
            "registration_error_median_m": {k: float(np.median(v)) if len(v) else None for k, v in reg.items()}}
-    truth = _truth(dive)
-    if truth is not None and len(truth) == n:
-        errs = np.array([pose_error(h.cam_i_T_cam_j, np.linalg.inv(truth.world_T_x[h.i]) @ truth.world_T_x[h.j])
-                         for h in acc]).reshape(-1, 2)
-        ok = (errs[:, 0] < 0.05) & (errs[:, 1] < 1.0)
-        from stereo.loops import crossover_coverage
-
-        cover, n_true = crossover_coverage(truth.world_T_x, alt, half, [(h.i, h.j) for h in acc],
-                                           cfg.loops.min_index_gap)
-        out["truth"] = {"closures_correct_fraction": float(ok.mean()) if len(ok) else None,
-                        "true_crossovers": n_true, "true_crossovers_covered_fraction": cover,
-                        "closure_error_m_median": float(np.median(errs[:, 0])) if len(errs) else None,
-                        **{name: _ate(t, truth) for name, t in trajs.items()}}
     out["summary"] = (f"{len(acc)} of {len(res.hypotheses)} loop closures accepted in {len(res.iterations)} rounds, "
                       f"registration error median {out['registration_error_median_m'].get('slam_pose_graph')} m")
     return out
@@ -425,8 +410,7 @@ def _bundle_nav(dive, cfg, n_pairs: int):
         from navigation.graph import NavGraph
         from stereo.bundle import NavFactors
 
-        closures = [r.constraint for r in read_loop_closures_csv(dive.require("stereo/loop_closures.csv"))
-                    if r.accepted]
+        closures = [r.constraint for r in read_loop_closures_csv(dive.require("loop_closures")) if r.accepted]
         g = NavGraph(dive.nav, dive.body_T_sensors, cfg.nav)
         sol = g.solve(closures)
         cam = _as_cam_trajectory(sol)
@@ -489,9 +473,10 @@ def _bundle_solve(root: str, products: str, cfg, pg, packed_links: dict, pair_fi
     for ln in links[:n_closures]:
         for k, idx in ((ln.i, ln.idx_i), (ln.j, ln.idx_j)):
             if len(idx) and int(idx.max()) >= len(load(k)):
-                raise StageError(f"stereo/pose_graph.npz: closure {ln.i}-{ln.j} uses feature {int(idx.max())} of "
-                                 f"{pair_files[k]}, which has {len(load(k))} points: the loop closures were made "
-                                 "from other pair products; run again from loop_closures")
+                raise StageError(f"{dive.path('pose_graph', make_parent=False)}: closure {ln.i}-{ln.j} uses "
+                                 f"feature {int(idx.max())} of {pair_files[k]}, which has {len(load(k))} points: "
+                                 "the loop closures were made from other pair products; run again from "
+                                 "loop_closures")
     nav, cam, nav_how = _bundle_nav(dive, cfg, len(pg))
     warning = None
     if nav is None:
@@ -511,20 +496,21 @@ def _bundle_solve(root: str, products: str, cfg, pg, packed_links: dict, pair_fi
 
 
 def bundle_adjust(ctx) -> dict:
-    """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> nav/slam.tum."""
+    """Stereo bundle adjustment over feature tracks of neighbouring pairs and loop closures -> the slam
+    trajectory."""
     from core.trajectory import read_tum
     from stereo.bundle import Link
 
     dive, cfg = ctx.dive, ctx.cfg.stereo
     pairs = _pairs(dive)
     n = len(pairs)
-    pg = read_tum(dive.require("nav/slam_pose_graph.tum"))
+    pg = read_tum(dive.require("slam_pose_graph.tum"))
     if not cfg.bundle.enabled:
         written = _write_nav(ctx, "slam", pg)
         return {"enabled": False, "outputs": written,
                 "summary": "bundle adjustment off: nav/slam.* = nav/slam_pose_graph"}
-    pair_files = [str(dive.products / PAIRS_DIR / f"{s}.npz") for s in _pair_stems(pairs)]
-    with np.load(dive.require("stereo/pose_graph.npz")) as z:
+    pair_files = [str(dive.pair_product(s)) for s in _pair_stems(pairs)]
+    with np.load(dive.require("pose_graph")) as z:
         cov = z["covariance"]
         ij, ii, jj, counts = z["closure_ij"], z["inliers_i"], z["inliers_j"], z["inlier_counts"]
     if len(cov) == n:
@@ -536,7 +522,7 @@ def bundle_adjust(ctx) -> dict:
     neighbours = [(k, k + d) for k in range(n) for d in range(1, cfg.bundle.neighbour_links + 1) if k + d < n]
     t_links = time.perf_counter()
     # links that loop_closures' visual odometry made already (same pairs, same settings) are not made again
-    with np.load(dive.require(VO_LINKS)) as z:
+    with np.load(dive.require("visual_odometry")) as z:
         made = {k: z[k] for k in z.files}
     tried = {(int(i), int(j)) for i, j in made.pop("tried")}
     vo = ctx.map(_vo_task, [ij for ij in neighbours if ij not in tried], pair_files, cfg.relative_pose,
@@ -565,20 +551,27 @@ def bundle_adjust(ctx) -> dict:
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None,
            "timings_s": {"neighbour_links": t_links, **res.timings_s}}
-    truth = _truth(dive)
-    if truth is not None and len(truth) == n:
-        out["truth"] = {"slam_pose_graph": _ate(pg, truth), "slam": _ate(res.trajectory, truth)}
     out["summary"] = (f"{res.n_tracks} tracks, {res.n_observations} observations, error {res.initial_error:.3g} -> "
                       f"{res.final_error:.3g}")
     return out
 
 
+LOOP_CLOSURES_SETTINGS = NAV_GRAPH_SETTINGS + LOOP_SETTINGS + ["stereo.relative_pose"]
+"""loop_closures re-solves the navigation graph with each round of closures, so it reads the navigation's settings."""
+
+BUNDLE_SETTINGS = NAV_GRAPH_SETTINGS + ["stereo.bundle", "stereo.relative_pose", "stereo.features.max_width_px",
+                                        "stereo.calibration.rectify_alpha"]
+"""bundle_adjust: the navigation graph's factors, its own section, the neighbour links' relative poses and the
+feature-scale rectification (stereo.pair.feature_rectification)."""
+
 STAGES = [
-    ("colour_model", colour_model, ["raw:*"], ["colour_model"], "stereo"),
-    ("stereo_pairs", stereo_pairs, ["raw:*"], ["pairs"], "stereo"),
-    ("loop_closures", loop_closures, ["pairs", "slam_initial.tum"],
-     ["loop_closures", "slam_pose_graph.tum", "pose_graph", "registration_errors", "visual_odometry"], "stereo"),
-    ("bundle_adjust", bundle_adjust, ["pairs", "slam_pose_graph.tum", "pose_graph", "loop_closures",
+    ("colour_model", colour_model, ["raw:*"], ["colour_model"], COLOUR_MODEL_SETTINGS),
+    ("stereo_pairs", stereo_pairs, ["raw:*"], ["pairs"], PAIR_SETTINGS),
+    # raw:*: both read the dive's navigation and calibration themselves
+    ("loop_closures", loop_closures, ["raw:*", "pairs", "slam_initial.tum"],
+     ["loop_closures", "slam_pose_graph.tum", "pose_graph", "registration_errors", "visual_odometry"],
+     LOOP_CLOSURES_SETTINGS),
+    ("bundle_adjust", bundle_adjust, ["raw:*", "pairs", "slam_pose_graph.tum", "pose_graph", "loop_closures",
                                       "visual_odometry"],
-     ["slam.tum"], "stereo"),
+     ["slam.tum"], BUNDLE_SETTINGS),
 ]

@@ -8,63 +8,69 @@ from core.trajectory import read_tum
 
 
 @pytest.fixture(scope="module")
-def tiny_dive(tmp_path_factory):
-    import simulation
-
-    root = tmp_path_factory.mktemp("dive") / "tiny"
-    simulation.write_dive(root, "tiny", seed=0, progress=False)
-    return root
+def products(tmp_path_factory):
+    """The products folder of these tests (the session's tiny dive is shared: nothing is written into it)."""
+    return tmp_path_factory.mktemp("nav_products")
 
 
-def _ctx(root):
+def _ctx(root, products):
     from pipeline.config import load_config
     from pipeline.dive import Dive
     from pipeline.stages import Context
 
-    return Context(Dive(root), load_config("default", root))
+    return Context(Dive(root, products), load_config("default", root))
 
 
-def test_nav_stages_write_all_products(tiny_dive):
+def test_nav_stages_write_all_products(tiny_dive, products):
     from navigation import metrics
     from pipeline.nav_export import read_trajectory_csv
     from pipeline.stages_nav import dead_reckoning, slam_initial
 
-    ctx = _ctx(tiny_dive)
+    ctx = _ctx(tiny_dive, products)
     rep_dr = dead_reckoning(ctx)
     rep_slam = slam_initial(ctx)
     json.dumps(rep_dr, default=str), json.dumps(rep_slam, default=str)
-    nav = ctx.dive.products / "nav"
+    dive = ctx.dive
     truth = read_tum(tiny_dive / "truth" / "camera_poses.tum")
-    for stem in ("dead_reckoning", "slam_initial"):
-        tum = read_tum(nav / f"{stem}.tum")
-        csv = read_trajectory_csv(nav / f"{stem}.csv")
+    for name, rep in (("dead_reckoning", rep_dr), ("slam_initial", rep_slam)):
+        tum = read_tum(dive.trajectory(name, "tum"))
+        csv = read_trajectory_csv(dive.trajectory(name, "csv"))
         assert len(tum) == len(csv) == len(truth)
         np.testing.assert_allclose(tum.positions_xyz, csv.positions_xyz, atol=1e-5)
         assert csv.covariance is not None and np.all(np.linalg.eigvalsh(csv.covariance) > 0)
-        gj = json.loads((nav / f"{stem}.geojson").read_text())
+        gj = json.loads(dive.trajectory(name, "geojson").read_text())
         lon, lat = gj["features"][0]["geometry"]["coordinates"][0]
-        assert abs(lat - ctx.dive.spec.origin.latitude_deg) < 0.01 and abs(lon - ctx.dive.spec.origin.longitude_deg) < 0.01
-        assert (nav / f"{stem}_stereo_pose_est.data").exists() and (nav / f"{stem}_vehicle_pose_est.data").exists()
+        assert abs(lat - dive.spec.origin.latitude_deg) < 0.01 and abs(lon - dive.spec.origin.longitude_deg) < 0.01
+        for fmt in ("stereo_pose_est", "vehicle_pose_est"):
+            assert dive.trajectory(name, fmt).exists()
+            assert str(dive.trajectory(name, fmt).relative_to(dive.products)) in rep["outputs"]
         assert metrics.ate_m(tum, truth) < 3.0  # tiny dive: a few metres of start uncertainty at most
-    assert (nav / "slam_initial_residuals.npz").exists()
+    assert dive.path("slam_initial_residuals").exists()
 
 
 def test_stages_list_is_well_formed():
+    from pipeline.config import load_config, settings_dict
+    from pipeline.dive import LAYOUT
     from pipeline.stages_nav import STAGES
 
     names = [s[0] for s in STAGES]
     assert names == ["dead_reckoning", "slam_initial"]
-    for name, fn, inputs, outputs, section in STAGES:
-        assert callable(fn) and section == "nav" and all(o.startswith("nav/") for o in outputs)
+    cfg = load_config("default")
+    for name, fn, inputs, outputs, settings in STAGES:
+        assert callable(fn) and all(LAYOUT[o].startswith("nav/") for o in outputs)
+        # each pattern names a setting of the nav section; the metrics' settings are evaluate's alone
+        read = settings_dict(cfg, settings)
+        assert read and all(k.startswith("nav.") for k in read)
+        assert "nav.rpe_distance_m" not in read and "nav.crossover_radius_m" not in read
 
 
-def test_compare_writes_table_plots_and_html(tiny_dive, tmp_path):
+def test_compare_writes_table_plots_and_html(tiny_dive, products, tmp_path):
     from pipeline.commands.compare import _expand, compare, format_table
     from pipeline.stages_nav import dead_reckoning, slam_initial
 
-    ctx = _ctx(tiny_dive)
-    nav = ctx.dive.products / "nav"
-    if not (nav / "slam_initial.csv").exists():
+    ctx = _ctx(tiny_dive, products)
+    nav = ctx.dive.trajectory("slam_initial", "csv").parent
+    if not ctx.dive.trajectory("slam_initial", "csv").exists():
         dead_reckoning(ctx)
         slam_initial(ctx)
     res = compare(_expand([str(nav)]), tiny_dive / "truth" / "camera_poses.tum", tmp_path / "cmp")
