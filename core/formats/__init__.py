@@ -1,4 +1,4 @@
-"""seafloor: readers and writers of raw AUV data formats (docs/formats.md). Nothing heavy is imported here.
+"""seafloor: readers and writers of every file format (docs/formats.md). Nothing heavy is imported here.
 
     acfr_raw     ACFR *.RAW.auv navigation logs (RDI, PAROSCI, PHINS_COMPASS, 3DM, SSBL_FIX, VIS, GPS_FIX)
     acfr_calib   ACFR .calib stereo calibration (55/57/100 numbers)
@@ -9,6 +9,11 @@
     load         load_nav / load_calibration: a dive as its dive.yaml describes it
     calib_checks the numeric checks both calibration readers apply (finite, K, principal point, R, baseline, size)
     textio       strict UTF-8 text and YAML with errors naming file:line; strtod-like number parsing
+    constraints  the loop-closure constraints CSV
+    ply          PLY meshes: seafloor's binary layout (written, read by numpy), any other PLY through trimesh
+    geotiff      GeoTIFF rasters: small ones in one go, large maps window by window into a COG; readers
+    mesh_files   georeferenced OBJ/MTL and GLB exports of the textured model, their CRS sidecars
+    tiles3d      3D Tiles: GLB tiles and tileset.json
 """
 
 import logging

@@ -461,8 +461,9 @@ def _dedupe_sorted(a: np.ndarray, label: str, report: ReadReport) -> np.ndarray:
     return a[keep]
 
 
-def _attitude(a: np.ndarray, source: str, R_att: np.ndarray | None) -> AttitudeSamples:
-    """Rows (t, roll_deg, pitch_deg, heading_deg) -> AttitudeSamples with heading wrapped to [0, 2 pi)."""
+def attitude_from_degrees(a: np.ndarray, source: str, R_att: np.ndarray | None) -> AttitudeSamples:
+    """Rows (t, roll_deg, pitch_deg, heading_deg) -> AttitudeSamples with heading wrapped to [0, 2 pi); with R_att
+    (body_R_attitude) the sensor's angles are turned into the body's. Both navigation readers (RAW.auv, native)."""
     r, p, h = np.deg2rad(a[:, 1]), np.deg2rad(a[:, 2]), np.deg2rad(a[:, 3])
     if R_att is not None and len(a):
         from core.frames import rpy_to_matrix_batch
@@ -529,7 +530,7 @@ def read_raw_auv(paths: str | os.PathLike | Iterable[str | os.PathLike], options
             raise SensorDataError(f"{', '.join(map(str, paths))}: attitude_source {src} has no readings; "
                                   f"present: {', '.join(have)}")
     R_att = None if opt.body_R_attitude is None else np.asarray(opt.body_R_attitude, dtype=float)
-    attitude = _attitude(candidates[src], src, R_att)
+    attitude = attitude_from_degrees(candidates[src], src, R_att)
 
     usbl = None
     if s.usbl:

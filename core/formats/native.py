@@ -116,7 +116,7 @@ def _col(t: dict, name: str, n: int) -> np.ndarray:
 
 def read_native_nav(folder: str | os.PathLike, options=None) -> tuple[NavMeasurements, ReadReport]:
     """Read a native navigation folder. `options`: a RawReadOptions or DiveSpec (offsets, origin; see RawReadOptions.from_spec)."""
-    from core.formats.acfr_raw import RawReadOptions, _attitude
+    from core.formats.acfr_raw import RawReadOptions, attitude_from_degrees
 
     opt = RawReadOptions.coerce(options)
     folder = Path(folder)
@@ -140,7 +140,7 @@ def read_native_nav(folder: str | os.PathLike, options=None) -> tuple[NavMeasure
     rows = np.stack([a["stamp_s"] + off.get("attitude", 0.0), a["roll_deg"], a["pitch_deg"], a["heading_deg"]],
                     axis=1)
     R_att = None if opt.body_R_attitude is None else np.asarray(opt.body_R_attitude, dtype=float)
-    attitude = _attitude(rows.reshape(-1, 4), "native", R_att)
+    attitude = attitude_from_degrees(rows.reshape(-1, 4), "native", R_att)
     usbl = gps = images = None
     if (folder / "usbl.csv").exists():
         u = _read_table(folder / "usbl.csv", TABLES["usbl"], report)
