@@ -1,7 +1,7 @@
-"""Accuracy of a processed simulated dive against its truth (`truth/`): the figures the issues ask for, in one place.
+"""Accuracy of a processed simulated dive against its truth (`truth/`): every acceptance figure, in one place.
 
-Every function takes arrays or typed objects; `evaluate_dive` and the `evaluate` stage read the files. On a real dive
-(no truth) the stage records that there is nothing to compare.
+Every function takes arrays or typed objects; the `evaluate` stage (pipeline.stages_evaluate) reads the files. On a
+real dive (no truth) the stage records that there is nothing to compare.
 
 Definitions (also in the report):
 * Trajectories: navigation.metrics (ATE unaligned and SE(3)-aligned, RPE per 10 m, 2-sigma share, crossovers).
@@ -146,9 +146,9 @@ def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray,
     """vertical_hits of a mesh at points on a lattice of spacing grid_m (imaged_grids' points): the depth of its
     first surface from above, NaN where there is none, found by rasterising the triangles onto the lattice.
 
-    A raycasting scene of a survey model (15 M triangles) takes 15-30 s to build for a few 100,000 vertical rays;
-    the model's triangles (~1 cm) are far smaller than the lattice, so most hold no node and this takes a few
-    seconds."""
+    It stands in for a raycasting scene of the model, whose build for a survey model (15 M triangles) costs far more
+    than a few 100,000 vertical rays are worth: the model's triangles (~1 cm) are far smaller than the lattice, so
+    most hold no node."""
     from meshing.raster import barycentric, lattice_candidates
 
     ne = np.column_stack([north_m, east_m]).astype(float)
@@ -186,7 +186,9 @@ def mesh_accuracy(model_vertices: np.ndarray, model_faces: np.ndarray, truth_sce
     return out
 
 
-class _Mesh:
+class Mesh:
+    """Vertices (N, 3) and triangles (M, 3) as terrain_scene takes them (trimesh's attribute names)."""
+
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
         self.vertices, self.faces = vertices, faces
 

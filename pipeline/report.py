@@ -7,7 +7,9 @@ through keys of its result dict:
   figures:   [product-relative PNG paths] inlined as images
   html:      [product-relative HTML fragment paths] inlined as they are
   warnings:  [strings]
-and the framework adds wall time, CPU time and peak memory.
+  not_made:  {product name: why} for a declared output the stage could not make for this dive
+and the framework adds wall time, CPU time and peak memory. The report ends with every stage's declared products,
+each linked by its path relative to report.html (which lies at the top of the products folder).
 """
 
 from __future__ import annotations
@@ -109,10 +111,53 @@ def _skipped_section(reports: dict, order: list[str], max_rows: int = 50) -> lis
     return out
 
 
-def build_report(products: Path, dive_name: str = "dive", stage_order: list[str] | None = None) -> str:
-    """The report's HTML text from the stage reports under `products/reports/`."""
+def _size(path: Path) -> str:
+    """A product's size: bytes of a file, or the count and bytes of the files in a folder."""
+    if path.is_file():
+        n_files, n_bytes = 1, path.stat().st_size
+    else:
+        sizes = [p.stat().st_size for p in path.rglob("*") if p.is_file() and not p.name.startswith(".")]
+        n_files, n_bytes = len(sizes), sum(sizes)
+    mb = f"{n_bytes / 1e6:.1f} MB" if n_bytes >= 1e5 else f"{n_bytes / 1e3:.1f} kB"
+    return mb if path.is_file() else f"{n_files} files, {mb}"
+
+
+def _products_section(dive, reports: dict, outputs: dict[str, list[str]]) -> list[str]:
+    """Every stage's declared products with their paths (links relative to report.html) and sizes; one a stage
+    could not make says why, one not made yet says so."""
+    out = ["<h2>Products</h2><table><tr><th>stage</th><th>product</th><th>path</th><th>size</th></tr>"]
+    for stage, names in outputs.items():
+        not_made = ((reports.get(stage) or {}).get("result") or {}).get("not_made") or {}
+        for name in names:
+            rel = dive.layout[name]
+            p = dive.path(name, make_parent=False)
+            if name == "report":
+                size = "this page"
+            elif p.exists():
+                size = _size(p)
+            elif name in not_made:
+                size = f"not made: {not_made[name]}"
+            else:
+                size = "not made yet"
+            link = f"<a href='{html.escape(rel)}'>{html.escape(rel)}</a>" if p.exists() or name == "report" else \
+                html.escape(rel)
+            out.append(f"<tr><td>{html.escape(stage)}</td><td>{html.escape(name)}</td><td><code>{link}</code></td>"
+                       f"<td>{html.escape(size)}</td></tr>")
+    out.append("</table>")
+    return out
+
+
+def build_report(dive, dive_name: str = "dive", stage_order: list[str] | None = None,
+                 outputs: dict[str, list[str]] | None = None) -> str:
+    """The report's HTML text from the stage reports of `dive` (a pipeline.dive.Dive).
+
+    Args:
+        stage_order: the order of the sections (stages not named follow, sorted).
+        outputs: stage -> the names of its declared products (pipeline.dive.LAYOUT), listed at the end.
+    """
+    products = dive.products
     reports: dict[str, dict] = {}
-    for p in sorted((products / "reports").glob("*.json")):
+    for p in sorted(dive.reports_dir.glob("*.json")):
         try:
             reports[p.stem] = json.loads(p.read_text(encoding="utf-8"))
         except json.JSONDecodeError:
@@ -150,6 +195,8 @@ def build_report(products: Path, dive_name: str = "dive", stage_order: list[str]
             p = products / fig
             if p.exists() and p.suffix.lower() in (".png", ".jpg", ".jpeg"):
                 parts.append(_img(p, fig))
+    if outputs:
+        parts += _products_section(dive, reports, outputs)
     parts.append("<h2>Processing time and memory</h2><table><tr><th>stage</th><th>wall time (s)</th>"
                  "<th>CPU time (s)</th><th>peak memory (MB)</th><th>finished</th></tr>")
     total = 0.0

@@ -1,23 +1,31 @@
 """The `evaluate` stage: on a simulated dive, every accuracy figure against `truth/`, for the report.
 
 It reads whatever products exist (a run stopped with --to is evaluated as far as it went) and is re-made each run.
+It is the only stage that reads `truth/`: besides the figures (evaluation/truth.json, evaluation/navigation.html) it
+draws the trajectories against the truth (evaluation/nav/), which the report shows in its section.
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 
 from core.atomic import atomic_write_text
+from pipeline.dive import TRAJECTORIES
 from pipeline.stages import Stage
 
 logger = logging.getLogger(__name__)
 
-TRAJECTORIES = ["dead_reckoning", "slam_initial", "slam_pose_graph", "slam"]
+TRUTH_FILES = {"poses": "camera_poses.tum", "terrain": "terrain.ply", "texture": "texture_ortho.tif"}
+"""The simulator's truth/ files that evaluate reads: the left camera's true world_T_cam at image times (TUM), the
+true terrain mesh and its albedo orthomosaic."""
 
-# The acceptance figures of the issues (navigation #4, stereo #5, meshing #6) for a simulated dive:
-# (figure key, comparison, bound, what the issue asks).
+OUTPUTS = ["evaluation", "evaluation_nav_html", "evaluation_nav"]
+
+# The acceptance figures of navigation, stereo and meshing for a simulated dive:
+# (figure key, comparison, bound, what is asked).
 TARGETS = [
     ("slam_pose_graph ate_aligned_m", "<", 0.02, "pose-graph SLAM aligned ATE under 2 cm"),
     ("slam_pose_graph aligned ATE / dead reckoning's", "<=", 0.2, "pose-graph SLAM at most 1/5 of DR's ATE"),
@@ -55,32 +63,55 @@ def _targets_table(figures: dict) -> tuple[str, dict]:
     return html, verdicts
 
 
-def _trajectory(products, stem: str):
-    """The trajectory product with covariances (CSV) when the exporter wrote one, else the TUM file."""
+def _truth(dive, kind: str) -> Path | None:
+    """The truth/ file of `kind` (TRUTH_FILES), None when the dive has none (a real dive)."""
+    truth_dir = dive.truth_dir
+    p = truth_dir / TRUTH_FILES[kind] if truth_dir is not None else None
+    return p if p is not None and p.exists() else None
+
+
+def _trajectory(dive, stem: str):
+    """The trajectory product `stem` (its TUM file, with the covariances of the CSV beside it), None if not made."""
     from pipeline.nav_export import read_trajectory
 
-    tum = products / "nav" / f"{stem}.tum"
+    tum = dive.trajectory(stem)
     return read_trajectory(tum) if tum.exists() else None
+
+
+def _navigation_figures(dive, truth_path: Path) -> list[str]:
+    """The trajectories against the truth, as the report draws them against each other (pipeline.nav_compare):
+    tracks, position error, 2-sigma uncertainty, innovations and loop-closure registration errors."""
+    from pipeline.nav_compare import compare
+
+    paths = [p for p in (dive.trajectory(s) for s in TRAJECTORIES) if p.exists()]
+    if not paths:
+        return []
+    try:
+        res = compare(paths, truth_path, dive.path("evaluation_nav"), dive.path("loop_closures", make_parent=False),
+                      {"slam_initial": dive.path("slam_initial_residuals", make_parent=False)})
+    except Exception as e:  # noqa: BLE001 - a failed figure must not cost the figures
+        logger.warning("evaluate: navigation figures failed: %s", e)
+        return []
+    return [str(Path(f).resolve().relative_to(dive.products.resolve())) for f in res["figures"]]
 
 
 def evaluate(ctx) -> dict:
     import json
 
     dive = ctx.dive
-    truth_dir = dive.truth_dir
-    if truth_dir is None or not (truth_dir / "camera_poses.tum").exists():
+    truth_poses = _truth(dive, "poses")
+    if truth_poses is None:
         why = "no truth/ folder (a real dive): nothing to compare against"
-        return {"not_made": {"evaluation/truth.json": why}, "summary": why}
-    from navigation import metrics
+        return {"not_made": {name: why for name in OUTPUTS}, "summary": why}
     from core.trajectory import read_tum
+    from navigation import metrics
     from pipeline import evaluate as ev
-    from core.geo import LocalFrame
 
-    truth = read_tum(truth_dir / "camera_poses.tum")
+    truth = read_tum(truth_poses)
     figures: dict[str, float] = {}
     nav_table: dict[str, dict] = {}
     for stem in TRAJECTORIES:
-        traj = _trajectory(dive.products, stem)
+        traj = _trajectory(dive, stem)
         if traj is None:
             continue
         try:
@@ -97,26 +128,25 @@ def evaluate(ctx) -> dict:
             if stem in nav_table and dr > 0:
                 figures[f"{stem} aligned ATE / dead reckoning's"] = nav_table[stem]["ate_aligned_m"] / dr
 
-    lc_path = dive.products / "stereo" / "loop_closures.csv"
+    lc_path = dive.path("loop_closures", make_parent=False)
     if lc_path.exists():
         from core.formats.constraints import read_loop_closures_csv
 
         calib = dive.calibration
         alt = 2.0
         footprint = 2 * alt * np.tan(0.5 * 2 * np.arctan2(calib.image_size[1] / 2, calib.K_left[1, 1]))
-        min_gap = getattr(getattr(ctx.cfg, "stereo", None), "loops", None)
-        min_gap = getattr(min_gap, "min_index_gap", 10)
+        min_gap = ctx.settings["stereo.loops.min_index_gap"]
         figures.update(ev.loop_closure_truth(read_loop_closures_csv(lc_path), truth, footprint, min_gap))
     lc_report = dive.load_report("loop_closures") or {}
     reg = (lc_report.get("result") or {}).get("registration_error_median_m") or {}
     for k, v in reg.items():
         figures[f"loop-closure registration error median, {k} (m)"] = v
 
-    model = dive.products / "meshing" / "model.ply"
-    terrain = truth_dir / "terrain.ply"
-    if terrain.exists() and (model.exists() or (dive.products / "ortho" / "bathymetry.tif").exists()):
-        from navigation.metrics import match, umeyama_rigid
-
+    products = {"model": dive.path("model.ply", make_parent=False),
+                "ortho": dive.path("orthomosaic", make_parent=False),
+                "bathymetry": dive.path("bathymetry", make_parent=False)}
+    terrain = _truth(dive, "terrain")
+    if terrain is not None and (products["model"].exists() or products["bathymetry"].exists()):
         # the truth's imaged grids were started ahead on a cluster (they need the truth alone): the parts take
         # them there, from the worker that holds them
         made_ahead = ctx.wait_prepared()
@@ -124,21 +154,20 @@ def evaluate(ctx) -> dict:
         # The alignment of the trajectory that placed the model (the final one that exists).
         truth_T_est = None
         for stem in reversed(TRAJECTORIES):
-            est = _trajectory(dive.products, stem)
+            est = _trajectory(dive, stem)
             if est is not None:
-                ie, it = match(est, truth)
-                truth_T_est = umeyama_rigid(est.positions_xyz[ie], truth.positions_xyz[it])
+                ie, it = metrics.match(est, truth)
+                truth_T_est = metrics.umeyama_rigid(est.positions_xyz[ie], truth.positions_xyz[it])
                 figures["model placed by"] = stem
                 break
-        frame = LocalFrame(dive.spec.origin.latitude_deg, dive.spec.origin.longitude_deg)
-        # Independent parts, one task each (about 15, 8 and 5 s on the survey): two workers finish them together
-        parts = [k for k, p in (("model", model), ("ortho", dive.products / "ortho" / "orthomosaic.tif"),
-                                ("bathymetry", dive.products / "ortho" / "bathymetry.tif")) if p.exists()]
-        for part in ctx.map(_evaluate_part, parts, str(terrain), str(dive.products), str(truth_dir), grids,
-                            truth_T_est, frame, desc="evaluate", unit="part"):
+        # Independent parts, one task each: two workers finish them together
+        parts = [k for k, p in products.items() if p.exists()]
+        for part in ctx.map(_evaluate_part, parts, products, str(terrain), _truth(dive, "texture"), grids,
+                            truth_T_est, dive.local_frame, desc="evaluate", unit="part"):
             figures.update(part)
 
-    atomic_write_text(dive.product("evaluation/truth.json"),
+    nav_figures = _navigation_figures(dive, truth_poses)
+    atomic_write_text(dive.path("evaluation"),
                       json.dumps({"figures": figures, "navigation": nav_table, "acceptance": _targets_table(figures)[1]},
                                  indent=2, default=float) + "\n")
     rows = "".join(f"<tr><td>{k}</td>" + "".join(f"<td class='num'>{v.get(c, float('nan')):.4g}</td>"
@@ -146,7 +175,7 @@ def evaluate(ctx) -> dict:
                                                             "inside_2sigma_share")) + "</tr>"
                    for k, v in nav_table.items())
     targets_html, verdicts = _targets_table(figures)
-    atomic_write_text(dive.product("evaluation/navigation.html"),
+    atomic_write_text(dive.path("evaluation_nav_html"),
                       targets_html + "<h3>Trajectories against the truth</h3>"
                       "<table><tr><th>solution</th><th>ATE unaligned (m)</th><th>ATE aligned (m)</th>"
                       "<th>RPE per 10 m (m)</th><th>inside 2 sigma</th></tr>" + rows + "</table>\n")
@@ -154,9 +183,11 @@ def evaluate(ctx) -> dict:
                         if k in ("slam ate_aligned_m", "mesh_error_median_m", "bathymetry_rmse_m"))
     n_fail = sum(v == "FAIL" for v in verdicts.values())
     n_pass = sum(v == "pass" for v in verdicts.values())
+    not_made = {} if nav_figures else {"evaluation_nav": "no trajectory to draw against the truth"}
     return {"summary": f"against truth: {summary or 'no products to compare yet'}; "
                        f"{n_pass} acceptance figures pass, {n_fail} fail",
-            "html": ["evaluation/navigation.html"], "metrics": figures, "acceptance": verdicts,
+            "html": [dive.layout["evaluation_nav_html"]], "figures": nav_figures, "metrics": figures,
+            "acceptance": verdicts, "not_made": not_made,
             "warnings": [f"acceptance figure not met: {k} = {figures.get(k)}" for k, v in verdicts.items()
                          if v == "FAIL"]}
 
@@ -164,68 +195,62 @@ def evaluate(ctx) -> dict:
 def _imaged_task(root: str, products: str) -> dict:
     """The true terrain points on the 5 cm lattice that a true stereo pair sees ("imaged") or a true left image
     sees ("left_only"), and their median depth: the truth alone decides them."""
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
     from core.trajectory import read_tum
     from pipeline import evaluate as ev
     from pipeline.dive import Dive
 
     dive = Dive(root, products)
-    truth_dir = dive.truth_dir
-    tv, tf, _ = read_ply(truth_dir / "terrain.ply")
-    scene = ev.terrain_scene(ev._Mesh(tv, tf))
+    tv, tf, _ = read_ply(_truth(dive, "terrain"))
+    scene = ev.terrain_scene(ev.Mesh(tv, tf))
     lo, hi = tv.min(axis=0), tv.max(axis=0)
-    imaged, left_only = ev.imaged_grids(read_tum(truth_dir / "camera_poses.tum"), dive.calibration, scene,
+    imaged, left_only = ev.imaged_grids(read_tum(_truth(dive, "poses")), dive.calibration, scene,
                                         (lo[0], hi[0], lo[1], hi[1]))
     return {"imaged": imaged, "left_only": left_only,
             "seafloor_depth_m": float(np.median(imaged[:, 2])) if len(imaged) else 0.0}
 
 
 def prepare_evaluate(ctx) -> list:
-    """On a simulated dive, start the imaged grids (about 10 s of one core on the survey) behind the ortho stage's
-    tiles: they then take the cores that its serial assembly of the GeoTIFFs leaves idle. (Started after texture,
-    this one long task halved lod's cores: a running task is not preempted by the higher priority of lod's.)"""
-    truth_dir = ctx.dive.truth_dir
-    if truth_dir is None or not (truth_dir / "terrain.ply").exists() or not (truth_dir / "camera_poses.tum").exists():
+    """On a simulated dive, start the imaged grids (one long task of one core) behind the ortho stage's tiles: they
+    then take the cores that its serial assembly of the GeoTIFFs leaves idle. (Started after texture, this one long
+    task halved lod's cores: a running task is not preempted by the higher priority of lod's.)"""
+    if _truth(ctx.dive, "terrain") is None or _truth(ctx.dive, "poses") is None:
         return []
     return ctx.submit_map(_imaged_task, [str(ctx.dive.root)], str(ctx.dive.products))
 
 
-def _evaluate_part(kind: str, terrain: str, products: str, truth_dir: str, grids: dict,
+def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_texture: Path | None, grids: dict,
                    truth_T_est: np.ndarray | None, frame) -> dict:
     """The figures of the model ("model": error against the terrain, coverage), of the bathymetry or of the
-    orthomosaic, each against the true terrain (grids: _imaged_task's)."""
-    from pathlib import Path
-
-    from meshing.export import read_ply
+    orthomosaic, each against the true terrain (products: the paths of the three, by kind; grids: _imaged_task's)."""
+    from core.formats.ply import read_ply
     from pipeline import evaluate as ev
 
-    products_dir, truth = Path(products), Path(truth_dir)
     imaged, left_only = grids["imaged"], grids["left_only"]
     figures: dict = {}
     if kind == "ortho":
-        if (truth / "texture_ortho.tif").exists():
-            figures.update(ev.ortho_geometric_error(products_dir / "ortho" / "orthomosaic.tif",
-                                                   truth / "texture_ortho.tif", frame, truth_T_est,
+        if truth_texture is not None:
+            figures.update(ev.ortho_geometric_error(products["ortho"], truth_texture, frame, truth_T_est,
                                                    grids["seafloor_depth_m"]))
         return figures
-    scene = ev.terrain_scene(ev._Mesh(*read_ply(terrain)[:2]))
+    scene = ev.terrain_scene(ev.Mesh(*read_ply(terrain)[:2]))
     if kind == "model":
-        v, f, _ = read_ply(products_dir / "meshing" / "model.ply")
+        v, f, _ = read_ply(products["model"])
         figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
         if truth_T_est is not None:
             v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
         figures.update(ev.mesh_error(v, scene, imaged))
-        # both coverage figures from one rasterisation of the model (15 M triangles on the survey preset) onto
-        # the imaged points' lattice, in place of a raycasting scene that takes 15-30 s to build
+        # both coverage figures from one rasterisation of the model onto the imaged points' lattice, in place of a
+        # raycasting scene of its triangles (slow to build for a survey's model)
         both = np.concatenate([imaged, left_only])
         z = ev.lattice_depths(v, f, both[:, 0], both[:, 1], ev.IMAGED_GRID_M)
         figures["coverage_share"] = ev.covered_share(z[:len(imaged)], imaged)
         figures["coverage_share_of_left_image_area"] = ev.covered_share(z[len(imaged):], left_only)
         return figures
-    figures.update(ev.bathymetry_error(products_dir / "ortho" / "bathymetry.tif", frame, scene, imaged,
+    figures.update(ev.bathymetry_error(products["bathymetry"], frame, scene, imaged,
                                        truth_T_est=truth_T_est))
     return figures
 
 
-STAGES = [Stage("evaluate", evaluate, [], ["evaluation"], (), True, prepare=prepare_evaluate,
+STAGES = [Stage("evaluate", evaluate, [], OUTPUTS, ["stereo.loops.min_index_gap"], True, prepare=prepare_evaluate,
                prepare_after="lod")]

@@ -1,4 +1,8 @@
-"""The `report` stage: previews of the maps, then products/report.html from every stage's report."""
+"""The `report` stage: previews of the maps, then products/report.html from every stage's report.
+
+The report reads products and stage reports only, never truth/: what was measured against the truth is evaluate's,
+and the report shows evaluate's section as evaluate wrote it.
+"""
 
 from __future__ import annotations
 
@@ -6,58 +10,64 @@ import logging
 from pathlib import Path
 
 from core.atomic import atomic_write_text
+from pipeline.dive import TRAJECTORIES
 from pipeline.report import build_report
 
 logger = logging.getLogger(__name__)
 
 
+def _relative(dive, path: str | Path) -> str:
+    """A product's path relative to the products folder, as stage reports name figures."""
+    return str(Path(path).resolve().relative_to(dive.products.resolve()))
+
+
 def make_report(ctx) -> dict:
     from pipeline import previews
-    from pipeline.stages import ORDER
+    from pipeline.stages import ORDER, all_stages
 
-    products = ctx.dive.products
+    dive = ctx.dive
     figures = []
-    for name, fn, src in (("report/orthomosaic.png", previews.ortho_preview, "ortho/orthomosaic.tif"),
-                          ("report/bathymetry.png", previews.bathymetry_preview, "ortho/bathymetry.tif")):
-        if (products / src).exists():
+    for product, fn, png in (("orthomosaic", previews.ortho_preview, "orthomosaic.png"),
+                             ("bathymetry", previews.bathymetry_preview, "bathymetry.png")):
+        src = dive.path(product, make_parent=False)
+        if src.exists():
             try:
-                fn(products / src, ctx.dive.product(name))
-                figures.append(name)
+                figures.append(_relative(dive, fn(src, dive.report_file(png))))
             except Exception as e:  # noqa: BLE001 - a failed preview must not cost the report
                 logger.warning("report: preview of %s failed: %s", src, e)
     if figures:
-        ctx.dive.save_report("report_previews", {"stage": "report_previews", "status": "done",
-                                                 "result": {"summary": "Map previews", "figures": figures}})
-    nav_figures = _navigation_figures(ctx)
+        dive.save_report("report_previews", {"stage": "report_previews", "status": "done",
+                                             "result": {"summary": "Map previews", "figures": figures}})
+    nav_figures = _navigation_figures(dive)
     figures += nav_figures
     order = list(ORDER)
     order.insert(order.index("pair_meshes") if "pair_meshes" in order else len(order), "report_navigation")
-    text = build_report(products, ctx.dive.spec.name, order + ["report_previews"])
-    out = ctx.dive.product("report.html")
+    outputs = {s.name: list(s.outputs) for s in all_stages()}
+    text = build_report(dive, dive.spec.name, order + ["report_previews"], outputs)
+    out = dive.path("report")
     atomic_write_text(out, text)
     return {"summary": f"report.html ({len(text) / 1e6:.1f} MB)", "figures": figures}
 
 
-def _navigation_figures(ctx) -> list[str]:
-    """The Williams et al. (2010) figures 7-10 comparing every trajectory product (seafloor compare)."""
-    from pipeline.commands.compare import compare
+def _navigation_figures(dive) -> list[str]:
+    """The Williams et al. (2010) figures 7-10 comparing every trajectory product with the others (seafloor
+    compare; evaluate draws them against the truth)."""
+    from pipeline.nav_compare import compare
 
-    nav = ctx.dive.products / "nav"
-    order = ["dead_reckoning", "slam_initial", "slam_pose_graph", "slam"]
-    paths = [nav / f"{s}.tum" for s in order if (nav / f"{s}.tum").exists()]
+    paths = [p for p in (dive.trajectory(s) for s in TRAJECTORIES) if p.exists()]
     if not paths:
         return []
-    truth = ctx.dive.truth_dir / "camera_poses.tum" if ctx.dive.truth_dir else None
     try:
-        res = compare(paths, truth if truth and truth.exists() else None, ctx.dive.product("report/nav/x").parent)
+        res = compare(paths, None, dive.path("report_nav"), dive.path("loop_closures", make_parent=False),
+                      {"slam_initial": dive.path("slam_initial_residuals", make_parent=False)})
     except Exception as e:  # noqa: BLE001 - a failed figure must not cost the report
         logger.warning("report: navigation comparison failed: %s", e)
         return []
-    rel = [str(Path(f).resolve().relative_to(ctx.dive.products.resolve())) for f in res["figures"]]
-    ctx.dive.save_report("report_navigation", {"stage": "report_navigation", "status": "done", "result": {
-        "summary": "Tracks (with USBL fixes and loop-closure links), position difference, 2-sigma uncertainty, "
-                   "innovations with their 2-sigma bounds, and loop-closure registration errors under each "
-                   "trajectory (as Williams et al. 2010, figures 7-10).", "figures": rel}})
+    rel = [_relative(dive, f) for f in res["figures"]]
+    dive.save_report("report_navigation", {"stage": "report_navigation", "status": "done", "result": {
+        "summary": f"Tracks (with USBL fixes and loop-closure links), position difference to {paths[0].stem}, "
+                   "2-sigma uncertainty, innovations with their 2-sigma bounds, and loop-closure registration "
+                   "errors under each trajectory (as Williams et al. 2010, figures 7-10).", "figures": rel}})
     return rel
 
 

@@ -53,7 +53,7 @@ def test_lattice_depths_agree_with_vertical_rays_and_see_holes(truth):
     centre = v[f].mean(axis=1)
     hole_ne = imaged[len(imaged) // 2, :2]
     f = f[np.hypot(*(centre[:, :2] - hole_ne).T) > 0.3]
-    z_rays = ev.vertical_hits(ev.terrain_scene(ev._Mesh(v, f)), imaged[:, 0], imaged[:, 1])
+    z_rays = ev.vertical_hits(ev.terrain_scene(ev.Mesh(v, f)), imaged[:, 0], imaged[:, 1])
     z_lattice = ev.lattice_depths(v, f, imaged[:, 0], imaged[:, 1], ev.IMAGED_GRID_M)
     hit_r, hit_l = np.isfinite(z_rays), np.isfinite(z_lattice)
     assert (hit_r == hit_l).mean() > 0.999
@@ -68,7 +68,7 @@ def test_lattice_depths_agree_with_vertical_rays_and_see_holes(truth):
 def test_the_terrain_is_read_by_our_own_reader_as_trimesh_reads_it(tiny_dive):
     import trimesh
 
-    from meshing.export import _read_own_ply
+    from core.formats.ply import _read_own_ply
 
     path = tiny_dive / "truth" / "terrain.ply"
     own = _read_own_ply(path)  # float32 coordinates and a comment line: still our layout
