@@ -63,7 +63,12 @@ def test_stereo_stages_on_tiny_dive(tiny_dive, tmp_path):
     assert len(slam) == len(truth)
     ate_slam = metrics.ate_m(slam, truth, align=True)
     assert ate_slam < 0.006
-    assert ate_slam < 0.5 * metrics.ate_m(read_tum(dive.trajectory("slam_pose_graph")), truth, align=True)
+    # the bundle adjustment's starting point: the navigation graph solved with the accepted closures (the graph's
+    # factors are the bundle's navigation), which the bundle's stereo tracks improve on
+    from navigation.graph import NavGraph
+
+    start = NavGraph(dive.nav, dive.body_T_sensors, cfg.nav).solve([r.constraint for r in rows if r.accepted]).camera
+    assert ate_slam < 0.5 * metrics.ate_m(start, truth, align=True)
     # resumable: after an interrupted run (no report, one pair product missing) only that pair is redone
     pairs[3].unlink()
     dive.stage_report("stereo_pairs").unlink()
