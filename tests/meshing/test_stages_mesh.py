@@ -36,7 +36,7 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
     import open3d as o3d
     import rasterio
 
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
     from meshing.raycast import cast_down, make_scene
     from core.trajectory import read_tum
 
@@ -47,13 +47,13 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
     fuse = reports["fuse"]["result"]
     assert fuse["n_empty_cells"] == 0 and fuse["n_cells"] >= 4
     # pair_meshes measured each texture view once: DVL altitude (the simulator flies about 2 m up), footprint
-    index = json.loads((dive.products / "meshing/pairs_index.json").read_text())
+    index = json.loads(dive.require("pairs_index").read_text())
     assert all(len(r["footprint_ne"]) >= 3 and r["left_image"] for r in index)
     alts = np.array([r["altitude_m"] for r in index], float)
     assert np.all(np.isfinite(alts)) and 1.0 < np.median(alts) < 4.0
 
     TV, TF, _ = read_ply(truth / "terrain.ply")
-    V, F, C = read_ply(dive.products / "meshing/model.ply")
+    V, F, C = read_ply(dive.require("model.ply"))
     assert C is not None and C.std() > 5
     traj = read_tum(truth / "camera_poses.tum")
     cal = dive.calibration
@@ -63,7 +63,7 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
     dm = make_scene(V, F).compute_distance(o3d.core.Tensor(TV[seen].astype(np.float32))).numpy()
     assert np.mean(dm < 0.02) >= 0.95, f"coverage {np.mean(dm < 0.02):.3f}"
 
-    with rasterio.open(dive.products / "ortho/bathymetry.tif") as src:
+    with rasterio.open(dive.require("bathymetry")) as src:
         assert src.count == 3 and src.crs.to_epsg() == 32756
         assert src.descriptions == ("depth_m", "uncertainty_m", "count")
         depth = src.read(1)
@@ -71,17 +71,14 @@ def test_mesh_stages_meet_the_truth_bands(processed, helpers):
         x, y = rasterio.transform.xy(src.transform, rr.ravel(), cc.ravel())
     from pyproj import Transformer
 
-    from core.geo import LocalFrame
-
-    o = dive.spec.origin
-    frame = LocalFrame(o.latitude_deg, o.longitude_deg)
+    frame = dive.local_frame
     e, n = Transformer.from_crs("EPSG:32756", frame.proj4, always_xy=True).transform(np.array(x), np.array(y))
     zt, _ = cast_down(make_scene(TV, TF), n.reshape(depth.shape), e.reshape(depth.shape), float(TV[:, 2].min() - 1))
     ok = np.isfinite(depth) & np.isfinite(zt)
     rmse = float(np.sqrt(np.mean((depth[ok] - zt[ok]) ** 2)))
     assert ok.sum() > 1000 and rmse < 0.02, f"bathymetry RMSE {rmse:.4f} m"
 
-    err = _ortho_error_px(dive.products / "ortho/orthomosaic.tif", truth / "texture_ortho.tif", frame)
+    err = _ortho_error_px(dive.require("orthomosaic"), truth / "texture_ortho.tif", frame)
     assert len(err) > 100 and np.median(err) < 2.0, f"orthomosaic error median {np.median(err):.2f} px"
 
 
@@ -150,16 +147,16 @@ def test_rerun_skips_fresh_stages(processed):
 @pytest.mark.slow
 def test_a_new_trajectory_remakes_the_pair_meshes_and_cells(processed):
     """Items on disk are reused only when made from the same inputs: a shifted trajectory moves the model."""
-    from meshing.export import read_ply
+    from core.formats.ply import read_ply
     from core.trajectory import Trajectory, read_tum, write_tum
     from pipeline.stages import run_stages
 
     dive, cfg, stages, _ = processed
-    before, _, _ = read_ply(dive.products / "meshing/fused.ply")
-    traj = read_tum(dive.products / "nav/slam.tum")
+    before, _, _ = read_ply(dive.require("fused"))
+    traj = read_tum(dive.require("slam.tum"))
     T = traj.world_T_x.copy()
     T[:, 0, 3] += 0.05
-    write_tum(dive.products / "nav/slam.tum", Trajectory(traj.stamp_s, T))
+    write_tum(dive.trajectory("slam"), Trajectory(traj.stamp_s, T))
     run_stages(dive, cfg, [s for s in stages if s.name in ("pair_meshes", "fuse")])
-    after, _, _ = read_ply(dive.products / "meshing/fused.ply")
+    after, _, _ = read_ply(dive.require("fused"))
     assert abs(np.median(after[:, 0]) - np.median(before[:, 0]) - 0.05) < 0.01
