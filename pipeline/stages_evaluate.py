@@ -115,7 +115,8 @@ def evaluate(ctx) -> dict:
         if traj is None:
             continue
         try:
-            nav_table[stem] = metrics.summary(traj, truth)
+            nav_table[stem] = metrics.summary(traj, truth, ctx.settings["nav.rpe_distance_m"],
+                                             ctx.settings["nav.crossover_radius_m"])
         except Exception as e:  # noqa: BLE001 - one bad product must not hide the others' figures
             logger.warning("evaluate: %s: %s", stem, e)
             continue
@@ -252,5 +253,6 @@ def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_tex
     return figures
 
 
-STAGES = [Stage("evaluate", evaluate, [], OUTPUTS, ["stereo.loops.min_index_gap"], True, prepare=prepare_evaluate,
+STAGES = [Stage("evaluate", evaluate, [], OUTPUTS,
+                ["stereo.loops.min_index_gap", "nav.rpe_distance_m", "nav.crossover_radius_m"], True, prepare=prepare_evaluate,
                prepare_after="lod")]

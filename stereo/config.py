@@ -136,8 +136,6 @@ class LoopConfig:
     """Also add the relative poses of consecutive pairs (visual odometry, Mahon et al. 2008) to the pose graph:
     without them, the poses between crossovers rest on the dead reckoning's drift alone. The bundle adjustment
     reuses them as its first neighbour links."""
-    camera_fov_deg: tuple[float, float] = (42.0, 34.0)
-    """Field of view (horizontal, vertical) used for footprints when no calibration is given."""
 
 
 @dataclass(frozen=True)

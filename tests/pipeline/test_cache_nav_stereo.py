@@ -99,7 +99,6 @@ def test_a_setting_makes_exactly_the_stages_that_read_it_stale(processed, settin
     "mesh.pair_max_edge_m=0.3", "mesh.dense=true",  # the meshing stages'
     "nav.rpe_distance_m=20.0", "nav.crossover_radius_m=2.0",  # evaluate's
     "stereo.calibration.pattern_cols=7",  # `seafloor calibrate`'s
-    "stereo.loops.camera_fov_deg=[40.0, 30.0]",  # read by no stage
     "run.workers=2",
 ])
 def test_a_setting_no_stage_here_reads_leaves_them_all_up_to_date(processed, setting):
