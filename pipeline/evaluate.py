@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from core.formats.geotiff import open_geotiff, pixel_centres, read_geotiff, window
+
 logger = logging.getLogger(__name__)
 
 
@@ -195,14 +197,13 @@ class Mesh:
 
 def raster_pixel_centres_local(path: Path, frame) -> tuple[np.ndarray, np.ndarray, object]:
     """(north, east) of every pixel centre of a GeoTIFF in the dive's local frame, whatever its CRS."""
-    import rasterio
     from pyproj import Transformer
 
-    with rasterio.open(path) as ds:
+    with open_geotiff(path) as ds:
         rows, cols = np.mgrid[0:ds.height, 0:ds.width]
-        xs, ys = rasterio.transform.xy(ds.transform, rows.ravel(), cols.ravel(), offset="center")
+        xs, ys = pixel_centres(ds.transform, rows, cols)
         t = Transformer.from_crs(ds.crs, frame.proj4, always_xy=True)
-        east, north = t.transform(np.asarray(xs), np.asarray(ys))
+        east, north = t.transform(xs, ys)
         return np.asarray(north), np.asarray(east), ds.profile
 
 
@@ -210,13 +211,12 @@ def bathymetry_error(path: Path, frame, truth_scene, imaged_pts: np.ndarray, gri
                      truth_T_est: np.ndarray | None = None) -> dict:
     """Depth error of the bathymetry band; with `truth_T_est` each (north, east, depth) sample is first moved by
     the rigid alignment of the trajectory, so the figure measures the map's shape, not the georeferencing."""
-    import rasterio
     from scipy.spatial import cKDTree
 
     north, east, _ = raster_pixel_centres_local(path, frame)
-    with rasterio.open(path) as ds:
-        depth = ds.read(1).astype(float).ravel()
-        nodata = ds.nodata
+    raster = read_geotiff(path)
+    depth = raster.bands[0].astype(float).ravel()
+    nodata = raster.nodata
     valid = np.isfinite(depth) & ((depth != nodata) if nodata is not None else True)
     pts = np.column_stack([north, east, depth])[valid]
     if truth_T_est is not None:
@@ -267,9 +267,7 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
     the matching part of the true texture for each: a whole-survey orthomosaic (9k x 9k px) does not fit in memory
     as per-pixel coordinates."""
     import cv2
-    import rasterio
     from pyproj import Transformer
-    from rasterio.windows import Window
 
     def grey(img: np.ndarray) -> np.ndarray:
         g = img.mean(axis=0)
@@ -277,7 +275,7 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
         return np.clip((g - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
 
     dists = []
-    with rasterio.open(ortho_path) as o, rasterio.open(truth_texture_path) as t:
+    with open_geotiff(ortho_path) as o, open_geotiff(truth_texture_path) as t:
         to_local = Transformer.from_crs(o.crs, frame.proj4, always_xy=True)
         to_tex = Transformer.from_crs(frame.proj4, t.crs, always_xy=True)
         # which windows are mostly mapped: the alpha band at 1/16 resolution
@@ -289,7 +287,7 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
                 h, w = min(window_px, o.height - r0), min(window_px, o.width - c0)
                 part = small[r0 // step:(r0 + h) // step + 1, c0 // step:(c0 + w) // step + 1]
                 if h >= 64 and w >= 64 and part.size and (part > 0).mean() > 0.3:
-                    wins.append(Window(c0, r0, w, h))
+                    wins.append(window(c0, r0, w, h))
         if len(wins) > max_windows:
             wins = [wins[k] for k in np.linspace(0, len(wins) - 1, max_windows).round().astype(int)]
         for win in wins:
@@ -299,8 +297,8 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
 
             def texture_px(rows, cols):
                 """True-texture (col, row) of orthomosaic pixel centres of this window."""
-                xs, ys = rasterio.transform.xy(wt, rows, cols, offset="center")
-                east, north = to_local.transform(np.asarray(xs), np.asarray(ys))
+                xs, ys = pixel_centres(wt, rows, cols)
+                east, north = to_local.transform(xs, ys)
                 if truth_T_est is not None:
                     # Map points lie on the seafloor: move them at its depth (a small tilt of the alignment times
                     # the depth of the frame's origin would otherwise look like a shift).
@@ -317,7 +315,7 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
             c_hi, r_hi = int(min(t.width, np.ceil(col.max()) + 3)), int(min(t.height, np.ceil(row.max()) + 3))
             if c_hi <= c_lo or r_hi <= r_lo:
                 continue
-            tex = t.read([1, 2, 3], window=Window(c_lo, r_lo, c_hi - c_lo, r_hi - r_lo)).astype(np.float32)
+            tex = t.read([1, 2, 3], window=window(c_lo, r_lo, c_hi - c_lo, r_hi - r_lo)).astype(np.float32)
             map_x = (col - 0.5 - c_lo).reshape(ortho.shape[1:]).astype(np.float32)
             map_y = (row - 0.5 - r_lo).reshape(ortho.shape[1:]).astype(np.float32)
             truth = np.stack([cv2.remap(tex[b], map_x, map_y, cv2.INTER_LINEAR, borderValue=0) for b in range(3)])

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from core.atomic import atomic_path
+from core.formats.geotiff import open_geotiff, read_geotiff, read_resampled
 
 
 def _plt():
@@ -19,10 +20,10 @@ def _plt():
     return plt
 
 
-def _extent_m(ds) -> tuple[float, float, float, float]:
+def _extent_m(transform, width: int, height: int) -> tuple[float, float, float, float]:
     """Raster extent in metres relative to its own top-left corner (east, north axes)."""
-    w = ds.width * ds.transform.a
-    h = ds.height * -ds.transform.e
+    w = width * transform.a
+    h = height * -transform.e
     return (0.0, w, 0.0, h)
 
 
@@ -34,16 +35,13 @@ def _save(fig, path: str | os.PathLike) -> str:
 
 
 def ortho_preview(ortho_tif: Path, out_png: Path, max_px: int = 1100) -> str:
-    import rasterio
-    from rasterio.enums import Resampling
-
     plt = _plt()
-    with rasterio.open(ortho_tif) as ds:
+    with open_geotiff(ortho_tif) as ds:
         f = max(1, int(np.ceil(max(ds.width, ds.height) / max_px)))
         shape = (max(1, ds.height // f), max(1, ds.width // f))
-        rgb = ds.read([1, 2, 3], out_shape=(3, *shape), resampling=Resampling.average)
-        alpha = ds.read(4, out_shape=shape, resampling=Resampling.nearest) if ds.count >= 4 else None
-        extent = _extent_m(ds)
+        rgb = read_resampled(ds, [1, 2, 3], shape, "average")
+        alpha = read_resampled(ds, 4, shape, "nearest") if ds.count >= 4 else None
+        extent = _extent_m(ds.transform, ds.width, ds.height)
         crs = ds.crs.to_string() if ds.crs else "no CRS"
         res = ds.transform.a
     img = np.moveaxis(rgb, 0, -1).astype(float) / 255.0
@@ -58,16 +56,14 @@ def ortho_preview(ortho_tif: Path, out_png: Path, max_px: int = 1100) -> str:
 
 
 def bathymetry_preview(bathy_tif: Path, out_png: Path) -> str:
-    import rasterio
-
     plt = _plt()
-    with rasterio.open(bathy_tif) as ds:
-        bands = ds.read().astype(float)
-        names = list(ds.descriptions)
-        extent = _extent_m(ds)
-        res = ds.transform.a
-        if ds.nodata is not None and not np.isnan(ds.nodata):
-            bands[bands == ds.nodata] = np.nan
+    raster = read_geotiff(bathy_tif)
+    bands = raster.bands.astype(float)
+    names = raster.descriptions
+    extent = _extent_m(raster.transform, bands.shape[2], bands.shape[1])
+    res = raster.transform.a
+    if raster.nodata is not None and not np.isnan(raster.nodata):
+        bands[bands == raster.nodata] = np.nan
     depth = bands[0]
     dy, dx = np.gradient(np.nan_to_num(depth, nan=np.nanmean(depth) if np.isfinite(depth).any() else 0), res)
     # Hillshade lit from the north-west, so relief reads as the model looks.

@@ -21,6 +21,7 @@ import numpy as np
 
 from core.atomic import atomic_open, atomic_path, atomic_write_text
 from core.errors import StageError
+from core.formats.geotiff import assembly_geotiff, copy_to_cog, write_window
 from pipeline.pair_products import pair_skip_reason
 from pipeline.stages import ItemFailure, Stage, forget_items, item_done, item_key, mark_item_done, peak_rss_mb
 
@@ -767,8 +768,6 @@ def _ortho_tile_item(item: dict, grid, frame, cfg, settings: dict) -> dict:
 
 def ortho(ctx) -> dict:
     """Orthomosaic (RGB COG) and bathymetry (depth, uncertainty, count), each tile by tile (Dive.ortho_tile)."""
-    import rasterio
-
     from core.formats.ply import read_ply
     from meshing.ortho import MapGrid, make_grid, tiles
 
@@ -836,17 +835,14 @@ def ortho(ctx) -> dict:
     wall = time.perf_counter() - t0
     # Assemble tile by tile into tiled GTiffs (bounded memory), then copy to COGs. The assembly files are temporary
     # and left uncompressed; the COG copy compresses on every core (the same bytes as one thread, less serial work)
-    from rasterio.crs import CRS
-    from rasterio.windows import Window
-
-    prof = dict(driver="GTiff", crs=CRS.from_epsg(grid.epsg), tiled=True, blockxsize=256, blockysize=256)
     tmp_rgb = dive.path("orthomosaic_assembly")
     tmp_bat = dive.path("bathymetry_assembly")
     n_valid = 0
-    with rasterio.open(tmp_rgb, "w", width=grid.width, height=grid.height, count=4, dtype="uint8",
-                       transform=grid.transform, **prof) as dst_rgb, \
-            rasterio.open(tmp_bat, "w", width=bgrid.width, height=bgrid.height, count=3, dtype="float32",
-                          transform=bgrid.transform, nodata=np.nan, **prof) as dst_bat:
+    with assembly_geotiff(tmp_rgb, width=grid.width, height=grid.height, count=4, dtype="uint8", epsg=grid.epsg,
+                          transform=grid.transform, descriptions=["red", "green", "blue", "alpha"]) as dst_rgb, \
+            assembly_geotiff(tmp_bat, width=bgrid.width, height=bgrid.height, count=3, dtype="float32",
+                             epsg=grid.epsg, transform=bgrid.transform, nodata=np.nan,
+                             descriptions=["depth_m", "uncertainty_m", "count"]) as dst_bat:
         for it in items:
             with np.load(it["out"]) as z:
                 (ir0, ir1), (ic0, ic1) = it["inner"]
@@ -854,24 +850,13 @@ def ortho(ctx) -> dict:
                 valid = z["valid"][ir0:ir1, ic0:ic1]
                 n_valid += int(valid.sum())
                 bands = np.concatenate([rgb.transpose(2, 0, 1), (valid[None] * 255).astype(np.uint8)])
-                win = Window(it["cols"][0] + ic0, it["rows"][0] + ir0, ic1 - ic0, ir1 - ir0)
-                dst_rgb.write(bands, window=win)
+                write_window(dst_rgb, bands, it["cols"][0] + ic0, it["rows"][0] + ir0)
                 if "depth" in z:
-                    (br0, br1), (bc0, bc1) = it["bathy"]["rows"], it["bathy"]["cols"]
+                    br0, bc0 = it["bathy"]["rows"][0], it["bathy"]["cols"][0]
                     b = np.stack([z["depth"], z["uncertainty"], z["count"].astype(np.float32)]).astype(np.float32)
-                    dst_bat.write(b, window=Window(bc0, br0, bc1 - bc0, br1 - br0))
-        for i, d in enumerate(["red", "green", "blue", "alpha"], 1):
-            dst_rgb.set_band_description(i, d)
-        for i, d in enumerate(["depth_m", "uncertainty_m", "count"], 1):
-            dst_bat.set_band_description(i, d)
-    from rasterio.shutil import copy as rio_copy
-
-    with atomic_path(dive.path("orthomosaic")) as tmp:
-        rio_copy(str(tmp_rgb), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
-                 num_threads="ALL_CPUS")
-    with atomic_path(dive.path("bathymetry")) as tmp:
-        rio_copy(str(tmp_bat), str(tmp), driver="COG", compress="DEFLATE", overview_resampling="average",
-                 num_threads="ALL_CPUS")
+                    write_window(dst_bat, b, bc0, br0)
+    copy_to_cog(tmp_rgb, dive.path("orthomosaic"))
+    copy_to_cog(tmp_bat, dive.path("bathymetry"))
     tmp_rgb.unlink()
     tmp_bat.unlink()
     ctx.log.info("ortho: %dx%d px at %.3f m (EPSG:%d), %d tiles in %.1f s", grid.width, grid.height,

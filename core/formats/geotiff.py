@@ -5,8 +5,8 @@ Writers:
 * `assembly_geotiff` + `write_window` + `copy_to_cog`: a map too large for memory (orthomosaic, bathymetry), written
   window by window into an uncompressed tiled GTiff, then copied to a COG (deflate, average overviews) on every core.
 Readers:
-* `read_geotiff`: every band with its georeference; `open_geotiff` for windowed or resampled reads of a large map;
-  `pixel_centres` maps (row, col) to CRS coordinates.
+* `read_geotiff`: every band with its georeference; `open_geotiff` for windowed (`window`) or resampled
+  (`read_resampled`) reads of a large map; `pixel_centres` maps (row, col) to CRS coordinates.
 Every writer makes its file atomically (core.atomic).
 """
 
@@ -110,6 +110,23 @@ def open_geotiff(path: str | os.PathLike):
         return rasterio.open(path)
     except (rasterio.errors.RasterioIOError, OSError) as e:
         raise SensorDataError(f"{path}: not a readable GeoTIFF ({e})") from None
+
+
+def window(col0: int, row0: int, width: int, height: int):
+    """The pixel window (col0, row0, width, height) of a dataset from `open_geotiff`, for `ds.read(..., window=)`
+    and `ds.window_transform`."""
+    from rasterio.windows import Window
+
+    return Window(col0, row0, width, height)
+
+
+def read_resampled(ds, bands: int | list[int], shape: tuple[int, int], method: str = "average") -> np.ndarray:
+    """Band(s) (1-based) of a dataset from `open_geotiff` resampled to `shape` (h, w) by `method` (a rasterio
+    Resampling name: "average", "nearest", ...); (h, w) for one band, (C, h, w) for a list."""
+    from rasterio.enums import Resampling
+
+    out_shape = shape if isinstance(bands, int) else (len(bands), *shape)
+    return ds.read(bands, out_shape=out_shape, resampling=Resampling[method])
 
 
 def read_geotiff(path: str | os.PathLike) -> GeoRaster:

@@ -56,6 +56,25 @@ def test_assembly_windows_copy_into_a_cog_with_descriptions(tmp_path):
         read_geotiff(tmp_path / "bad.tif")
 
 
+def test_window_and_resampled_reads_of_an_open_geotiff(tmp_path):
+    from rasterio.transform import from_origin
+
+    from core.formats.geotiff import open_geotiff, pixel_centres, read_resampled, window, write_geotiff
+
+    bands = np.arange(3 * 8 * 12, dtype=np.float32).reshape(3, 8, 12)
+    write_geotiff(tmp_path / "m.tif", bands, 32756, from_origin(100.0, 200.0, 0.5, 0.5))
+    with open_geotiff(tmp_path / "m.tif") as ds:
+        win = window(4, 2, 6, 3)
+        np.testing.assert_array_equal(ds.read([1, 2], window=win), bands[:2, 2:5, 4:10])
+        x, y = pixel_centres(ds.window_transform(win), np.array([0]), np.array([0]))
+        np.testing.assert_allclose([x[0], y[0]], [100.0 + 4 * 0.5 + 0.25, 200.0 - 2 * 0.5 - 0.25])
+        mean = read_resampled(ds, [1, 3], (4, 6), "average")
+        nearest = read_resampled(ds, 2, (4, 6), "nearest")
+    assert mean.shape == (2, 4, 6) and nearest.shape == (4, 6)
+    np.testing.assert_allclose(mean, bands[[0, 2]].reshape(2, 4, 2, 6, 2).mean(axis=(2, 4)))
+    assert set(np.unique(nearest)) <= set(np.unique(bands[1]))
+
+
 def test_write_ply_equals_ply_bytes_and_reads_back_with_a_comment(tmp_path):
     from core.formats.ply import _read_own_ply, ply_bytes, read_ply, write_ply
 
