@@ -118,7 +118,8 @@ def main() -> None:
                     help="print the table of an earlier run (its reports and memory samples) without processing")
     args = ap.parse_args()
 
-    from pipeline.cli import configure_logging, main as cli_main
+    from pipeline.cli import main as cli_main
+    from pipeline.logs import configure_logging
     from pipeline.runner import process_dive
 
     configure_logging(quiet=True)

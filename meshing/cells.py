@@ -40,7 +40,8 @@ class Cell:
         return (x0 - m, y0 - m, x1 + m, y1 + m)
 
 
-def _overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> bool:
+def overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> bool:
+    """Whether boxes (x_min, y_min, x_max, y_max) overlap, touching included."""
     return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
 
 
@@ -76,7 +77,7 @@ def plan_cells(pair_bounds_xy: list[tuple[float, float, float, float]], cfg: Mes
     out = []
     for (i, j) in sorted(cells):
         cell = Cell(i, j, s, cfg.cell_margin_m)
-        members = [k for k, b in enumerate(pair_bounds_xy) if np.all(np.isfinite(b)) and _overlaps(b, cell.fuse_bounds)]
+        members = [k for k, b in enumerate(pair_bounds_xy) if np.all(np.isfinite(b)) and overlaps(b, cell.fuse_bounds)]
         out.append((cell, members))
     return out
 

@@ -1,6 +1,6 @@
 """Comparison plots of navigation solutions (after Williams et al. 2010, figs 7-10), matplotlib Agg, PNG.
 
-Every function takes trajectories and arrays and returns the figure it saved; `pipeline/commands/compare.py` chooses
+Every function takes trajectories and arrays and returns the figure it saved; `pipeline/nav_compare.py` chooses
 the paths. Solutions are a dict name -> Trajectory (world_T_cam at image times, covariances optional).
 """
 

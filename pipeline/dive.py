@@ -216,10 +216,6 @@ class Dive:
             raise KeyError(f"no product named {name!r}" + (f"; did you mean {close[0]!r}?" if close else "")) from None
         return self._at(rel, make_parent)
 
-    def product(self, rel: str | os.PathLike) -> Path:
-        """A product path by its relative path: being replaced by `path(name)` and the per-item methods."""
-        return self._at(str(rel))
-
     def _at(self, rel: str, make_parent: bool = True) -> Path:
         p = self.products / rel
         if make_parent:

@@ -826,7 +826,8 @@ def _split_where(msg: str, root: Path) -> tuple[str, str]:
     return where, m.group(2)
 
 
-def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None = None) -> CheckResult:
+def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None = None,
+               nav_cfg=None) -> CheckResult:
     """Validate a dive folder: dive.yaml, every navigation stream, image pairs, calibration. Reads only.
 
     `out`: the products folder, whose dive.yaml (written by `seafloor init DIVE --out DIR`) wins over the dive's.
@@ -891,7 +892,7 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
                 continue
             res.problem(False, ex[0] if ex else "navigation", f"{reason}: {n}"
                         + (f" (also {', '.join(ex[1:3])})" if len(ex) > 1 else ""))
-        _check_nav_plausibility(res, root, spec, nav)
+        _check_nav_plausibility(res, root, spec, nav, nav_cfg)
         if nav.images is not None:
             res.n_pairs = len(nav.images)
             res.streams.append(stream_stats("image pairs", nav.images.stamp_s, min_gap_s=5.0))
@@ -1040,8 +1041,10 @@ def _check_calibration(res: CheckResult, root: Path, spec, scan):
     return calib
 
 
-def _check_nav_plausibility(res: CheckResult, root: Path, spec, nav) -> None:
-    """Depths, depth steps, headings and USBL fixes the vehicle cannot have produced: counted warnings."""
+def _check_nav_plausibility(res: CheckResult, root: Path, spec, nav, nav_cfg=None) -> None:
+    """Depths, depth steps, headings and USBL fixes the vehicle cannot have produced: counted warnings.
+
+    nav_cfg: the navigation settings of the run (NavConfig); by default the dive's own (DIVE/config.yaml)."""
     from core.frames import lever_arm_pose
     from pipeline.check_inputs import Findings, LogIndex, depth_findings, heading_findings, index_logs, usbl_findings
     from core.formats.load import raw_nav_files
@@ -1058,12 +1061,13 @@ def _check_nav_plausibility(res: CheckResult, root: Path, spec, nav) -> None:
                             spec.limits),
              heading_findings(idx.headings)]
     body_T = {k.removeprefix("body_T_"): lever_arm_pose(v[:3], v[3:]) for k, v in vars(spec.lever_arms).items()}
-    try:  # the dive's own noise figures (DIVE/config.yaml), as the navigation will use them
-        from pipeline.config import load_config
+    if nav_cfg is None:
+        try:  # the dive's own noise figures (DIVE/config.yaml), as the navigation will use them
+            from pipeline.config import load_config
 
-        nav_cfg = load_config("default", root).nav
-    except SeafloorError:
-        nav_cfg = None
+            nav_cfg = load_config("default", root).nav
+        except SeafloorError:
+            nav_cfg = None
     uf, note = usbl_findings(nav, body_T, spec.limits, lambda t: idx.at("SSBL_FIX", t - off.usbl), nav_cfg)
     parts.append(uf)
     if note:

@@ -7,13 +7,14 @@ import json
 
 from core.atomic import atomic_write_text
 from core.errors import DiveLayoutError
+from pipeline.stages_nav import DEAD_RECKONING_SETTINGS
 
 
 def check(ctx) -> dict:
     from pipeline.inspect_dive import check_dive, format_check
 
     dive = ctx.dive
-    res = check_dive(dive.root, n_image_pairs=3, out=dive.products)
+    res = check_dive(dive.root, n_image_pairs=3, out=dive.products, nav_cfg=ctx.cfg.nav)
     text = format_check(res)
     atomic_write_text(dive.path("check_text"), text + "\n")
     atomic_write_text(dive.path("check"), json.dumps(res.to_dict(), indent=2, default=float) + "\n")
@@ -36,5 +37,5 @@ def check(ctx) -> dict:
     }
 
 
-# no settings: check_dive takes none of the run's configuration (it reads the dive's own config.yaml, a raw input)
-STAGES = [("check", check, ["raw:*"], ["check"], ())]
+# the USBL plausibility check dead-reckons between fixes with the run's navigation settings
+STAGES = [("check", check, ["raw:*"], ["check"], DEAD_RECKONING_SETTINGS)]

@@ -695,11 +695,6 @@ def lod(ctx) -> dict:
 
 # --- ortho ----------------------------------------------------------------------------------------------------
 
-def _overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> bool:
-    """Whether boxes (x_min, y_min, x_max, y_max) overlap, touching included (as meshing.cells plans its cells)."""
-    return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
-
-
 def _cells_near(cell_plys: list[tuple[tuple[float, float, float, float], str]], bounds, margin: float) -> list[str]:
     x0, y0, x1, y1 = bounds
     return [p for (b, p) in cell_plys if b[0] <= x1 + margin and x0 - margin <= b[2] and b[1] <= y1 + margin
@@ -769,6 +764,7 @@ def _ortho_tile_item(item: dict, grid, frame, cfg, settings: dict) -> dict:
 def ortho(ctx) -> dict:
     """Orthomosaic (RGB COG) and bathymetry (depth, uncertainty, count), each tile by tile (Dive.ortho_tile)."""
     from core.formats.ply import read_ply
+    from meshing.cells import overlaps
     from meshing.ortho import MapGrid, make_grid, tiles
 
     cfg = ctx.cfg.mesh
@@ -811,11 +807,11 @@ def ortho(ctx) -> dict:
         n, e = grid.local_ne(frame, rr, cc)
         tb = (float(n.min()), float(e.min()), float(n.max()), float(e.max()))
         near = _cells_near(cell_plys, tb, 0.3)
-        members = [j for j, b in enumerate(pair_bounds) if _overlaps(b, tb)]
+        members = [j for j, b in enumerate(pair_bounds) if overlaps(b, tb)]
         r0, c0 = rows.start + inner_r.start, cols.start + inner_c.start
         br = (r0 // ratio, -(-(rows.start + inner_r.stop) // ratio))
         bc = (c0 // ratio, -(-(cols.start + inner_c.stop) // ratio))
-        atlases = [a for a in cell_atlases if _overlaps(a["core"], tb)]
+        atlases = [a for a in cell_atlases if overlaps(a["core"], tb)]
         items.append({"out": str(dive.ortho_tile(k)), "cells": near,
                       "rows": (rows.start, rows.stop), "cols": (cols.start, cols.stop),
                       "inner": ((inner_r.start, inner_r.stop), (inner_c.start, inner_c.stop)),
@@ -870,14 +866,15 @@ def ortho(ctx) -> dict:
 
 
 STAGES = [
-    Stage("pair_meshes", pair_meshes, ["slam.tum", "pairs"], ["pair_meshes", "pairs_index", "surfaces"],
+    # raw:* where a stage reads raw inputs itself (images, DVL altitudes, calibration, dive.yaml's levels and origin)
+    Stage("pair_meshes", pair_meshes, ["raw:*", "slam.tum", "pairs"], ["pair_meshes", "pairs_index", "surfaces"],
           STAGE_SETTINGS["pair_meshes"],
           prepare=prepare_pair_meshes, prepare_inputs=["pairs"], prepare_after="loop_closures"),
     ("fuse", fuse, ["pairs_index", "pair_meshes"], ["fused"], STAGE_SETTINGS["fuse"]),
-    ("texture", texture, ["fused", "pairs_index", "colour_model"],
+    ("texture", texture, ["raw:*", "fused", "pairs_index", "colour_model"],
      ["model.ply", "model.obj", "model.mtl", "model.glb", "model.crs.json", "model.prj"], STAGE_SETTINGS["texture"]),
     ("lod", lod, ["model.ply"], ["tileset"], STAGE_SETTINGS["lod"]),
     # the pair meshes for the bathymetry's spread, the colour model for mesh.ortho_source = "views"
-    ("ortho", ortho, ["fused", "pairs_index", "pair_meshes", "model.glb", "colour_model"],
+    ("ortho", ortho, ["raw:*", "fused", "pairs_index", "pair_meshes", "model.glb", "colour_model"],
      ["orthomosaic", "bathymetry"], STAGE_SETTINGS["ortho"]),
 ]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 
-from pipeline.nav_compare import compare, format_table  # noqa: F401 - the command's core, also imported from here
 
 NAME = "compare"
 HELP = "compare navigation solutions (TUM or CSV): metrics table, track/difference/uncertainty/innovation plots"
@@ -49,6 +48,7 @@ def _expand(paths: list[str]) -> list:
 
 def run(args: argparse.Namespace) -> int:
     from core.errors import SeafloorError
+    from pipeline.nav_compare import compare, format_table
 
     paths = _expand(args.solutions)
     if len(paths) < 1:

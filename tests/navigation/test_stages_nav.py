@@ -65,7 +65,8 @@ def test_stages_list_is_well_formed():
 
 
 def test_compare_writes_table_plots_and_html(tiny_dive, products, tmp_path):
-    from pipeline.commands.compare import _expand, compare, format_table
+    from pipeline.commands.compare import _expand
+    from pipeline.nav_compare import compare, format_table
     from pipeline.stages_nav import dead_reckoning, slam_initial
 
     ctx = _ctx(tiny_dive, products)

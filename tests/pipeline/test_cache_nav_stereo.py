@@ -75,8 +75,8 @@ NAV_GRAPH = {"slam_initial", "loop_closures", "bundle_adjust"}
 
 
 @pytest.mark.parametrize("setting, stale", [
-    ("nav.usbl_sigma_m=4.0", {"dead_reckoning"} | NAV_GRAPH),
-    ("nav.start_at=origin", {"dead_reckoning"} | NAV_GRAPH),
+    ("nav.usbl_sigma_m=4.0", {"check", "dead_reckoning"} | NAV_GRAPH),  # check dead-reckons between USBL fixes
+    ("nav.start_at=origin", {"check", "dead_reckoning"} | NAV_GRAPH),
     ("nav.robust_k=2.5", NAV_GRAPH),  # the graph's, not the dead reckoning's
     ("nav.usbl_mode=all", NAV_GRAPH),
     ("stereo.colour_model_images=10", {"colour_model"}),
