@@ -22,14 +22,7 @@ COMMANDS = ["demo", "process", "init", "check", "simulate", "plan", "compare", "
 
 
 def _command_modules() -> list:
-    mods = []
-    for name in COMMANDS:
-        try:
-            mods.append(importlib.import_module(f"pipeline.commands.{name}"))
-        except ModuleNotFoundError as e:
-            if e.name != f"pipeline.commands.{name}":
-                raise
-    return mods
+    return [importlib.import_module(f"pipeline.commands.{name}") for name in COMMANDS]
 
 
 def build_parser() -> argparse.ArgumentParser:

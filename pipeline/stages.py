@@ -277,24 +277,15 @@ def _is_big(a: Any) -> bool:
 
     if isinstance(a, dict):
         return any(_is_big(v) for v in a.values())
-    try:
-        import numpy as np
+    import numpy as np
 
-        if isinstance(a, np.ndarray):
-            return a.nbytes > 1_000_000
-    except ImportError:
-        pass
+    if isinstance(a, np.ndarray):
+        return a.nbytes > 1_000_000
     return sys.getsizeof(a) > 1_000_000
 
 
 def _load_module_stages(module_name: str) -> list[Stage]:
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as e:
-        if e.name == module_name:
-            logger.debug("stage module %s not present", module_name)
-            return []
-        raise
+    module = importlib.import_module(module_name)
     return [Stage(*row) if not isinstance(row, Stage) else row for row in getattr(module, "STAGES", [])]
 
 

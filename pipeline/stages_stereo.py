@@ -250,41 +250,22 @@ def _vo_task(ij: tuple[int, int], pair_files: list[str], rp_cfg):
     return relative_pose(read_pair_product(pair_files[i]), read_pair_product(pair_files[j]), rp_cfg, i, j)
 
 
-def _as_cam_trajectory(sol):
-    """The world_T_cam Trajectory in whatever the navigation solver returns."""
-    from core.trajectory import Trajectory
-
-    if isinstance(sol, Trajectory):
-        return sol
-    for name in ("camera", "cam", "camera_trajectory", "trajectory_cam", "world_T_cam", "trajectory"):
-        t = getattr(sol, name, None)
-        if isinstance(t, Trajectory):
-            return t
-    from core.errors import StageError
-
-    raise StageError(f"navigation.graph.solve returned {type(sol).__name__} without a camera Trajectory")
-
-
 def _solver(ctx, n_pairs: int):
     """(initial trajectory, solve(constraints), name): the navigation graph (built once, re-solved with each new set
     of closures), or an odometry pose graph over slam_initial.tum when the navigation graph cannot be used."""
     from core.trajectory import read_tum
+    from navigation.graph import NavGraph
 
-    why = "navigation.graph not available"
     try:
-        from navigation.graph import NavGraph
-
         g = NavGraph(ctx.dive.nav, ctx.dive.body_T_sensors, ctx.cfg.nav)
 
         def solve(constraints):
-            return _as_cam_trajectory(g.solve(list(constraints)))
+            return g.solve(list(constraints)).camera
 
         initial = solve([])
         if len(initial) == n_pairs:
             return initial, solve, "navigation.graph"
         why = f"navigation.graph returned {len(initial)} camera poses for {n_pairs} pairs"
-    except ImportError:
-        pass
     except (RuntimeError, ValueError) as e:  # e.g. gtsam IndeterminateLinearSystem on a dive without USBL
         why = f"navigation.graph failed: {str(e).strip().splitlines()[0][:200]}"
     from stereo.loops import odometry_pose_graph
@@ -403,17 +384,17 @@ def loop_closures(ctx) -> dict:
 def _bundle_nav(dive, cfg, n_pairs: int):
     """(NavFactors, camera trajectory, description): the navigation graph's factors with its loop-closure solution
     as the starting point, or (None, None, why) when the navigation graph cannot be used."""
+    import gtsam
+
+    from core.formats.constraints import read_loop_closures_csv
+    from navigation.graph import NavGraph
+    from stereo.bundle import NavFactors
+
     try:
-        import gtsam
-
-        from core.formats.constraints import read_loop_closures_csv
-        from navigation.graph import NavGraph
-        from stereo.bundle import NavFactors
-
         closures = [r.constraint for r in read_loop_closures_csv(dive.require("loop_closures")) if r.accepted]
         g = NavGraph(dive.nav, dive.body_T_sensors, cfg.nav)
         sol = g.solve(closures)
-        cam = _as_cam_trajectory(sol)
+        cam = sol.camera
         if len(cam) != n_pairs:
             return None, None, f"navigation.graph returned {len(cam)} camera poses for {n_pairs} pairs"
         X = gtsam.symbol_shorthand.X
@@ -423,9 +404,7 @@ def _bundle_nav(dive, cfg, n_pairs: int):
         nodes = np.asarray(g.image_nodes, int)
         return (NavFactors(g.graph, values, lambda k: X(int(nodes[k])), np.asarray(g.body_T["cam_left"], float)),
                 cam, f"navigation.graph factors ({g.graph.size()})")
-    except ImportError:
-        return None, None, "navigation.graph not available"
-    except (RuntimeError, ValueError, AttributeError) as e:
+    except (RuntimeError, ValueError) as e:  # e.g. gtsam IndeterminateLinearSystem on a dive without USBL
         return None, None, f"navigation.graph failed: {str(e).strip().splitlines()[0][:200]}"
 
 
