@@ -57,7 +57,7 @@ def image_sharpness(image: np.ndarray) -> float:
 
     img = np.asarray(image, np.float32)
     if img.ndim == 3:
-        # the channels' mean, by OpenCV: numpy's mean over a last axis of 3 takes 7x longer on a 1360x1024 image
+        # the channels' mean, by OpenCV: numpy's mean over a short last axis is much slower (docs/performance.md)
         img = cv2.transform(img, np.full((1, img.shape[2]), 1.0 / img.shape[2], np.float32))
     return float(cv2.Laplacian(img, cv2.CV_32F).var())
 

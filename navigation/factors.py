@@ -149,8 +149,9 @@ def usbl_covariance(position_ned_m: np.ndarray, ship_ne_m: np.ndarray, range_sig
 
 
 # ---- C++ equivalents (gtsam.GPSFactor on the body origin), used by default for speed ----
-# A CustomFactor calls back into Python for every error and Jacobian; inside Levenberg-Marquardt that costs ~50x
-# more than the C++ factors (GIL hand-offs), so the graph uses these unless NavConfig.python_factors is set. The
+# A CustomFactor calls back into Python for every error and Jacobian; inside Levenberg-Marquardt that costs far
+# more than the C++ factors (GIL hand-offs; docs/performance.md), so the graph uses these unless
+# NavConfig.python_factors is set. The
 # lever arm is rotated once by the measured attitude (an error of |arm| x attitude error, about 1 cm here).
 
 def depth_factor_fast(key: int, z_body_origin_m: float, sigma_m: float) -> gtsam.GPSFactor:

@@ -38,7 +38,7 @@ PREPARE_PRIORITY = -10
 # Modules that contribute stages. Each defines STAGES = [Stage(name, fn, inputs, outputs, settings, ...)].
 STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
                  "pipeline.stages_evaluate", "pipeline.stages_report"]
-# The pipeline order (issue 7); a stage not named here runs after the named ones of its module.
+# The pipeline order; a stage not named here runs after the named ones of its module.
 ORDER = ["check", "colour_model", "dead_reckoning", "slam_initial", "stereo_pairs", "loop_closures", "bundle_adjust",
          "pair_meshes", "fuse", "texture", "lod", "ortho", "evaluate", "report"]
 
@@ -477,7 +477,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                     raise StageError(f"{stage.name}: input {dive.path(rel, make_parent=False)} is missing "
                                      f"(run the stage that makes it first, or drop --from)")
             # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release
-            # the GIL), not before it: 2.3 s of the driver for the survey's 1,232 pair products
+            # the GIL), not before it: hashing every pair product would otherwise hold up the driver
             fp_future = hasher.submit(fingerprint, dive, stage, cfg, cache) if fp is None else None
             ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
                           log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,

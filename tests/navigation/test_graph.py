@@ -1,4 +1,4 @@
-"""Truth-based tests of the navigation graph on the simulator's demo dive (the must-show points of issue 4)."""
+"""Truth-based tests of the navigation graph on the simulator's demo dive."""
 import gtsam
 import numpy as np
 import pytest

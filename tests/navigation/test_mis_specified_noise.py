@@ -1,4 +1,4 @@
-"""Noise we did not choose (issue 16, point 6): the simulated sensors worse than, or different from, NavConfig().
+"""Noise we did not choose: the simulated sensors worse than, or different from, NavConfig().
 
 Navigation-only dives of the demo preset shrunk to an 8 x 8 m grid of 3 lines each way (275 s of vehicle time, 230
 pairs; surface, descent to 30 m, survey, ascent), seeds 0-3, every case against the default NavConfig. Figures per
