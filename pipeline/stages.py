@@ -49,7 +49,8 @@ class Stage:
     fn: Callable[["Context"], dict]
     inputs: Sequence[str] = ()
     """Products it reads, by name (pipeline.dive.LAYOUT), or raw paths prefixed with 'raw:' ('raw:*' = every raw
-    input that dive.yaml names); folders are hashed whole."""
+    input that dive.yaml names); folders are hashed whole. A name ending in '?' is read when it exists (hashed as
+    present or missing) and is not required."""
     outputs: Sequence[str] = ()
     """Products it writes, by name; one it cannot make for a dive is named, with why, in its result's "not_made"."""
     settings: Sequence[str] = ()
@@ -372,7 +373,7 @@ def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
     h = hashlib.sha256()
     h.update(f"{VERSION}|{stage.name}".encode())
     h.update(json.dumps(settings_dict(cfg, stage.settings), sort_keys=True, default=str).encode())
-    for rel in stage.inputs:
+    for rel in (r.rstrip("?") for r in stage.inputs):
         if rel.startswith("raw:"):
             # Raw inputs are read-only and large (images): size and mtime identify them.
             bases = dive.raw_inputs() if rel == "raw:*" else [dive.raw(rel[4:])]
@@ -473,7 +474,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 launch(s)
             deferred = [s for s in deferred if s.name != stage.name]
             for rel in stage.inputs:
-                if not rel.startswith("raw:") and not dive.path(rel, make_parent=False).exists():
+                if not rel.startswith("raw:") and not rel.endswith("?") and not dive.path(rel, make_parent=False).exists():
                     raise StageError(f"{stage.name}: input {dive.path(rel, make_parent=False)} is missing "
                                      f"(run the stage that makes it first, or drop --from)")
             # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release

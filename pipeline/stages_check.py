@@ -7,7 +7,7 @@ import json
 
 from core.atomic import atomic_write_text
 from core.errors import DiveLayoutError
-from pipeline.stages_nav import DEAD_RECKONING_SETTINGS
+from pipeline.stages_nav import DEAD_RECKON_SETTINGS
 
 
 def check(ctx) -> dict:
@@ -38,4 +38,4 @@ def check(ctx) -> dict:
 
 
 # the USBL plausibility check dead-reckons between fixes with the run's navigation settings
-STAGES = [("check", check, ["raw:*"], ["check"], DEAD_RECKONING_SETTINGS)]
+STAGES = [("check", check, ["raw:*"], ["check"], DEAD_RECKON_SETTINGS)]

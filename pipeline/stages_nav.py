@@ -20,13 +20,16 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 
-DEAD_RECKONING_SETTINGS = [
+DEAD_RECKON_SETTINGS = [
     "nav.dvl_velocity_sigma_mps", "nav.dvl_rate_hz", "nav.dvl_scale_sigma", "nav.dvl_max_gap_s",
     "nav.dvl_dropout_sigma_mps", "nav.depth_sigma_m", "nav.roll_pitch_sigma_deg", "nav.heading_sigma_deg",
-    "nav.heading_bias_sigma_deg", "nav.usbl_range_sigma_m", "nav.usbl_bearing_sigma_deg", "nav.usbl_sigma_m",
-    "nav.usbl_max_range_m", "nav.gps_sigma_m", "nav.start_at", "nav.outlier_chi2_quantile",
+    "nav.heading_bias_sigma_deg", "nav.usbl_range_sigma_m", "nav.usbl_sigma_m", "nav.usbl_max_range_m",
+    "nav.gps_sigma_m", "nav.start_at",
 ]
-"""What navigation.dead_reckoning.dead_reckon and navigation.consistency.dead_reckoning_consistency read."""
+"""What navigation.dead_reckoning.dead_reckon reads (check dead-reckons between USBL fixes with it)."""
+
+DEAD_RECKONING_SETTINGS = DEAD_RECKON_SETTINGS + ["nav.usbl_bearing_sigma_deg", "nav.outlier_chi2_quantile"]
+"""What the dead_reckoning stage reads: dead_reckon and navigation.consistency.dead_reckoning_consistency."""
 
 NAV_GRAPH_SETTINGS = DEAD_RECKONING_SETTINGS + [
     "nav.estimate_heading_bias", "nav.heading_bias_interval_s", "nav.heading_bias_step_sigma_deg",

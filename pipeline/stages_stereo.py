@@ -547,7 +547,7 @@ STAGES = [
     ("colour_model", colour_model, ["raw:*"], ["colour_model"], COLOUR_MODEL_SETTINGS),
     ("stereo_pairs", stereo_pairs, ["raw:*"], ["pairs"], PAIR_SETTINGS),
     # raw:*: both read the dive's navigation and calibration themselves
-    ("loop_closures", loop_closures, ["raw:*", "pairs", "slam_initial.tum", "dead_reckoning.tum"],
+    ("loop_closures", loop_closures, ["raw:*", "pairs", "slam_initial.tum", "dead_reckoning.tum?"],
      ["loop_closures", "slam_pose_graph.tum", "pose_graph", "registration_errors", "visual_odometry"],
      LOOP_CLOSURES_SETTINGS),
     ("bundle_adjust", bundle_adjust, ["raw:*", "pairs", "slam_pose_graph.tum", "pose_graph", "loop_closures",

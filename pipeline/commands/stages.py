@@ -19,5 +19,5 @@ def run(args: argparse.Namespace) -> int:
     for s in all_stages():
         print(f"{s.name:16s} {', '.join(LAYOUT.get(o, o) for o in s.outputs) or '-'}")
         if s.inputs:
-            print(f"{'':16s}   from {', '.join(LAYOUT.get(i, i) for i in s.inputs)}")
+            print(f"{'':16s}   from {', '.join(LAYOUT.get(i.rstrip('?'), i) for i in s.inputs)}")
     return 0

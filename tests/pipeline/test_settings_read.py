@@ -44,8 +44,6 @@ NOT_EXERCISED: dict[str, dict[str, str]] = {
 """Declared settings that neither run on the tiny dive reads, by stage: {stage: {setting: why}}."""
 
 OVER_DECLARED: dict[str, dict[str, str]] = {
-    "check": {s: "check_inputs.usbl_findings only dead-reckons; dead_reckoning_consistency, which reads it, is "
-                 "not run by check" for s in ("nav.usbl_bearing_sigma_deg", "nav.outlier_chi2_quantile")},
     "slam_initial": {"nav.robust_max_iterations": "NavGraph.solve runs its robust re-solve only with loop closures "
                                                   "or a starting estimate, and slam_initial passes neither"},
 }

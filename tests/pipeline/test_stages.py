@@ -215,3 +215,17 @@ def test_a_stage_may_leave_out_an_output_it_says_it_cannot_make(dive):
     silent = Stage("d", lambda ctx: {}, [], ["d"])
     with pytest.raises(StageError, match="finished without writing d"):
         run_stages(dive, load_config("default"), [silent])
+
+
+def test_an_optional_input_is_hashed_when_present_and_not_required(dive):
+    """An input named with a trailing '?' (loop_closures' dead reckoning): the stage runs without it, and its
+    appearing (or changing) makes the stage stale."""
+    stage = Stage("b", _make_b, ["a_out", "c?"], ["b"])
+    cfg = load_config("default")
+    run_stages(dive, cfg, STAGES[:1] + [stage])
+    assert CALLS == ["a", "b"]
+    run_stages(dive, cfg, [stage])
+    assert CALLS == ["a", "b"]  # fresh
+    atomic_write_text(dive.path("c"), "c")
+    run_stages(dive, cfg, [stage])
+    assert CALLS == ["a", "b", "b"]
