@@ -7,7 +7,6 @@ docs/architecture.md after a change of the graph; the last test fails while that
 from __future__ import annotations
 
 import ast
-import re
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -96,8 +95,8 @@ def test_no_module_takes_another_modules_private_names():
     assert not bad, "\n".join(bad)
 
 
-def _stage_modules() -> dict[str, Path]:
-    return {m: p for m, p in _modules().items() if re.fullmatch(r"pipeline\.stages_\w+", m)}
+def _pipeline_modules_but_dive() -> dict[str, Path]:
+    return {m: p for m, p in _modules().items() if m.startswith("pipeline") and m != "pipeline.dive"}
 
 
 def test_only_evaluate_reads_truth():
@@ -111,13 +110,14 @@ def test_only_evaluate_reads_truth():
     assert not bad, "only evaluate may read truth/:\n" + "\n".join(bad)
 
 
-def test_stage_code_builds_no_product_path_by_string():
-    """Dive owns every product path by name (pipeline.dive.LAYOUT and its methods)."""
+def test_pipeline_code_builds_no_product_path_by_string():
+    """Dive owns every product path by name (pipeline.dive.LAYOUT and its methods): no other module of pipeline/
+    spells one (help texts, with spaces, may name them)."""
     bad = []
-    for module, path in _stage_modules().items():
+    for module, path in _pipeline_modules_but_dive().items():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Constant) and isinstance(node.value, str) \
-                    and node.value.startswith(PRODUCT_DIRS) and "\n" not in node.value:
+                    and node.value.startswith(PRODUCT_DIRS) and not any(c.isspace() for c in node.value):
                 bad.append(f"{module}:{node.lineno} {node.value!r}")
             elif isinstance(node, ast.Attribute) and node.attr == "product":
                 bad.append(f"{module}:{node.lineno} .product(...)")
