@@ -104,6 +104,18 @@ def compare(paths: Sequence[str | os.PathLike], truth_path: str | os.PathLike | 
     return {"table": table, "figures": figs, "html": str(out / "compare.html")}
 
 
+def compare_dive(dive, out: Path, truth_path: str | os.PathLike | None = None) -> tuple[list[Path], dict] | None:
+    """`compare` over every trajectory product of a dive (with its loop closures and the initial solution's
+    residuals), into `out`: (the trajectories compared, compare's result), or None when there is none yet."""
+    from pipeline.dive import TRAJECTORIES
+
+    paths = [p for p in (dive.trajectory(s) for s in TRAJECTORIES) if p.exists()]
+    if not paths:
+        return None
+    return paths, compare(paths, truth_path, out, dive.path("loop_closures", make_parent=False),
+                          {"slam_initial": dive.path("slam_initial_residuals", make_parent=False)})
+
+
 def format_table(table: dict[str, dict]) -> str:
     """compare's table as fixed-width text, one solution a line."""
     cols = sorted({k for row in table.values() for k in row}, key=lambda k: (k != "poses", k))

@@ -81,17 +81,16 @@ def _trajectory(dive, stem: str):
 def _navigation_figures(dive, truth_path: Path) -> list[str]:
     """The trajectories against the truth, as the report draws them against each other (pipeline.nav_compare):
     tracks, position error, 2-sigma uncertainty, innovations and loop-closure registration errors."""
-    from pipeline.nav_compare import compare
+    from pipeline.nav_compare import compare_dive
 
-    paths = [p for p in (dive.trajectory(s) for s in TRAJECTORIES) if p.exists()]
-    if not paths:
-        return []
     try:
-        res = compare(paths, truth_path, dive.path("evaluation_nav"), dive.path("loop_closures", make_parent=False),
-                      {"slam_initial": dive.path("slam_initial_residuals", make_parent=False)})
+        made = compare_dive(dive, dive.path("evaluation_nav"), truth_path)
     except Exception as e:  # noqa: BLE001 - a failed figure must not cost the figures
         logger.warning("evaluate: navigation figures failed: %s", e)
         return []
+    if made is None:
+        return []
+    _, res = made
     return [str(Path(f).resolve().relative_to(dive.products.resolve())) for f in res["figures"]]
 
 

@@ -10,7 +10,6 @@ import logging
 from pathlib import Path
 
 from core.atomic import atomic_write_text
-from pipeline.dive import TRAJECTORIES
 from pipeline.report import build_report
 
 logger = logging.getLogger(__name__)
@@ -52,17 +51,16 @@ def make_report(ctx) -> dict:
 def _navigation_figures(dive) -> list[str]:
     """The Williams et al. (2010) figures 7-10 comparing every trajectory product with the others (seafloor
     compare; evaluate draws them against the truth)."""
-    from pipeline.nav_compare import compare
+    from pipeline.nav_compare import compare_dive
 
-    paths = [p for p in (dive.trajectory(s) for s in TRAJECTORIES) if p.exists()]
-    if not paths:
-        return []
     try:
-        res = compare(paths, None, dive.path("report_nav"), dive.path("loop_closures", make_parent=False),
-                      {"slam_initial": dive.path("slam_initial_residuals", make_parent=False)})
+        made = compare_dive(dive, dive.path("report_nav"))
     except Exception as e:  # noqa: BLE001 - a failed figure must not cost the report
         logger.warning("report: navigation comparison failed: %s", e)
         return []
+    if made is None:
+        return []
+    paths, res = made
     rel = [_relative(dive, f) for f in res["figures"]]
     dive.save_report("report_navigation", {"stage": "report_navigation", "status": "done", "result": {
         "summary": f"Tracks (with USBL fixes and loop-closure links), position difference to {paths[0].stem}, "
