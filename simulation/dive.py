@@ -141,6 +141,67 @@ def image_footprints(sim: SimulatedNav) -> list[np.ndarray]:
     return out
 
 
+@dataclass
+class ImageHabitats:
+    """The true habitat of each left image: the class covering most of its footprint on the seafloor."""
+
+    class_index: np.ndarray  # (n,) int, index into simulation.terrain.HABITATS
+    share: np.ndarray  # (n,) float, share of the footprint that class covers (0..1)
+    shares: np.ndarray  # (n, C) float, share of the footprint of every class (rows sum to 1)
+
+
+def footprint_points(sim: SimulatedNav, index: int, grid: tuple[int, int] = (32, 24)) -> np.ndarray:
+    """(grid_w * grid_h, 2) north/east points where an even grid of left-image pixels sees the seafloor.
+
+    The pixels' rays go through the calibration's lens model and meet the terrain's heightfield (a fixed-point
+    iteration on the depth below each point, exact on flat ground and within millimetres on the simulator's gentle
+    relief; steep walls, where it may not settle, hold a small part of any footprint).
+    """
+    import cv2
+
+    calib = sim.calibration
+    w, h = calib.image_size
+    gw, gh = grid
+    u, v = np.meshgrid((np.arange(gw) + 0.5) * w / gw - 0.5, (np.arange(gh) + 0.5) * h / gh - 0.5)
+    uv = np.column_stack([u.ravel(), v.ravel()])
+    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), calib.K_left, calib.dist_left).reshape(-1, 2)
+    T = sim.truth_cam.world_T_x[index]
+    c = T[:3, 3]
+    rays = np.column_stack([xy, np.ones(len(xy))]) @ T[:3, :3].T
+    down = np.maximum(rays[:, 2], 1e-6)
+    s = (float(sim.terrain.depth_at(c[0], c[1])) - c[2]) / down
+    for _ in range(8):
+        p = c + s[:, None] * rays
+        s = (sim.terrain.depth_at(p[:, 0], p[:, 1]) - c[2]) / down
+    return (c + s[:, None] * rays)[:, :2]
+
+
+def image_habitats(sim: SimulatedNav, grid: tuple[int, int] = (32, 24)) -> ImageHabitats:
+    """The true class of every left image, from its true pose, the calibration's field of view and the terrain's
+    habitat weights: each footprint point takes the class of highest weight there (as truth/habitat.tif does per
+    cell), and the image takes the class of most points (ties: the lower index)."""
+    from simulation.terrain import HABITATS
+
+    n = len(sim.truth_cam.world_T_x)
+    shares = np.zeros((n, len(HABITATS)))
+    for i in range(n):
+        pts = footprint_points(sim, i, grid)
+        cls = np.argmax(sim.terrain.habitat_weights_at(pts[:, 0], pts[:, 1]), axis=0)
+        shares[i] = np.bincount(cls, minlength=len(HABITATS)) / len(cls)
+    index = np.argmax(shares, axis=1) if n else np.zeros(0, int)
+    return ImageHabitats(index, shares[np.arange(n), index], shares)
+
+
+def image_classes_csv_text(sim: SimulatedNav) -> str:
+    """truth/image_classes.csv: `image,class,class_index,share` per left image (share to 3 decimals)."""
+    from simulation.terrain import HABITATS
+
+    hab = image_habitats(sim)
+    rows = ["image,class,class_index,share"]
+    rows += [f"{name},{HABITATS[k]},{k},{s:.3f}" for name, k, s in zip(sim.images.left, hab.class_index, hab.share)]
+    return "\n".join(rows) + "\n"
+
+
 def realised_coverage(sim: SimulatedNav) -> dict:
     """Coverage of the plan's L x B rectangle by the images actually taken (true poses, seafloor below)."""
     from simulation.survey import polygon_coverage

@@ -11,6 +11,7 @@
                                              vertex colours = albedo)
     <out>/truth/texture_ortho.tif            RGB uint8 linear albedo x 255, GeoTIFF
     <out>/truth/habitat.tif                  uint8 class (0 sand, 1 rubble, 2 reef, 3 rock), GeoTIFF
+    <out>/truth/image_classes.csv            per left image: image,class,class_index,share (dives with images)
     <out>/truth/bathymetry.tif               float32 seafloor depth (m, positive down), GeoTIFF
     <out>/truth/noise.yaml                   the noise configuration used and the realised errors
     <out>/truth/plan.csv, plan.geojson       the survey plan and its predicted coverage
@@ -58,13 +59,11 @@ def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: i
     """Write an in-memory SimulatedNav as a dive folder (resuming a partial one made with the same settings)."""
     import yaml
 
-    from core.dataclass_yaml import to_dict
-
     t_wall = time.perf_counter()
     out = Path(out)
     cfg, seed = sim.config, sim.seed
     marker = out / "truth" / "sim_config.yaml"
-    config_text = yaml.safe_dump({"seed": seed, "config": to_dict(cfg)}, sort_keys=False)
+    config_text = yaml.safe_dump({"seed": seed, "config": config_record(cfg)}, sort_keys=False)
     if out.exists() and any(out.iterdir()):
         if not marker.exists():
             raise DiveLayoutError(f"{out}: exists and is not a simulated dive; choose an empty or new folder")
@@ -82,10 +81,31 @@ def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: i
     write_truth(out, sim)
     n_rendered = 0
     if images:
+        from simulation.dive import image_classes_csv_text
+
+        atomic_write_text(out / "truth" / "image_classes.csv", image_classes_csv_text(sim))
         n_rendered = write_images(out, sim, workers or cfg.render.workers, progress)
     logger.info("simulate: %s -> %s: %d pairs (%d rendered now), %d DVL pings, in %.1f s", cfg.name, out,
                 len(sim.images), n_rendered, len(sim.nav.dvl.stamp_s), time.perf_counter() - t_wall)
     return out
+
+
+# Settings added after dives were first written, left out of sim_config.yaml while at their defaults: a dive made
+# before them then keeps its truth byte-identical and still resumes (reading the record fills in the defaults).
+_RECORDED_UNLESS_DEFAULT = {"terrain": ("habitat_layout", "zone_size_m", "zone_border_m", "zone_warp_m", "looks")}
+
+
+def config_record(cfg: SimConfig) -> dict:
+    """The SimConfig as sim_config.yaml records it (see _RECORDED_UNLESS_DEFAULT)."""
+    from core.dataclass_yaml import to_dict
+
+    data = to_dict(cfg)
+    defaults = to_dict(SimConfig())
+    for section, keys in _RECORDED_UNLESS_DEFAULT.items():
+        for key in keys:
+            if data[section][key] == defaults[section][key]:
+                del data[section][key]
+    return data
 
 
 def write_nav_files(out: Path, sim) -> None:

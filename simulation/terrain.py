@@ -263,6 +263,9 @@ def make_terrain(cfg: TerrainConfig, area_north_m: tuple[float, float], area_eas
     sand_w = np.clip(1 - reef_w - rubble_w - rock_w, 0, 1)
     weights = np.stack([sand_w, rubble_w, reef_w, rock_w]).astype(np.float32)
     weights /= np.maximum(weights.sum(axis=0, keepdims=True), 1e-6)
+    if cfg.habitat_layout == "zones":
+        # Drawn from a stream of its own after the layout above, so the other draws (relief) stay as they were
+        weights = _zone_weights(cfg, N, E, (ny, nx), (sn0, se0), np.random.default_rng([seed, 1019]))
 
     # Small relief per class: coral heads on reef, cobbles on rubble, ripples on sand, a step up onto rock.
     coral = 0.12 * _smooth_noise((ny, nx), cell, 0.35, rng)
@@ -278,6 +281,40 @@ def make_terrain(cfg: TerrainConfig, area_north_m: tuple[float, float], area_eas
                  depth.min(), depth.max())
     mounds = np.column_stack([centres, heights, radii]) if len(centres) else np.zeros((0, 4))
     return Terrain(n0, e0, cell, depth, weights, SeafloorTexture(seed), mounds)
+
+
+def _zone_weights(cfg: TerrainConfig, N: np.ndarray, E: np.ndarray, shape: tuple[int, int],
+                  origin_ne: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
+    """(4, ny, nx) float32 soft class weights of the "zones" layout (see TerrainConfig.habitat_layout).
+
+    Zone centres sit on a jittered grid of `zone_size_m` aligned with the survey area's south-west corner; the
+    classes repeat in 2 x 2 blocks (a random order of the four), so any area a few zones across holds each class in
+    about equal shares, which an independent draw per zone would not give over the 10-20 zones a survey crosses.
+    """
+    ny, nx = shape
+    size = cfg.zone_size_m
+    order = rng.permutation(len(HABITATS))
+    n_lo, n_hi = float(N[0, 0]), float(N[-1, 0])
+    e_lo, e_hi = float(E[0, 0]), float(E[0, -1])
+    i_range = range(int(np.floor((n_lo - origin_ne[0]) / size)) - 1, int(np.ceil((n_hi - origin_ne[0]) / size)) + 1)
+    j_range = range(int(np.floor((e_lo - origin_ne[1]) / size)) - 1, int(np.ceil((e_hi - origin_ne[1]) / size)) + 1)
+    jitter = rng.uniform(-0.25, 0.25, (len(i_range), len(j_range), 2)) * size
+    warp = max(size / 3.0, 4 * cfg.cell_m)
+    wn = N + cfg.zone_warp_m * _smooth_noise(shape, cfg.cell_m, warp, rng)
+    we = E + cfg.zone_warp_m * _smooth_noise(shape, cfg.cell_m, warp, rng)
+    dist = np.full((len(HABITATS), ny, nx), np.inf)
+    for a, i in enumerate(i_range):
+        for b, j in enumerate(j_range):
+            cn = origin_ne[0] + (i + 0.5) * size + jitter[a, b, 0]
+            ce = origin_ne[1] + (j + 0.5) * size + jitter[a, b, 1]
+            k = order[2 * (i % 2) + (j % 2)]
+            np.minimum(dist[k], np.hypot(wn - cn, we - ce), out=dist[k])
+    # Softmax of the distance to each class's nearest centre: the argmax is the (warped) Voronoi partition, and
+    # across a border the distance difference grows about 2 m per m, so the weights blend over zone_border_m.
+    logits = -(dist - dist.min(axis=0, keepdims=True)) / max(cfg.zone_border_m / 2.0, 1e-6)
+    weights = np.exp(logits)
+    weights /= weights.sum(axis=0, keepdims=True)
+    return weights.astype(np.float32)
 
 
 def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
