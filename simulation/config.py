@@ -60,15 +60,12 @@ class TerrainConfig:
     rubble/rock patches: mostly sand) or "zones" (large zones of each class in comparable shares, for habitat
     classification: a jittered 2 x 2 tiling of `zone_size_m` zones, each class once per 2 x 2 block, borders warped
     by smooth noise and blended over `zone_border_m`; the mounds, rubble and rock patches then set only relief)."""
-    zone_size_m: float = 4.0
-    """zones: side of one habitat zone (about 2.5 image footprints at 2 m, so most images see one class)."""
+    zone_size_m: float = 8.0
+    """zones: side of one habitat zone (about 5 image footprints at 2 m, so most images see one class)."""
     zone_border_m: float = 0.3
     """zones: width over which neighbouring zones' classes blend."""
     zone_warp_m: float = 0.6
     """zones: amplitude of the smooth displacement that makes the zone borders irregular."""
-    looks: Literal["classic", "distinct"] = "classic"
-    """Per-class colours and texture contrasts: "classic" (the looks every earlier dive was rendered with) or
-    "distinct" (the four classes set further apart in colour and texture, for habitat classification)."""
 
 
 @dataclass(frozen=True)

@@ -92,7 +92,7 @@ def write_simulated(out: str | os.PathLike, sim, images: bool = True, workers: i
 
 # Settings added after dives were first written, left out of sim_config.yaml while at their defaults: a dive made
 # before them then keeps its truth byte-identical and still resumes (reading the record fills in the defaults).
-_RECORDED_UNLESS_DEFAULT = {"terrain": ("habitat_layout", "zone_size_m", "zone_border_m", "zone_warp_m", "looks")}
+_RECORDED_UNLESS_DEFAULT = {"terrain": ("habitat_layout", "zone_size_m", "zone_border_m", "zone_warp_m")}
 
 
 def config_record(cfg: SimConfig) -> dict:

@@ -6,6 +6,8 @@ demo    a 12 x 12 m grid, 4 lines each way, ~480 pairs at 680x512.
 survey  a 40 x 40 m grid, 3 lines each way, ~1,230 pairs at 1360x1024 (benchmarks).
 reef    an 8 x 8 m grid, 4 lines each way, at 3.5 m over bommies 1-2 m high with near-vertical walls (steep cells:
         texturing, LOD, ortho), ~300 pairs at 680x512.
+habitats a 16 x 16 m grid, 4 lines each way, ~650 pairs at 340x256 over four habitat zones (sand, rubble, reef,
+        rock) in comparable shares (terrain.habitat_layout: zones), for habitat classification.
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
 """
@@ -53,6 +55,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         "terrain": {"cell_m": 0.02, "margin_m": 3.0, "mound_profile": "reef", "mound_height_m": [1.0, 2.0],
                     "mound_radius_m": [0.8, 1.6], "mounds_per_100m2": 4.0, "min_mounds": 4, "mound_spacing_m": 0.8,
                     "mound_wall_m": 0.05},
+        "vehicle": {"surface_time_s": 10.0},
+        "render": {"workers": 2},
+    },
+    "habitats": {
+        "name": "habitats",
+        "camera": {"width_px": 340, "height_px": 256},
+        # Lines 4 m apart through the zone centres (8 m zones centred 4 m in from the corner), so the legs cross a
+        # zone border only every 8 m and most images see one class
+        "survey": {"pattern": "lawnmower", "length_m": 16.0, "width_m": 16.0, "lines": 4, "cross_lines": True},
+        "terrain": {"cell_m": 0.03, "margin_m": 3.0, "habitat_layout": "zones", "zone_size_m": 8.0,
+                    "mounds_per_100m2": 0.0, "min_mounds": 0},
         "vehicle": {"surface_time_s": 10.0},
         "render": {"workers": 2},
     },

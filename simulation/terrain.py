@@ -287,9 +287,10 @@ def _zone_weights(cfg: TerrainConfig, N: np.ndarray, E: np.ndarray, shape: tuple
                   origin_ne: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
     """(4, ny, nx) float32 soft class weights of the "zones" layout (see TerrainConfig.habitat_layout).
 
-    Zone centres sit on a jittered grid of `zone_size_m` aligned with the survey area's south-west corner; the
-    classes repeat in 2 x 2 blocks (a random order of the four), so any area a few zones across holds each class in
-    about equal shares, which an independent draw per zone would not give over the 10-20 zones a survey crosses.
+    Zone centres sit on a jittered grid of `zone_size_m`, half a zone in from the survey area's south-west corner;
+    the classes repeat in 2 x 2 blocks (a random order of the four), so any area two or more zones across holds each
+    class in about equal shares, which an independent draw per zone would not give over the few zones a survey
+    crosses.
     """
     ny, nx = shape
     size = cfg.zone_size_m
@@ -298,7 +299,9 @@ def _zone_weights(cfg: TerrainConfig, N: np.ndarray, E: np.ndarray, shape: tuple
     e_lo, e_hi = float(E[0, 0]), float(E[0, -1])
     i_range = range(int(np.floor((n_lo - origin_ne[0]) / size)) - 1, int(np.ceil((n_hi - origin_ne[0]) / size)) + 1)
     j_range = range(int(np.floor((e_lo - origin_ne[1]) / size)) - 1, int(np.ceil((e_hi - origin_ne[1]) / size)) + 1)
-    jitter = rng.uniform(-0.25, 0.25, (len(i_range), len(j_range), 2)) * size
+    # Jitter the centres by up to 15 % of a zone: irregular enough not to read as a grid, small enough that no zone
+    # is squeezed out between its neighbours
+    jitter = rng.uniform(-0.15, 0.15, (len(i_range), len(j_range), 2)) * size
     warp = max(size / 3.0, 4 * cfg.cell_m)
     wn = N + cfg.zone_warp_m * _smooth_noise(shape, cfg.cell_m, warp, rng)
     we = E + cfg.zone_warp_m * _smooth_noise(shape, cfg.cell_m, warp, rng)
@@ -360,3 +363,6 @@ def _bilinear(grid: np.ndarray, fi: np.ndarray, fj: np.ndarray) -> np.ndarray:
     di, dj = fi - i, fj - j
     return ((grid[i, j] * (1 - dj) + grid[i, j + 1] * dj) * (1 - di)
             + (grid[i + 1, j] * (1 - dj) + grid[i + 1, j + 1] * dj) * di)
+
+
+
