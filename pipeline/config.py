@@ -25,6 +25,7 @@ SECTIONS = {
     "nav": ("navigation.config", "NavConfig"),
     "stereo": ("stereo.config", "StereoConfig"),
     "mesh": ("meshing.config", "MeshConfig"),
+    "habitat": ("habitat.config", "HabitatConfig"),
 }
 
 

@@ -16,7 +16,7 @@ DOC = ROOT / "docs" / "architecture.md"
 
 LAYERS = {
     "core": 0,
-    "navigation": 1, "stereo": 1, "meshing": 1,
+    "navigation": 1, "stereo": 1, "meshing": 1, "habitat": 1,
     "simulation": 2,
     "pipeline": 3,
 }

@@ -1,0 +1,63 @@
+"""Topic proportions of the images' bags of words: latent Dirichlet allocation (Blei et al. 2003), the probabilistic
+topic model Pizarro et al. (2009) and Williams et al. (2010) use to summarise each image as a mixture of a few topics."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from habitat.config import HabitatConfig
+
+logger = logging.getLogger(__name__)
+
+_MAX_ITER = 50
+"""Passes of batch variational Bayes (scikit-learn's default, 10, leaves the topics of a few thousand images short of
+converged)."""
+
+
+def _check_histograms(histograms: np.ndarray) -> np.ndarray:
+    h = np.asarray(histograms, dtype=np.float64)
+    if h.ndim != 2 or h.shape[0] == 0 or h.shape[1] == 0:
+        raise ValueError(f"histograms must have shape (n, V) with n, V >= 1, got {h.shape}")
+    if not np.isfinite(h).all() or (h < 0).any():
+        raise ValueError("histograms must hold finite non-negative word counts")
+    return h
+
+
+def _proportions(model, h: np.ndarray) -> np.ndarray:
+    theta = model.transform(h)
+    # transform already normalises; renormalise so the rows sum to 1 to the last bit
+    return theta / theta.sum(axis=1, keepdims=True)
+
+
+def fit_topics(histograms: np.ndarray, cfg: HabitatConfig, *, max_iter: int = _MAX_ITER) -> tuple[np.ndarray, object]:
+    """Fit `cfg.topics` topics to the word counts and give each image's topic proportions.
+
+    Args:
+        histograms: (n, V) word counts per image (Vocabulary.histogram); an image without words gets the prior's
+            even mixture.
+    Returns:
+        (n, T) float64 topic proportions (rows sum to 1), and the fitted sklearn LatentDirichletAllocation
+        (`apply_topics` gives the proportions of other images).
+    """
+    from sklearn.decomposition import LatentDirichletAllocation
+
+    h = _check_histograms(histograms)
+    if cfg.topics < 1:
+        raise ValueError(f"topics must be >= 1, got {cfg.topics}")
+    # Batch learning sees all images in every pass: the result depends on the seed only, not on the order of images
+    model = LatentDirichletAllocation(n_components=cfg.topics, learning_method="batch", max_iter=max_iter,
+                                      random_state=cfg.seed).fit(h)
+    if logger.isEnabledFor(logging.DEBUG):  # perplexity costs one more pass over the counts
+        logger.debug("topics: %d topics over %d images x %d words, perplexity %.1f", cfg.topics, *h.shape,
+                     model.perplexity(h))
+    return _proportions(model, h), model
+
+
+def apply_topics(model, histograms: np.ndarray) -> np.ndarray:
+    """(n, T) topic proportions of word counts (n, V) under a model fitted by `fit_topics`."""
+    h = _check_histograms(histograms)
+    if h.shape[1] != model.components_.shape[1]:
+        raise ValueError(f"histograms must have shape (n, {model.components_.shape[1]}), got {h.shape}")
+    return _proportions(model, h)
