@@ -59,6 +59,16 @@ LAYOUT: dict[str, str] = {
     "ortho_tiles": "ortho/tiles",
     "orthomosaic_assembly": "ortho/.orthomosaic.assembly.tif",
     "bathymetry_assembly": "ortho/.bathymetry.assembly.tif",
+    # habitat classification
+    "habitat_images": "habitat/images",
+    "habitat_labels": "habitat/labels.csv",
+    "class_map": "habitat/class_map.tif",
+    "cluster_map": "habitat/cluster_map.tif",
+    "habitat_classifiers": "habitat/classifiers.csv",
+    "habitat_confusion": "habitat/confusion_matrices.csv",
+    "habitat_confusion_png": "habitat/confusion_matrices.png",
+    "habitat_track_png": "habitat/track_classes.png",
+    "habitat_clusters_png": "habitat/clusters_pca.png",
     # evaluation against truth/ and the report
     "evaluation": "evaluation/truth.json",
     "evaluation_nav_html": "evaluation/navigation.html",
@@ -259,6 +269,11 @@ class Dive:
     def ortho_tile(self, k: int) -> Path:
         """ortho/tiles/tile_<k>.npz: one tile of the orthomosaic and bathymetry grids (ortho)."""
         return self._at(f"{LAYOUT['ortho_tiles']}/tile_{k:05d}.npz")
+
+    def habitat_image(self, stem: str) -> Path:
+        """habitat/images/<stem>.npz: one left image's colour and texture statistics and RootSIFT descriptors
+        (habitat)."""
+        return self._at(f"{LAYOUT['habitat_images']}/{stem}.npz")
 
     def report_file(self, name: str) -> Path:
         """report/<name>: a figure or page of report.html."""

@@ -374,3 +374,52 @@ def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dic
             "true_crossover_poses": len(crossover_poses),
             "crossover_poses_covered_share": (len(covered) / len(crossover_poses)) if crossover_poses else
             float("nan")}
+
+
+def habitat_image_truth(predicted: dict[str, str], clusters: dict[str, int], labelled: set[str],
+                        truth: dict[str, str]) -> dict:
+    """The habitat stage's per-image figures against the true classes, by image name.
+
+    Returns habitat_accuracy_unlabelled (share of the images that were not labelled whose predicted class is the
+    true one; class names compared without case), habitat_images_scored, and habitat_cluster_ari (the adjusted Rand
+    index of the K-means clusters against the true classes, over every image with a cluster)."""
+    from sklearn.metrics import adjusted_rand_score
+
+    out: dict = {}
+    scored = [k for k, c in predicted.items() if c and k in truth and k not in labelled]
+    if scored:
+        right = [predicted[k].strip().lower() == truth[k].strip().lower() for k in scored]
+        out["habitat_accuracy_unlabelled"] = float(np.mean(right))
+        out["habitat_images_scored"] = len(scored)
+    both = [k for k in clusters if k in truth]
+    if len(both) >= 2:
+        out["habitat_cluster_ari"] = float(adjusted_rand_score([truth[k] for k in both], [clusters[k] for k in both]))
+    return out
+
+
+def class_map_agreement(class_map_path: Path, truth_habitat_path: Path, truth_names: list[str]) -> dict:
+    """Share of the class map's mapped cells (not its no-data value) whose class is the truth's there, by class name
+    (the map's `classes` tag against `truth_names`, the truth raster's index -> name, compared without case); cells
+    outside the truth raster are not counted."""
+    from pyproj import Transformer
+
+    from core.formats.geotiff import class_names_of
+
+    cm = read_geotiff(class_map_path)
+    names = class_names_of(cm.tags)
+    band = cm.bands[0]
+    rows, cols = np.nonzero(band != (cm.nodata if cm.nodata is not None else 255))
+    if not len(rows) or not names:
+        return {"class_map_agreement": float("nan"), "class_map_cells_compared": 0}
+    xs, ys = pixel_centres(cm.transform, rows, cols)
+    truth = read_geotiff(truth_habitat_path)
+    tx, ty = Transformer.from_crs(cm.crs, truth.crs, always_xy=True).transform(xs, ys)
+    c, r = ~truth.transform * (np.asarray(tx), np.asarray(ty))
+    r, c = np.floor(r).astype(int), np.floor(c).astype(int)
+    h, w = truth.bands.shape[1:]
+    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    true_idx = truth.bands[0][r[inside], c[inside]].astype(int)
+    true_name = np.array([truth_names[k].lower() if 0 <= k < len(truth_names) else "" for k in range(256)])[true_idx]
+    mapped = np.array([n.lower() for n in names] + [""] * (256 - len(names)))[band[rows, cols][inside]]
+    return {"class_map_agreement": float(np.mean(mapped == true_name)) if len(mapped) else float("nan"),
+            "class_map_cells_compared": int(len(mapped))}

@@ -34,6 +34,7 @@ SECTION_TITLES = {
     "stereo_pairs": "Stereo pairs",
     "loop_closures": "Visual loop closures",
     "bundle_adjust": "Stereo bundle adjustment",
+    "habitat": "Habitats",
     "pair_meshes": "Per-pair meshes",
     "fuse": "Volumetric fusion",
     "texture": "Texturing",

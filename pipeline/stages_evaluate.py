@@ -18,9 +18,10 @@ from pipeline.stages import Stage
 
 logger = logging.getLogger(__name__)
 
-TRUTH_FILES = {"poses": "camera_poses.tum", "terrain": "terrain.ply", "texture": "texture_ortho.tif"}
+TRUTH_FILES = {"poses": "camera_poses.tum", "terrain": "terrain.ply", "texture": "texture_ortho.tif",
+               "habitat": "habitat.tif", "image_classes": "image_classes.csv"}
 """The simulator's truth/ files that evaluate reads: the left camera's true world_T_cam at image times (TUM), the
-true terrain mesh and its albedo orthomosaic."""
+true terrain mesh and its albedo orthomosaic, the habitat raster and each left image's true habitat class."""
 
 OUTPUTS = ["evaluation", "evaluation_nav_html", "evaluation_nav"]
 
@@ -41,12 +42,19 @@ TARGETS = [
     ("ortho_error_median_px", "<", 2.0, "orthomosaic geometric error under 2 px"),
 ]
 
+HABITAT_TARGETS = [
+    ("habitat_accuracy_unlabelled", ">=", 0.9, "habitat class of the unlabelled images at least 90% right"),
+    ("habitat_cluster_ari", ">=", 0.6, "K-means clusters against the true habitats: adjusted Rand index >= 0.6"),
+]
+"""The habitat figures, acceptance figures only for a dive the habitat stage classified from labels (on a dive
+without labels the clusters' index is reported, not judged)."""
 
-def _targets_table(figures: dict) -> tuple[str, dict]:
+
+def _targets_table(figures: dict, targets: list = TARGETS) -> tuple[str, dict]:
     import math
 
     rows, verdicts = [], {}
-    for key, op, bound, what in TARGETS:
+    for key, op, bound, what in targets:
         v = figures.get(key)
         if v is None or (isinstance(v, float) and math.isnan(v)):
             verdict = "not measured"
@@ -166,15 +174,19 @@ def evaluate(ctx) -> dict:
                             truth_T_est, dive.local_frame, desc="evaluate", unit="part"):
             figures.update(part)
 
+    habitat = _habitat_figures(dive)
+    figures.update(habitat)
+    targets = TARGETS + (HABITAT_TARGETS if "habitat_accuracy_unlabelled" in habitat else [])
     nav_figures = _navigation_figures(dive, truth_poses)
     atomic_write_text(dive.path("evaluation"),
-                      json.dumps({"figures": figures, "navigation": nav_table, "acceptance": _targets_table(figures)[1]},
+                      json.dumps({"figures": figures, "navigation": nav_table,
+                                  "acceptance": _targets_table(figures, targets)[1]},
                                  indent=2, default=float) + "\n")
     rows = "".join(f"<tr><td>{k}</td>" + "".join(f"<td class='num'>{v.get(c, float('nan')):.4g}</td>"
                                                   for c in ("ate_unaligned_m", "ate_aligned_m", "rpe_rms_m",
                                                             "inside_2sigma_share")) + "</tr>"
                    for k, v in nav_table.items())
-    targets_html, verdicts = _targets_table(figures)
+    targets_html, verdicts = _targets_table(figures, targets)
     atomic_write_text(dive.path("evaluation_nav_html"),
                       targets_html + "<h3>Trajectories against the truth</h3>"
                       "<table><tr><th>solution</th><th>ATE unaligned (m)</th><th>ATE aligned (m)</th>"
@@ -190,6 +202,44 @@ def evaluate(ctx) -> dict:
             "acceptance": verdicts, "not_made": not_made,
             "warnings": [f"acceptance figure not met: {k} = {figures.get(k)}" for k, v in verdicts.items()
                          if v == "FAIL"]}
+
+
+def _habitat_figures(dive) -> dict:
+    """The habitat stage's classes, clusters and class map against truth/ (image_classes.csv, habitat.tif), when it
+    made them: {} otherwise."""
+    import csv
+
+    from pipeline import evaluate as ev
+
+    labels = dive.path("habitat_labels", make_parent=False)
+    truth_csv = _truth(dive, "image_classes")
+    if not labels.exists() or truth_csv is None:
+        return {}
+    try:
+        with open(truth_csv, encoding="utf-8", newline="") as f:
+            truth_rows = list(csv.DictReader(f))
+        truth = {Path(r["image"]).stem: r["class"] for r in truth_rows}
+        names_by_index = {int(r["class_index"]): r["class"] for r in truth_rows if r.get("class_index", "") != ""}
+        with open(labels, encoding="utf-8", newline="") as f:
+            rows = list(csv.DictReader(f))
+        stem = {r["image"]: Path(r["image"]).stem for r in rows}
+        figures = ev.habitat_image_truth({stem[r["image"]]: r["class"] for r in rows},
+                                         {stem[r["image"]]: int(r["cluster"]) for r in rows if r["cluster"] != ""},
+                                         {stem[r["image"]] for r in rows if r["labelled"]}, truth)
+        class_map, habitat_tif = dive.path("class_map", make_parent=False), _truth(dive, "habitat")
+        if class_map.exists() and habitat_tif is not None and "habitat_accuracy_unlabelled" in figures:
+            from core.formats.geotiff import class_names_of, read_geotiff
+
+            names = class_names_of(read_geotiff(habitat_tif).tags)
+            if not names:  # the truth raster's tag missing: the simulator's class order
+                from simulation.terrain import HABITATS
+
+                names = [names_by_index.get(k, n) for k, n in enumerate(HABITATS)]
+            figures.update(ev.class_map_agreement(class_map, habitat_tif, names))
+        return figures
+    except (OSError, KeyError, ValueError) as e:  # a bad product must not cost the other figures
+        logger.warning("evaluate: habitat figures failed: %s", e)
+        return {}
 
 
 def _imaged_task(root: str, products: str) -> dict:

@@ -2,6 +2,8 @@
 
 Writers:
 * `write_geotiff`: a small raster in one go (the simulator's truth maps), deflate-compressed, strip layout.
+* `write_class_geotiff`: a uint8 class raster (habitat maps) with a colour table and its class names, so GIS tools
+  show the classes in their colours without styling.
 * `assembly_geotiff` + `write_window` + `copy_to_cog`: a map too large for memory (orthomosaic, bathymetry), written
   window by window into an uncompressed tiled GTiff, then copied to a COG (deflate, average overviews) on every core.
 Readers:
@@ -52,6 +54,60 @@ def write_geotiff(path: str | os.PathLike, bands: np.ndarray, crs: int | str, tr
             ds.write(data)
             if tags:
                 ds.update_tags(**tags)
+
+
+CLASS_NODATA = 255
+"""The no-data value of a class raster (cells no image covers)."""
+
+
+def write_class_geotiff(path: str | os.PathLike, classes: np.ndarray, crs: int | str, transform,
+                        class_names: Sequence[str], colours: Sequence[tuple[int, int, int]], *,
+                        tags: dict[str, str] | None = None) -> None:
+    """Write an (h, w) uint8 class raster (CLASS_NODATA where no class) as a paletted, deflate-compressed GeoTIFF.
+
+    The colour table gives class k the colour colours[k] (no data: transparent), so QGIS and GDAL show it as is; the
+    class names go into the GDAL metadata, as dataset tags `class_<k>` and `classes` ("0=sand,1=reef"), the form
+    the simulator's truth habitat.tif uses.
+
+    Args:
+        classes: (h, w) class indices 0..len(class_names)-1, or CLASS_NODATA.
+        crs: an EPSG code, or a PROJ string or WKT.
+        transform: the affine pixel -> CRS transform.
+        colours: (r, g, b) 0..255 of each class, at least as many as class_names.
+    """
+    import rasterio
+
+    data = np.asarray(classes)
+    if data.ndim != 2 or data.dtype != np.uint8:
+        raise ValueError(f"classes must be an (h, w) uint8 array, got {data.shape} {data.dtype}")
+    if len(class_names) >= CLASS_NODATA or len(colours) < len(class_names):
+        raise ValueError(f"{len(class_names)} classes with {len(colours)} colours: need a colour per class and "
+                         f"fewer than {CLASS_NODATA} classes")
+    bad = (data != CLASS_NODATA) & (data >= len(class_names))
+    if bad.any():
+        raise ValueError(f"class index {int(data[bad].max())} but only {len(class_names)} class names")
+    cmap = {k: (0, 0, 0, 0) for k in range(256)}
+    cmap.update({k: (*(int(c) for c in colours[k]), 255) for k in range(len(class_names))})
+    names = {f"class_{k}": str(n) for k, n in enumerate(class_names)}
+    with atomic_path(path) as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", height=data.shape[0], width=data.shape[1], count=1,
+                           dtype="uint8", crs=_crs(crs), transform=transform, compress="deflate",
+                           nodata=CLASS_NODATA) as ds:
+            ds.write_colormap(1, cmap)  # before the pixels: it makes the band paletted
+            ds.write(data, 1)
+            ds.set_band_description(1, "class")
+            ds.update_tags(classes=",".join(f"{k}={n}" for k, n in enumerate(class_names)), **names,
+                           **(tags or {}))
+
+
+def class_names_of(tags: dict[str, str]) -> list[str]:
+    """The class names of a class raster's tags (`classes` = "0=sand,1=rubble"), by index; [] without them."""
+    pairs = [p.split("=", 1) for p in tags.get("classes", "").split(",") if "=" in p]
+    try:
+        by_index = {int(k): v.strip() for k, v in pairs}
+    except ValueError:
+        return []
+    return [by_index.get(k, "") for k in range(max(by_index) + 1)] if by_index else []
 
 
 @contextlib.contextmanager

@@ -40,6 +40,7 @@ NOT_EXERCISED: dict[str, dict[str, str]] = {
     "dead_reckoning": {"nav.gps_sigma_m": _NO_GPS},
     **{stage: {"nav.gps_sigma_m": _NO_GPS, "nav.gps_max_depth_m": _NO_GPS}
        for stage in ("slam_initial", "loop_closures", "bundle_adjust")},
+    "habitat": {s: "the tiny dive has no labels" for s in ("habitat.cv_folds", "habitat.knn_k", "habitat.svm_c", "habitat.tree_max_depth")},
 }
 """Declared settings that neither run on the tiny dive reads, by stage: {stage: {setting: why}}."""
 
