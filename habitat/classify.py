@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,12 +39,13 @@ class ClassifierScore:
     """What the cross-validation had to change (fewer folds, a class too small to be tested), for the report."""
 
 
-def make_classifier(name: str, cfg: HabitatConfig, *, n_train: int | None = None):
+def make_classifier(name: str, cfg: HabitatConfig, *, n_train: int | None = None, probability: bool = True):
     """A fresh scikit-learn classifier `name` (one of CLASSIFIERS) with the settings of `cfg`.
 
     KNN and the SVM measure distances and LDA's shrinkage assumes commensurate columns, so they standardise the
     features first (a StandardScaler inside the Pipeline, fitted on the training images only); the tree splits
-    one column at a time and needs none. `n_train` (the fewest training images a fit will see) caps KNN's k.
+    one column at a time and needs none. `n_train` (the fewest training images a fit will see) caps KNN's k;
+    probability=False spares the SVM its probability calibration (its predictions are the same).
     """
     from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
     from sklearn.neighbors import KNeighborsClassifier
@@ -63,7 +65,8 @@ def make_classifier(name: str, cfg: HabitatConfig, *, n_train: int | None = None
     if name == "svm":
         from habitat.platt import PlattSVC
 
-        return make_pipeline(StandardScaler(), PlattSVC(C=cfg.svm_c, random_state=cfg.seed))
+        return make_pipeline(StandardScaler(), PlattSVC(C=cfg.svm_c, random_state=cfg.seed,
+                                                        probability=probability))
     raise ValueError(f"unknown classifier {name!r}; expected one of {', '.join(CLASSIFIERS)}")
 
 
@@ -81,6 +84,16 @@ def _check_labelled(features: np.ndarray, labels, what: str = "features") -> tup
     if len(classes) < 2:
         raise ValueError(f"labels hold a single class ({classes[0]!r}): a classifier needs at least two")
     return x, y
+
+
+@contextmanager
+def _small_class_warnings_reported():
+    """Silence scikit-learn's warnings about a class smaller than the folds (StratifiedKFold) or with one image
+    (LDA's covariance of that class): cross_validate reports those cases in its own words."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The least populated class", category=UserWarning)
+        warnings.filterwarnings("ignore", message="Only one sample available", category=UserWarning)
+        yield
 
 
 def cross_validate(features: np.ndarray, labels, cfg: HabitatConfig, *,
@@ -107,25 +120,24 @@ def cross_validate(features: np.ndarray, labels, cfg: HabitatConfig, *,
     smallest = int(counts.min())
     folds = max(2, min(cfg.cv_folds, smallest))
     if folds < cfg.cv_folds:
-        small = ", ".join(f"{c!r} ({k})" for c, k in zip(classes, counts) if k < cfg.cv_folds)
+        small = ", ".join(f"{str(c)!r} ({k})" for c, k in zip(classes, counts) if k < cfg.cv_folds)
         notes.append(f"{folds} folds instead of {cfg.cv_folds}: classes with fewer labelled images than folds: "
                      f"{small}")
     if smallest < 2:
-        single = ", ".join(repr(c) for c, k in zip(classes, counts) if k < 2)
+        single = ", ".join(repr(str(c)) for c, k in zip(classes, counts) if k < 2)
         notes.append(f"classes with one labelled image are never in a training fold when tested: {single}")
     for note in notes:
         logger.warning("cross-validation: %s", note)
 
-    with warnings.catch_warnings():
-        # StratifiedKFold's own warning about a class smaller than the folds: reported above
-        warnings.filterwarnings("ignore", message="The least populated class", category=UserWarning)
+    with _small_class_warnings_reported():
         splits = list(StratifiedKFold(folds, shuffle=True, random_state=cfg.seed).split(x, y))
     n_train = min(len(train) for train, _ in splits)
 
     scores = []
     for name in classifiers:
-        model = make_classifier(name, cfg, n_train=n_train)
-        predicted = cross_val_predict(model, x, y, cv=splits)
+        model = make_classifier(name, cfg, n_train=n_train, probability=False)
+        with _small_class_warnings_reported():
+            predicted = cross_val_predict(model, x, y, cv=splits)
         fold_acc = np.array([accuracy_score(y[test], predicted[test]) for _, test in splits])
         scores.append(ClassifierScore(
             name=name, accuracy_mean=float(fold_acc.mean()), accuracy_std=float(fold_acc.std()),
@@ -157,9 +169,13 @@ def fit_predict(name: str, features_labelled: np.ndarray, labels, features_all: 
         raise ValueError(f"features_all must have shape (n_all, {x.shape[1]}), got {x_all.shape}")
     if not np.isfinite(x_all).all():
         raise ValueError("features_all must be finite")
-    model = make_classifier(name, cfg, n_train=len(x)).fit(x, y)
+    with _small_class_warnings_reported():
+        model = make_classifier(name, cfg, n_train=len(x)).fit(x, y)
     if len(x_all) == 0:
         return np.zeros(0, dtype=y.dtype), np.zeros(0)
+    # The class is the classifier's own prediction, the rule cross_validate scored (for the SVM its vote, which
+    # now and then differs from the most probable class); the probability is the one it gives that class
+    predicted = np.asarray(model.predict(x_all)).astype(str)
     proba = model.predict_proba(x_all)
-    pick = np.argmax(proba, axis=1)
-    return np.asarray(model.classes_)[pick].astype(str), np.clip(proba[np.arange(len(pick)), pick], 0.0, 1.0)
+    column = np.searchsorted(np.asarray(model.classes_).astype(str), predicted)
+    return predicted, np.clip(proba[np.arange(len(predicted)), column], 0.0, 1.0)

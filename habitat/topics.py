@@ -11,9 +11,11 @@ from habitat.config import HabitatConfig
 
 logger = logging.getLogger(__name__)
 
-_MAX_ITER = 50
-"""Passes of batch variational Bayes (scikit-learn's default, 10, leaves the topics of a few thousand images short of
-converged)."""
+_MAX_ITER = 25
+"""Passes of batch variational Bayes over the fitted images (scikit-learn's default is 10)."""
+MAX_FIT_IMAGES = 2000
+"""Most images the topics are fitted on (a seeded random choice; the others are only transformed): scikit-learn's
+E-step is a Python loop over the images, which every pass repeats."""
 
 
 def _check_histograms(histograms: np.ndarray) -> np.ndarray:
@@ -31,12 +33,13 @@ def _proportions(model, h: np.ndarray) -> np.ndarray:
     return theta / theta.sum(axis=1, keepdims=True)
 
 
-def fit_topics(histograms: np.ndarray, cfg: HabitatConfig, *, max_iter: int = _MAX_ITER) -> tuple[np.ndarray, object]:
+def fit_topics(histograms: np.ndarray, cfg: HabitatConfig, *, max_iter: int = _MAX_ITER,
+               max_fit_images: int = MAX_FIT_IMAGES) -> tuple[np.ndarray, object]:
     """Fit `cfg.topics` topics to the word counts and give each image's topic proportions.
 
     Args:
         histograms: (n, V) word counts per image (Vocabulary.histogram); an image without words gets the prior's
-            even mixture.
+            even mixture. The topics are learned from at most max_fit_images of them (all when 0).
     Returns:
         (n, T) float64 topic proportions (rows sum to 1), and the fitted sklearn LatentDirichletAllocation
         (`apply_topics` gives the proportions of other images).
@@ -47,11 +50,15 @@ def fit_topics(histograms: np.ndarray, cfg: HabitatConfig, *, max_iter: int = _M
     if cfg.topics < 1:
         raise ValueError(f"topics must be >= 1, got {cfg.topics}")
     # Batch learning sees all images in every pass: the result depends on the seed only, not on the order of images
+    fit_rows = h
+    if 0 < max_fit_images < len(h):
+        pick = np.random.default_rng(cfg.seed).choice(len(h), max_fit_images, replace=False)
+        fit_rows = h[np.sort(pick)]
     model = LatentDirichletAllocation(n_components=cfg.topics, learning_method="batch", max_iter=max_iter,
-                                      random_state=cfg.seed).fit(h)
+                                      random_state=cfg.seed).fit(fit_rows)
     if logger.isEnabledFor(logging.DEBUG):  # perplexity costs one more pass over the counts
-        logger.debug("topics: %d topics over %d images x %d words, perplexity %.1f", cfg.topics, *h.shape,
-                     model.perplexity(h))
+        logger.debug("topics: %d topics fitted on %d images x %d words, perplexity %.1f", cfg.topics,
+                     *fit_rows.shape, model.perplexity(fit_rows))
     return _proportions(model, h), model
 
 
