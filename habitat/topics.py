@@ -13,7 +13,7 @@ logger = logging.getLogger(__name__)
 
 _MAX_ITER = 25
 """Passes of batch variational Bayes over the fitted images (scikit-learn's default is 10)."""
-MAX_FIT_IMAGES = 2000
+MAX_FIT_IMAGES = 1000
 """Most images the topics are fitted on (a seeded random choice; the others are only transformed): scikit-learn's
 E-step is a Python loop over the images, which every pass repeats."""
 

@@ -6,6 +6,17 @@ import numpy as np
 import pytest
 
 TEXTURES = ("sand", "rubble", "reef", "seagrass")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_thread():
+    """scikit-learn's OpenMP and BLAS threads on these tiny problems only wait for each other (and, on a shared
+    machine, for the cores): one thread each keeps the tests light."""
+    import sklearn.cluster  # noqa: F401  (loads the OpenMP and BLAS libraries, which threadpoolctl limits)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
 SHAPE = (96, 128)
 
 
