@@ -50,7 +50,8 @@ class Stage:
     inputs: Sequence[str] = ()
     """Products it reads, by name (pipeline.dive.LAYOUT), or raw paths prefixed with 'raw:' ('raw:*' = every raw
     input that dive.yaml names); folders are hashed whole. A name ending in '?' is read when it exists (hashed as
-    present or missing) and is not required."""
+    present or missing) and is not required. 'file:<setting>' is the file that a setting names (relative to the dive
+    folder, or absolute; none when the setting is empty), such as habitat.labels_csv."""
     outputs: Sequence[str] = ()
     """Products it writes, by name; one it cannot make for a dive is named, with why, in its result's "not_made"."""
     settings: Sequence[str] = ()
@@ -374,7 +375,15 @@ def fingerprint(dive: Dive, stage: Stage, cfg: Any, cache: HashCache) -> str:
     h.update(f"{VERSION}|{stage.name}".encode())
     h.update(json.dumps(settings_dict(cfg, stage.settings), sort_keys=True, default=str).encode())
     for rel in (r.rstrip("?") for r in stage.inputs):
-        if rel.startswith("raw:"):
+        if rel.startswith("file:"):
+            named = str(settings_dict(cfg, [rel[5:]])[rel[5:]] or "")
+            q = dive.raw(named) if named else None  # an absolute setting stays absolute (Path / absolute)
+            if q is not None and q.is_file():
+                st = q.stat()
+                h.update(f"{rel}|{q}|{st.st_size}|{st.st_mtime_ns}".encode())
+            else:
+                h.update(f"{rel}|{named}|missing".encode())
+        elif rel.startswith("raw:"):
             # Raw inputs are read-only and large (images): size and mtime identify them.
             bases = dive.raw_inputs() if rel == "raw:*" else [dive.raw(rel[4:])]
             for q in (q for base in bases for q in _paths_under(base)):
@@ -474,7 +483,9 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 launch(s)
             deferred = [s for s in deferred if s.name != stage.name]
             for rel in stage.inputs:
-                if not rel.startswith("raw:") and not rel.endswith("?") and not dive.path(rel, make_parent=False).exists():
+                if rel.startswith(("raw:", "file:")) or rel.endswith("?"):
+                    continue
+                if not dive.path(rel, make_parent=False).exists():
                     raise StageError(f"{stage.name}: input {dive.path(rel, make_parent=False)} is missing "
                                      f"(run the stage that makes it first, or drop --from)")
             # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release

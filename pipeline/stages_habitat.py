@@ -493,6 +493,7 @@ def _digest(path: Path) -> str:
 
 
 STAGES = [
-    # raw:* for the images, the calibration and the DVL altitudes; raw:labels.csv? for the default labels file
-    ("habitat", habitat, ["raw:*", "pairs", "slam.tum", f"raw:{DEFAULT_LABELS}?"], OUTPUTS, HABITAT_SETTINGS),
+    # raw:* for the images, the calibration and the DVL altitudes; the labels: the default file, or the one named
+    ("habitat", habitat, ["raw:*", "pairs", "slam.tum", f"raw:{DEFAULT_LABELS}?", "file:habitat.labels_csv"], OUTPUTS,
+     HABITAT_SETTINGS),
 ]

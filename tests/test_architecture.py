@@ -135,7 +135,7 @@ def test_every_stage_names_known_products_and_settings():
     cfg = load_config("default")
     for s in all_stages():
         for name in [*(i.rstrip("?") for i in s.inputs), *s.outputs, *s.prepare_inputs]:
-            assert name.startswith("raw:") or name in LAYOUT, f"{s.name}: {name!r} is not a product name"
+            assert name.startswith(("raw:", "file:")) or name in LAYOUT, f"{s.name}: {name!r} is not a product name"
         settings_dict(cfg, s.settings)  # raises on a pattern that names no setting
 
 

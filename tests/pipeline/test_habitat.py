@@ -55,6 +55,7 @@ def _labels_from_clusters(dive, path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow  # the tiny dive through bundle_adjust first: minutes
 def test_products_without_labels(processed):
     import rasterio
 
@@ -80,6 +81,7 @@ def test_products_without_labels(processed):
     assert len(list(dive.path("habitat_images").glob("*.npz"))) == n
 
 
+@pytest.mark.slow  # the tiny dive through bundle_adjust first: minutes
 def test_classify_gives_classes_and_a_class_map_and_a_changed_classifier_setting_reads_no_image(
         processed, tmp_path, capsys):
     import rasterio
@@ -118,6 +120,7 @@ def test_classify_gives_classes_and_a_class_map_and_a_changed_classifier_setting
     assert {p: p.stat().st_mtime_ns for p in keys} == keys  # and no image was read again
 
 
+@pytest.mark.slow  # the tiny dive through bundle_adjust first: minutes
 def test_labels_with_a_bad_line_name_it(processed, tmp_path):
     from core.errors import SensorDataError
 

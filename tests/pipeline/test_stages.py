@@ -229,3 +229,20 @@ def test_an_optional_input_is_hashed_when_present_and_not_required(dive):
     atomic_write_text(dive.path("c"), "c")
     run_stages(dive, cfg, [stage])
     assert CALLS == ["a", "b", "b"]
+
+
+def test_a_file_named_by_a_setting_is_an_input(dive):
+    """'file:<setting>' (the habitat stage's labels): editing the file the setting names makes the stage stale."""
+    import os
+
+    stage = Stage("b", _make_b, ["a_out", "file:habitat.labels_csv"], ["b"], "habitat.labels_csv")
+    labels = dive.root / "my_labels.csv"
+    labels.write_text("image,class\n")
+    cfg = load_config("default", None, ["habitat.labels_csv=my_labels.csv"])
+    run_stages(dive, cfg, STAGES[:1] + [stage])
+    run_stages(dive, cfg, [stage])
+    assert CALLS == ["a", "b"]  # fresh
+    labels.write_text("image,class\nx.tif,sand\n")
+    os.utime(labels, ns=(labels.stat().st_atime_ns, labels.stat().st_mtime_ns + 10**9))
+    run_stages(dive, cfg, [stage])
+    assert CALLS == ["a", "b", "b"]
