@@ -42,11 +42,14 @@ def test_the_tiny_dive_end_to_end_meets_the_acceptance_figures(tiny_dive, tmp_pa
     assert main(["-q", "process", str(tiny_dive), "--out", str(out), "--workers", workers]) == 0
     dive = Dive(tiny_dive, out)
 
-    # every stage wrote what it declares, and the report names each product by its path
+    # every stage wrote what it declares, but for what it says it could not make for this dive (the habitat
+    # classifier's products without labels), and the report names each product by its path
     stages = all_stages()
     report = dive.require("report").read_text(encoding="utf-8")
+    not_made = {s.name: (dive.load_report(s.name) or {}).get("result", {}).get("not_made") or {} for s in stages}
+    assert "class_map" in not_made["habitat"], "the tiny dive has no labels: no class map"
     missing = [f"{s.name}: {name}" for s in stages for name in s.outputs
-               if not dive.path(name, make_parent=False).exists()]
+               if not dive.path(name, make_parent=False).exists() and name not in not_made[s.name]]
     assert not missing, f"declared outputs not written: {missing}"
     unnamed = [name for s in stages for name in s.outputs if dive.layout[name] not in report]
     assert not unnamed, f"report.html does not name {unnamed}"
