@@ -70,6 +70,17 @@ class Trajectory:
         return Trajectory(self.stamp_s.copy(), self.world_T_x @ x_T_y, self.covariance if same else None, self.ids,
                           dict(self.meta), self.samples if same else None)
 
+    def rows_at(self, stamps: np.ndarray, tol_s: float) -> np.ndarray:
+        """The row of the pose nearest each stamp (the later on a tie), -1 where none lies within tol_s."""
+        stamps = np.asarray(stamps, float)
+        order = np.argsort(self.stamp_s)
+        ts = self.stamp_s[order]
+        if not len(ts):
+            return np.full(len(stamps), -1)
+        j = np.clip(np.searchsorted(ts, stamps), 0, len(ts) - 1)
+        j = np.where((j > 0) & (np.abs(ts[j - 1] - stamps) < np.abs(ts[j] - stamps)), j - 1, j)
+        return np.where(np.abs(ts[j] - stamps) <= tol_s, order[j], -1)
+
     def subset(self, index: np.ndarray) -> "Trajectory":
         cov = None if self.covariance is None else self.covariance[index]
         ids = None if self.ids is None else self.ids[index]

@@ -125,17 +125,6 @@ STAMP_TOL_S = 0.01
 """How far an image's stamp may be from its pose's in slam.tum (the poses are at the image times)."""
 
 
-def _pose_rows(stamps: np.ndarray, pose_stamps: np.ndarray) -> np.ndarray:
-    """The slam.tum row of each image stamp (the nearest, -1 where none is within STAMP_TOL_S)."""
-    order = np.argsort(pose_stamps)
-    ts = pose_stamps[order]
-    if not len(ts):
-        return np.full(len(stamps), -1)
-    j = np.clip(np.searchsorted(ts, stamps), 0, len(ts) - 1)
-    j = np.where((j > 0) & (np.abs(ts[j - 1] - stamps) < np.abs(ts[j] - stamps)), j - 1, j)
-    return np.where(np.abs(ts[j] - stamps) <= STAMP_TOL_S, order[j], -1)
-
-
 def _positions(dive, stamps: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(n, 2) north/east of each left camera centre in slam.tum (NaN where it has no pose) and the (n, 2)
     north/east half extents of each image's footprint: its corners' rays at the median depth (the DVL altitude
@@ -143,7 +132,7 @@ def _positions(dive, stamps: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray,
     from core.trajectory import read_tum
 
     traj = read_tum(dive.require("slam.tum"))
-    k = _pose_rows(np.asarray(stamps, float), traj.stamp_s)
+    k = traj.rows_at(stamps, STAMP_TOL_S)
     T = np.where((k >= 0)[:, None, None], traj.world_T_x[np.maximum(k, 0)], np.nan)
     centres = T[:, :2, 3]
     d = np.asarray(depth, float).copy()
@@ -461,7 +450,7 @@ def habitat(ctx) -> dict:
     figures.append(dive.layout["habitat_clusters_png"])
     t_classify = time.perf_counter() - t2
     _write_labels(dive.path("habitat_labels"), stems, lefts, classes, prob, clusters, centres, latlon,
-                  {k: v for k, v in given.items()}, skipped)
+                  given, skipped)
     metrics.update({"images": n, "images used": int(usable.sum()), "images skipped": len(skipped),
                     "clusters": cfg.clusters, "vocabulary words": len(vocab.words), "topics": cfg.topics,
                     "cluster sizes": [int((clusters == j).sum()) for j in range(cfg.clusters)],

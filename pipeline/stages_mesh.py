@@ -108,16 +108,6 @@ def _levels(dive):
     return None if lv == Levels() else lv
 
 
-def _match_poses(stamps: np.ndarray, traj) -> np.ndarray:
-    """Index of the trajectory row of each stamp (-1 where none within STAMP_TOL_S)."""
-    order = np.argsort(traj.stamp_s)
-    ts = traj.stamp_s[order]
-    k = np.clip(np.searchsorted(ts, stamps), 1, len(ts) - 1) if len(ts) > 1 else np.zeros(len(stamps), int)
-    best = np.where(np.abs(ts[k - 1] - stamps) < np.abs(ts[k] - stamps), k - 1, k) if len(ts) > 1 else k
-    out = order[best]
-    return np.where(np.abs(traj.stamp_s[out] - stamps) <= STAMP_TOL_S, out, -1)
-
-
 def _succeeded(items: list, results: list) -> tuple[list, list]:
     """The items and results of a map, less the items that failed (ItemFailure; the stage report lists them)."""
     ok = [k for k, r in enumerate(results) if not isinstance(r, ItemFailure)]
@@ -289,7 +279,7 @@ def pair_meshes(ctx) -> dict:
             if "stamp_s" not in z:
                 raise StageError(f"{it['npz']}: no stamp_s key (expected the stereo_pairs npz layout)")
             stamps.append(float(z["stamp_s"]))
-    rows = _match_poses(np.asarray(stamps), traj)
+    rows = traj.rows_at(stamps, STAMP_TOL_S)
     calib = dive.calibration if cfg.dense else None
     # The colour model's attenuation is fitted on DVL altitudes: each view is corrected at its own
     altitudes = dive.nav.dvl.altitude_at(np.asarray(stamps))
