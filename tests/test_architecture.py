@@ -17,7 +17,7 @@ DOC = ROOT / "docs" / "architecture.md"
 LAYERS = {
     "core": 0,
     "navigation": 1, "stereo": 1, "meshing": 1, "habitat": 1,
-    "simulation": 2,
+    "simulation": 2, "mosaic": 2, "viewer": 2,
     "pipeline": 3,
 }
 """A package may import its own modules and those of packages on lower floors, never a package on its own floor
@@ -25,7 +25,7 @@ or above. New packages (habitat/, mosaic/, ...) must be given their floor here."
 
 CLI = ("pipeline.cli", "pipeline.commands")
 TRUTH_READERS = {"pipeline.stages_evaluate", "pipeline.evaluate"}
-PRODUCT_DIRS = ("check/", "nav/", "stereo/", "meshing/", "ortho/", "evaluation/", "report/", "reports/", "habitat/")
+PRODUCT_DIRS = ("check/", "nav/", "stereo/", "meshing/", "ortho/", "evaluation/", "report/", "reports/", "habitat/", "mosaic/", "viewer/")
 
 
 def _modules() -> dict[str, Path]:

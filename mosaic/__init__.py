@@ -1,0 +1,1 @@
+"""Camera-only mosaics: a seabed mosaic from images alone (no navigation needed)."""
