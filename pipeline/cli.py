@@ -18,7 +18,7 @@ from pipeline.logs import configure_logging
 logger = logging.getLogger("seafloor")
 
 # In the order `seafloor --help` lists them.
-COMMANDS = ["demo", "process", "init", "check", "simulate", "plan", "compare", "calibrate", "classify", "stages"]
+COMMANDS = ["demo", "process", "init", "check", "simulate", "plan", "compare", "calibrate", "classify", "view", "stages"]
 
 
 def _command_modules() -> list:
