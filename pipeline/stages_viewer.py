@@ -9,7 +9,8 @@ from pathlib import Path
 
 from pipeline.dive import Dive
 
-VIEWER_INPUTS = ["tileset", "model.crs.json?", "orthomosaic?", "bathymetry?", "class_map?", "cluster_map?",
+# raw:* for the left images (thumbnails) and dive.yaml's Bayer pattern and levels
+VIEWER_INPUTS = ["raw:*", "tileset", "model.crs.json?", "orthomosaic?", "bathymetry?", "class_map?", "cluster_map?",
                  "dead_reckoning.tum?", "slam.tum?", "pairs_index?"]
 
 
@@ -26,7 +27,21 @@ def viewer_inputs(dive: Dive):
         crs_json=opt("model.crs.json"), orthomosaic=opt("orthomosaic"), bathymetry=opt("bathymetry"),
         class_map=opt("class_map"), cluster_map=opt("cluster_map"),
         tracks={t: p for t in ("dead_reckoning", "slam") if (p := opt(f"{t}.tum"))},
-        pairs_index=opt("pairs_index"))
+        pairs_index=opt("pairs_index"), images=_left_images(opt("pairs_index")), bayer=dive.bayer,
+        levels=dive.image_levels)
+
+
+def _left_images(pairs_index: Path | None) -> dict[str, Path]:
+    """Pair stem -> its left image (the pair_meshes index names them), for the thumbnails."""
+    import json
+
+    if pairs_index is None:
+        return {}
+    try:
+        index = json.loads(pairs_index.read_text(encoding="utf-8"))
+    except json.JSONDecodeError:
+        return {}  # viewer.build names the file and line when it reads the index
+    return {it["stem"]: Path(it["left_image"]) for it in index if it.get("stem") and it.get("left_image")}
 
 
 def write_dive_viewer(dive: Dive) -> dict:

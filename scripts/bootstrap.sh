@@ -18,6 +18,27 @@ if [ ${#need[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
 fi
 
+# Debian's chromium: the browser the viewer's tests drive (playwright, headless, WebGL on SwiftShader).
+if [ ! -x /usr/bin/chromium ]; then
+  echo "bootstrap: installing chromium (Debian package)"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends chromium
+fi
+
+# The viewer's bundle (three.js, 3d-tiles-renderer, proj4, by esbuild from the npm registry): built here, at install
+# time, so that the page works offline at sea. viewer/static/viewer.js is committed, so this only runs when its
+# sources are newer (or it is missing) and npm is there.
+bundle=viewer/static/viewer.js
+if [ ! -f "$bundle" ] || [ -n "$(find viewer/web/src viewer/web/package.json viewer/web/package-lock.json -newer "$bundle" 2>/dev/null | head -1)" ]; then
+  if command -v npm >/dev/null 2>&1; then
+    echo "bootstrap: building the viewer bundle (npm ci && npm run build in viewer/web)"
+    (cd viewer/web && npm ci --no-audit --no-fund && npm run build)
+  else
+    echo "bootstrap: npm not found; the viewer keeps its committed bundle $bundle" >&2
+  fi
+fi
+
 PY=${PYTHON:-python3}
 if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
   echo "bootstrap: seafloor needs Python 3.11 or newer; $PY is $("$PY" --version 2>&1). Set PYTHON=..." >&2

@@ -34,6 +34,8 @@ MAX_LAYER_PX = 4096
 MAX_SURFACE_SAMPLES = 160
 """Longest side of the height field that the layers are draped on (its vertices are in the manifest)."""
 MAX_TRACK_POINTS = 5000
+THUMBNAIL_PX = 256
+"""Width of the left images' thumbnails under viewer/images/."""
 TRACK_STYLE = {"dead_reckoning": ("Dead reckoning", "#ff9f1c", True), "slam": ("SLAM", "#2ec4ff", True),
                "slam_initial": ("SLAM (initial)", "#b07cff", False),
                "slam_pose_graph": ("SLAM (pose graph)", "#7cffb0", False)}
@@ -57,6 +59,12 @@ class ViewerInputs:
     tracks: dict[str, Path] = field(default_factory=dict)
     """Trajectory name -> its TUM file (local NED)."""
     pairs_index: Path | None = None
+    images: dict[str, Path] = field(default_factory=dict)
+    """Pair stem -> its left image, for the thumbnails a picked point shows (none: names and times only)."""
+    bayer: str | None = None
+    """The left camera's Bayer pattern (stereo.preprocess.load_raw_image), None for demosaiced images."""
+    levels: object = None
+    """The cameras' black and white levels (stereo.preprocess.Levels), or None."""
 
 
 def bundle_missing() -> str | None:
@@ -145,6 +153,11 @@ def write_viewer(inp: ViewerInputs, out_dir: Path) -> dict:
 
     if inp.pairs_index and inp.pairs_index.is_file():
         manifest["pairs"] = _pairs(inp.pairs_index)
+        if inp.images:
+            failed = _thumbnails(manifest["pairs"], inp, out_dir / "images")
+            if failed:
+                left_out["thumbnails"] = (f"{len(failed)} of {len(manifest['pairs'])} images unreadable (first: "
+                                          f"{failed[0]})")
     else:
         left_out["pairs"] = "no pairs index (run the pair_meshes stage): a picked point lists no images"
 
@@ -319,6 +332,42 @@ def _track(path: Path) -> list[list[float]]:
     if len(xyz) > MAX_TRACK_POINTS:
         xyz = xyz[np.linspace(0, len(xyz) - 1, MAX_TRACK_POINTS).round().astype(int)]
     return np.round(xyz, 4).tolist()
+
+
+def _thumbnails(pairs: list[dict], inp: ViewerInputs, folder: Path) -> list[str]:
+    """Write images/<stem>.jpg for each pair that has a left image and set its "thumbnail"; returns why each
+    unreadable one was skipped (the others still get theirs)."""
+    import cv2
+
+    from stereo.preprocess import load_raw_image
+
+    folder.mkdir(parents=True, exist_ok=True)
+    failed = []
+    for p in pairs:
+        path = inp.images.get(p["stem"])
+        if path is None:
+            continue
+        try:
+            rgb = load_raw_image(path, inp.bayer, levels=inp.levels)
+            if rgb.ndim == 2:
+                rgb = np.repeat(rgb[..., None], 3, axis=2)
+            h, w = rgb.shape[:2]
+            small = cv2.resize(rgb, (THUMBNAIL_PX, max(1, round(h * THUMBNAIL_PX / w))), interpolation=cv2.INTER_AREA)
+            # stretched per channel for display: raw underwater frames are dark and blue-green; a thumbnail is for
+            # recognising the image, the model and the maps carry the corrected colours
+            lo, hi = np.percentile(small.reshape(-1, 3), [1, 99], axis=0)
+            small = np.clip((small - lo) / np.maximum(hi - lo, 1e-6), 0, 1)
+            ok, data = cv2.imencode(".jpg", (small[..., ::-1] * 255).round().astype(np.uint8),
+                                    [cv2.IMWRITE_JPEG_QUALITY, 80])
+            if not ok:
+                raise ValueError("JPEG encoding failed")
+        except Exception as e:  # noqa: BLE001 - one unreadable image costs its thumbnail only
+            failed.append(f"{path}: {e}")
+            continue
+        with atomic_path(folder / f"{p['stem']}.jpg") as tmp:
+            tmp.write_bytes(data.tobytes())
+        p["thumbnail"] = f"images/{p['stem']}.jpg"
+    return failed
 
 
 def _pairs(pairs_index: Path) -> list[dict]:

@@ -4,8 +4,8 @@ it is, zooming in fetches the finer tiles, a click gives the coordinates of a kn
 whose footprints hold it), distances and areas measure what they should, and the view travels in the URL.
 
 The fast test builds products whose surface is known exactly (an analytic relief, coloured by a pattern, as 3D Tiles
-through core.formats.tiles3d and as GeoTIFF maps); the slow one processes the simulator's tiny dive and checks
-against its truth.
+through core.formats.tiles3d and as GeoTIFF maps); the slow one processes the simulator's tiny dive and checks the
+viewer against its products (the model's surface, the orthomosaic).
 """
 
 from __future__ import annotations
@@ -326,6 +326,7 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
             assert v.tiles_requested() == {"west_L1.glb", "east_L1.glb"}
 
             r = check_rendering_matches_orthomosaic(v, synthetic, manifest)
+            print("viewer, known surface:", {k: r[k] for k in r if k != "shot"})
             assert r["n_px"] > 100_000, r["n_px"]
             assert r["blank_share"] < 0.02, f"{r['blank_share']:.1%} of the model's area is blank on the canvas"
             assert r["correlation"] > 0.8, r["correlation"]
@@ -341,6 +342,7 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
             v.set_view(pos, tgt)
             got = click_at(v, (n, e, d))
             err = np.linalg.norm([got["north_m"] - n, got["east_m"] - e, got["depth_m"] - d])
+            print(f"viewer, known surface: a click {err * 100:.2f} cm off the known point")
             assert err < 0.02, f"picked {got} for ({n}, {e}, {d}): {err * 100:.1f} cm off"
             check_pick_readout(got, manifest)
             assert {i["image"] for i in got["images"]} == {"PR_003_LC16.tif", "PR_004_LC16.tif"}
@@ -371,13 +373,13 @@ def processed_tiny(tiny_dive, tmp_path_factory) -> Path:
     return out
 
 
-def _truth_depth(truth: Path):
-    """Depth of the truth terrain under (north, east), by a vertical ray on truth/terrain.ply."""
+def _surface_depth(ply: Path):
+    """Depth of a mesh (PLY, local NED) under (north, east), by a vertical ray."""
     import open3d as o3d
 
     from core.formats.ply import read_ply
 
-    V, F, _ = read_ply(truth / "terrain.ply")
+    V, F, _ = read_ply(ply)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
 
@@ -396,33 +398,40 @@ def test_the_viewer_of_the_tiny_dive(browser, tiny_dive, processed_tiny, tmp_pat
     products = processed_tiny
     manifest = json.loads((products / "viewer" / "manifest.json").read_text())
     assert manifest["tileset"] == "../meshing/tiles/tileset.json"
-    truth_depth = _truth_depth(tiny_dive / "truth")
+    # The known points are the model's (meshing/model.ply, the full-resolution mesh that the finest tiles hold):
+    # the viewer must show them where they are. The model's own error against the truth is evaluate's to measure.
+    model_depth = _surface_depth(products / "meshing" / "model.ply")
     with served(products) as base:
         v = Viewer(browser, f"{base}/viewer/index.html")
         try:
             assert not v.errors(), v.errors()
-            coarsest = {u for u in v.tiles_requested()}
-            assert coarsest and all(u.endswith("_L2.glb") for u in coarsest), coarsest
+            overview = v.tiles_requested()
+            assert overview and not any(u.endswith("_L0.glb") for u in overview), overview
 
             r = check_rendering_matches_orthomosaic(v, products, manifest)
+            print("viewer, tiny dive:", {k: r[k] for k in r if k != "shot"})
             cv2.imwrite(str(tmp_path / "overview.png"), r["shot"][..., ::-1])
             assert r["blank_share"] < 0.05, f"{r['blank_share']:.1%} of the mapped area is blank on the canvas"
             assert r["correlation"] > 0.5, r["correlation"]
             assert max(r["mean_colour_diff"]) < 15, r["mean_colour_diff"]
 
-            # a known point: the seafloor under the middle of a pair's footprint, from the truth terrain
-            fp = np.asarray(manifest["pairs"][len(manifest["pairs"]) // 2]["footprint_ne"])
-            n, e = fp.mean(axis=0)
-            d = truth_depth(n, e)
+            # known points: the model's surface under the middle of pairs' footprints
+            centres = [np.asarray(p["footprint_ne"]).mean(axis=0) for p in manifest["pairs"][::7]]
+            n, e = centres[0]
+            d = model_depth(n, e)
             before, after = check_zoom_fetches_finer_tiles(v, n, e, d)
             assert any(u.endswith("_L0.glb") for u in after), (before, after)
 
-            v.set_view(*_top_down(n, e, d, 1.5))
-            got = click_at(v, (n, e, d))
-            err = np.linalg.norm([got["north_m"] - n, got["east_m"] - e, got["depth_m"] - d])
-            assert err < 0.02, f"picked {got} for the truth's ({n:.3f}, {e:.3f}, {d:.3f}): {err * 100:.1f} cm off"
-            check_pick_readout(got, manifest)
-            assert got["images"], "no image saw the middle of a pair's footprint"
+            errors = []
+            for n, e in centres:
+                d = model_depth(n, e)
+                v.set_view(*_top_down(n, e, d, 1.5))
+                got = click_at(v, (n, e, d))
+                errors.append(np.linalg.norm([got["north_m"] - n, got["east_m"] - e, got["depth_m"] - d]))
+                check_pick_readout(got, manifest)
+                assert got["images"], f"no image saw the middle of a pair's footprint ({n:.3f}, {e:.3f})"
+            print(f"viewer: clicks on {len(errors)} known points of the model: max {max(errors) * 100:.2f} cm off")
+            assert max(errors) < 0.02, [f"{x * 100:.1f} cm" for x in errors]
 
             check_view_in_url(browser, v)
             assert not v.errors(), v.errors()

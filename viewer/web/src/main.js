@@ -171,7 +171,7 @@ function setupTracks() {
   for (const t of manifest.tracks) {
     const pts = t.ned.map(([n, e, d]) => world(n, e, d));
     const g = new THREE.BufferGeometry().setFromPoints(pts);
-    const line = new THREE.Line(g, new THREE.LineBasicMaterial({ color: t.colour, depthTest: false }));
+    const line = new THREE.Line(g, new THREE.LineBasicMaterial({ color: t.colour, depthTest: false, transparent: true }));
     line.renderOrder = 10;
     line.visible = t.visible !== false;
     trackObjects[t.name] = line;
@@ -273,7 +273,7 @@ function pick(x, y) {
 function showPick(p, d) {
   if (!pickMarker) {
     pickMarker = new THREE.Mesh(new THREE.SphereGeometry(1, 12, 8),
-      new THREE.MeshBasicMaterial({ color: 0xff2060, depthTest: false }));
+      new THREE.MeshBasicMaterial({ color: 0xff2060, depthTest: false, transparent: true }));
     pickMarker.renderOrder = 20;
     scene.add(pickMarker);
   }
@@ -287,7 +287,7 @@ function showPick(p, d) {
   rows.push(['Depth', `${fmt(d.depth_m, 3)} m`]);
   const imgs = d.images.length
     ? d.images.map((i) => (i.thumbnail
-      ? `<figure><img src="${i.thumbnail}" alt="${i.image}"><figcaption>${i.image}<br>${i.time_utc}</figcaption></figure>`
+      ? `<figure><a href="${i.thumbnail}" target="_blank"><img src="${i.thumbnail}" alt="${i.image}" title="${i.image} ${i.time_utc}"></a><figcaption>${i.time_utc.slice(11)}</figcaption></figure>`
       : `<div>${i.image} <small>${i.time_utc}</small></div>`)).join('')
     : '<div>none of the pairs\' footprints holds this point</div>';
   $('pick').innerHTML = `<table>${rows.map(([k, v]) => `<tr><th>${k}</th><td>${v}</td></tr>`).join('')}</table>`
@@ -302,7 +302,7 @@ function addMeasurePoint(x, y) {
   if (measureObject) scene.remove(measureObject);
   const pts = mode === 'area' && measurePoints.length > 2 ? [...measurePoints, measurePoints[0]] : measurePoints;
   measureObject = new THREE.Line(new THREE.BufferGeometry().setFromPoints(pts),
-    new THREE.LineBasicMaterial({ color: 0xffff00, depthTest: false }));
+    new THREE.LineBasicMaterial({ color: 0xffff00, depthTest: false, transparent: true }));
   measureObject.renderOrder = 15;
   scene.add(measureObject);
   $('measure').textContent = measureText();
@@ -343,9 +343,15 @@ function homeView() {
   const [n0, e0, n1, e1] = manifest.bounds_ne;
   const d = manifest.depth_m ?? 0;
   const target = world((n0 + n1) / 2, (e0 + e1) / 2, d);
-  const aspect = canvas.clientWidth / canvas.clientHeight;
-  const half = Math.max((n1 - n0) / 2, (e1 - e0) / 2 / aspect);
-  const h = 1.1 * half / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
+  // fit the survey into the part of the canvas right of the panel (all of it when the panel is hidden)
+  const panel = $('panel');
+  const covered = panel && panel.offsetParent !== null ? panel.offsetLeft + panel.offsetWidth : 0;
+  const width = Math.max(canvas.clientWidth - covered, canvas.clientWidth / 2);
+  const half = Math.max((n1 - n0) / 2, (e1 - e0) / 2 * canvas.clientHeight / width);
+  const tan = Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
+  const h = 1.1 * half / tan;
+  const mpp = 2 * h * tan / canvas.clientHeight;
+  target.x -= (canvas.clientWidth - width) / 2 * mpp;
   // a hair south of straight above, so that north is up on the screen
   setView([target.x, target.y - 1e-3 * h, target.z + h], target.toArray());
 }
@@ -462,7 +468,11 @@ async function main() {
   controls.screenSpacePanning = true;
   controls.addEventListener('change', requestRender);
   controls.addEventListener('end', saveView);
-  scene.add(new THREE.HemisphereLight(0xffffff, 0x404040, 2.0));
+  // for the shaded relief only (the default shows the colours unlit): light from above, a little from the north-west
+  scene.add(new THREE.AmbientLight(0xffffff, 0.9));
+  const sun = new THREE.DirectionalLight(0xffffff, 2.4);
+  sun.position.set(-0.4, 0.5, 1.0);
+  scene.add(sun);
 
   manifest = await loadManifest();
   camera.near = manifest.near_m ?? 0.01;
