@@ -36,20 +36,23 @@ class Origin:
 
 @dataclass(frozen=True)
 class NavSource:
-    format: Literal["acfr_raw", "native"] = "acfr_raw"
-    """acfr_raw: ACFR `*.RAW.auv` logs; native: seafloor's CSV folder (docs/native-format.md)."""
+    format: Literal["acfr_raw", "native", "oplab", "rosbag"] = "acfr_raw"
+    """acfr_raw: ACFR `*.RAW.auv` logs; native: seafloor's CSV folder (docs/native-format.md); oplab: an oplab
+    mission.yaml and its parsed nav_standard.json; rosbag: ROS 1 or ROS 2 bags (topics in `ros`)."""
     files: tuple[str, ...] = ()
-    """Log files (acfr_raw) or the folder of CSVs (native), relative to the dive folder."""
+    """Log files (acfr_raw), the folder of CSVs (native), mission.yaml then nav_standard.json (oplab), or the bags
+    (rosbag: .bag files, ROS 2 bag folders, or .mcap/.db3 files), relative to the dive folder."""
     attitude_source: str = "auto"
     """Which attitude stream to use: PHINS_COMPASS, 3DM, RDI, or auto (the best one present)."""
 
 
 @dataclass(frozen=True)
 class ImageSource:
-    format: Literal["acfr", "native"] = "acfr"
-    """acfr: `PR_YYYYMMDD_HHMMSS_mmm_LC16.tif`/`RC16` names; native: an images.csv listing the pairs."""
+    format: Literal["acfr", "native", "oplab", "rosbag"] = "acfr"
+    """acfr: `PR_YYYYMMDD_HHMMSS_mmm_LC16.tif`/`RC16` names; native: an images.csv listing the pairs; oplab: the
+    image records of nav_standard.json, else the cameras' acfr_standard names; rosbag: image topics of the bag."""
     folder: str = "images"
-    """Image folder, relative to the dive folder."""
+    """Image folder, relative to the dive folder (rosbag: the bag the image topics are in)."""
     bayer: Literal["RGGB", "BGGR", "GRBG", "GBRG", "none"] = "RGGB"
     """Bayer pattern of the left (colour) camera; none for already demosaiced images."""
     max_pair_dt_s: float = 0.01
@@ -64,10 +67,11 @@ class ImageSource:
 
 @dataclass(frozen=True)
 class CalibrationSource:
-    format: Literal["acfr_calib", "opencv_yaml"] = "acfr_calib"
-    """acfr_calib: ACFR `.calib` (55/57/100 numbers); opencv_yaml: OpenCV FileStorage stereo YAML."""
+    format: Literal["acfr_calib", "opencv_yaml", "camera_info"] = "acfr_calib"
+    """acfr_calib: ACFR `.calib` (55/57/100 numbers); opencv_yaml: OpenCV FileStorage stereo YAML (oplab's
+    calibration files too); camera_info: the left and right sensor_msgs/CameraInfo topics of a bag (`ros`)."""
     file: str = "calib/stereo.calib"
-    """Calibration file, relative to the dive folder."""
+    """Calibration file, relative to the dive folder (camera_info: the bag that holds the topics)."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,40 @@ class NavLimits:
 
 
 @dataclass(frozen=True)
+class RosTopics:
+    """Which topic of a ROS bag is which sensor (nav.format rosbag; `seafloor init` fills it in). An empty topic is
+    a sensor the dive does not have. Axes follow REP-103/105: sensor frames x forward, y left, z up; orientation
+    and local positions in ENU. The reader turns them into seafloor's (x forward, y starboard, z down; NED)."""
+
+    dvl: str = ""
+    """geometry_msgs/TwistWithCovarianceStamped (or TwistStamped): bottom-track velocity in the DVL's frame."""
+    altitude: str = ""
+    """sensor_msgs/Range: the DVL's altitude above the seafloor."""
+    depth: str = ""
+    """sensor_msgs/FluidPressure (Pa), turned into depth with water_density_kgm3 and surface_pressure_pa."""
+    attitude: str = ""
+    """sensor_msgs/Imu: the orientation quaternion (world ENU from the IMU's frame)."""
+    usbl: str = ""
+    """sensor_msgs/NavSatFix (altitude = minus depth) or geometry_msgs/PoseWithCovarianceStamped (local ENU)."""
+    gps: str = ""
+    """sensor_msgs/NavSatFix of the vehicle's GPS (at the surface)."""
+    image_left: str = ""
+    """sensor_msgs/Image or CompressedImage of the left camera."""
+    image_right: str = ""
+    """sensor_msgs/Image or CompressedImage of the right camera."""
+    camera_info_left: str = ""
+    """sensor_msgs/CameraInfo of the left camera."""
+    camera_info_right: str = ""
+    """sensor_msgs/CameraInfo of the right camera; its projection matrix gives the baseline."""
+    base_frame: str = "base_link"
+    """The vehicle's body frame in the bag's TF (the lever arms are from it)."""
+    water_density_kgm3: float = 1025.0
+    """Density of the water for pressure to depth."""
+    surface_pressure_pa: float = 101325.0
+    """Pressure at the surface (atmosphere), subtracted before pressure to depth."""
+
+
+@dataclass(frozen=True)
 class DiveSpec:
     origin: Origin
     """Origin of the dive's local NED frame."""
@@ -141,6 +179,8 @@ class DiveSpec:
     """Sensor positions and mountings in the body frame."""
     limits: NavLimits = field(default_factory=NavLimits)
     """Plausibility limits for `seafloor check`."""
+    ros: RosTopics = field(default_factory=RosTopics)
+    """Topic mapping of a ROS bag dive (nav.format rosbag)."""
     truth: str | None = None
     """Folder of ground truth (simulated dives only), relative to the dive folder."""
     notes: str = ""

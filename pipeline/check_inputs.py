@@ -202,6 +202,9 @@ def scan_image_headers(folder: Path, left: list[str], right: list[str]) -> dict[
         if name in out:
             continue
         p = folder / name
+        if in_bag(p):
+            out[name] = _bag_image_header(p)
+            continue
         if not p.is_file():
             out[name] = None
             continue
@@ -210,6 +213,24 @@ def scan_image_headers(folder: Path, left: list[str], right: list[str]) -> dict[
         except BadImage as e:
             out[name] = e
     return out
+
+
+def in_bag(path: Path) -> bool:
+    from core.image_source import in_bag as inside
+
+    return inside(path)
+
+
+def _bag_image_header(path: Path) -> ImageHeader | BadImage:
+    """An image message's size and type: decoded (a raw message's header fields could lie about its data)."""
+    from core.errors import SensorDataError
+    from core.image_source import read_bag_image
+
+    try:
+        img = read_bag_image(path)
+    except SensorDataError as e:
+        return BadImage(UNREADABLE, str(e).split(": ", 1)[-1])
+    return ImageHeader(img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2], str(img.dtype), "rosbag")
 
 
 def majority(headers: dict, names: list[str], key) -> object | None:

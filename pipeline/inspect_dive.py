@@ -44,6 +44,10 @@ class Detection:
     vehicle: "VehicleArms | None" = None
     levels: "ImageLevels | None" = None
     notes: list[str] = field(default_factory=list)
+    ros: dict[str, str] = field(default_factory=dict)  # dive.yaml's ros section (a bag dive)
+    bayer: str = "RGGB"
+    image_names: list[str] = field(default_factory=list)  # images to measure the levels on, when not a folder's
+    time_offset_images: float = 0.0
 
 
 def _walk(root: Path, max_depth: int = 3, skip: tuple[Path, ...] = ()):
@@ -182,6 +186,12 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None, *, 
         raise DiveLayoutError(f"{root}: no such folder")
     det = Detection(root)
     files = list(_walk(root, skip=(Path(out).resolve(),) if out else ()))
+    if not any(p.is_file() and p.name.endswith(".RAW.auv") for p in files):
+        # other vehicles' layouts (pipeline/detect_other.py): an oplab dive, or ROS bags
+        from pipeline.detect_other import detect_oplab, detect_rosbag
+
+        if detect_oplab(det, files, root, origin, vehicle) or detect_rosbag(det, files, root, origin):
+            return det
     # Navigation: ACFR logs first, then the native CSV folder.
     raws = [p for p in files if p.is_file() and p.name.endswith(".RAW.auv")]
     combined = [p for p in raws if p.name.lower().startswith("combined")]
@@ -296,6 +306,7 @@ class VehicleArms:
     arms: dict[str, list[float]] = field(default_factory=dict)
     sources: dict[str, str] = field(default_factory=dict)  # lever arm -> the vehicle.yaml entry it came from
     notes: list[str] = field(default_factory=list)
+    kind: str = "vehicle.yaml"  # or "bag": a ROS bag's /tf_static
 
 
 def find_vehicle_yaml(root: Path) -> Path | None:
@@ -305,14 +316,15 @@ def find_vehicle_yaml(root: Path) -> Path | None:
     return None
 
 
-def read_vehicle_yaml(path: str | Path) -> VehicleArms:
+def read_vehicle_yaml(path: str | Path, camera: str = "camera1") -> VehicleArms:
     """dive.yaml lever arms from an oplab vehicle.yaml (v0 `x/y/z_offset`, v1+ `surge_m sway_m heave_m roll_deg
     pitch_deg yaw_deg`).
 
     oplab's mounting is vehicle_R_sensor = Rz(yaw) Ry(pitch) Rx(roll) in vehicle axes x forward, y starboard,
     z down: the convention of dive.yaml's body_T_sensor (core.frames.lever_arm_pose), so the six numbers
     carry over in the same order. Positions are taken relative to the file's `origin` entry (oplab's navigation
-    reference), which becomes seafloor's body origin.
+    reference), which becomes seafloor's body origin. `camera`: the left camera's entry (version 2 names cameras
+    as mission.yaml does; camera1 is taken when that entry is absent).
     """
     import yaml
 
@@ -350,6 +362,8 @@ def read_vehicle_yaml(path: str | Path) -> VehicleArms:
         res.notes.append("the origin entry has mounting angles, which are not applied (body axes = vehicle axes); "
                          "REVIEW")
     for arm, key in VEHICLE_YAML_ENTRIES.items():
+        if key == "camera1" and camera in data:
+            key = camera
         node = data.get(key)
         if not isinstance(node, dict):
             res.notes.append(f"no {key} entry: {arm} left at its default, REVIEW")
@@ -385,6 +399,13 @@ def read_image(path: Path) -> np.ndarray | None:
     """An image as stored (any depth), or None. Reads the bytes in Python, so that any file name works."""
     import cv2
 
+    from core.image_source import in_bag, read_bag_image
+
+    if in_bag(path):
+        try:
+            return read_bag_image(path)
+        except SeafloorError:
+            return None
     try:
         data = np.fromfile(path, dtype=np.uint8)
         img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
@@ -510,7 +531,7 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
         "images:",
         f"  format: {det.images_format or 'acfr'}" + ("" if det.images_format else "   # REVIEW: no images found"),
         f"  folder: {_q(det.images_folder or 'images')}",
-        "  bayer: RGGB                  # left (colour) camera; none if already demosaiced",
+        f"  bayer: {det.bayer}".ljust(31) + "# left (colour) camera; none if already demosaiced",
         "  max_pair_dt_s: 0.01          # left/right further apart are not a pair",
     ]
     lv = det.levels
@@ -528,7 +549,7 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
         + ("" if det.calibration_format else "   # REVIEW: no calibration found"),
         f"  file: {_q(det.calibration_file or 'calib/stereo.calib')}",
         "# Seconds added to each sensor's stamps to bring it to UTC. REVIEW if clocks were not synchronised.",
-        "time_offsets_s: {dvl: 0.0, depth: 0.0, attitude: 0.0, usbl: 0.0, images: 0.0}",
+        f"time_offsets_s: {{dvl: 0.0, depth: 0.0, attitude: 0.0, usbl: 0.0, images: {_num(det.time_offset_images)}}}",
         "# body_T_sensor: [x_m, y_m, z_m, roll_deg, pitch_deg, yaw_deg], body x forward, y starboard, z down;",
         "# body_R_sensor = Rz(yaw) Ry(pitch) Rx(roll).",
     ]
@@ -538,18 +559,28 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
                 "body_T_cam_left": "down-looking, image top to the bow: yaw 90"}
     veh = det.vehicle
     if veh is not None and veh.arms:
-        lines += [f"# REVIEW: from {printable(veh.path, 400)} (oplab surge/sway/heave m and roll/pitch/yaw deg, the "
-                  "same axes, angle order and", "# rotation; positions relative to its origin entry); entries "
-                  "it lacks keep the defaults."]
+        if veh.kind == "bag":
+            lines += [f"# REVIEW: from the static TF of {printable(veh.path, 400)} (base frame to each topic's frame, "
+                      "turned from ROS", "# x fwd, y left, z up to x fwd, y starboard, z down); sensors it lacks "
+                      "keep the defaults."]
+        else:
+            lines += [f"# REVIEW: from {printable(veh.path, 400)} (oplab surge/sway/heave m and roll/pitch/yaw deg, "
+                      "the same axes, angle order and", "# rotation; positions relative to its origin entry); "
+                      "entries it lacks keep the defaults."]
     else:
         lines += ["# REVIEW: measure these on the vehicle (or put an oplab vehicle.yaml beside the dive and run init "
                   "again);", "# the defaults put every sensor at the body origin."]
     lines.append("lever_arms:")
     for arm, default in defaults.items():
         v = veh.arms.get(arm) if veh else None
-        src = f"vehicle.yaml {veh.sources[arm]}" if v is not None else "default"
+        src = f"{'' if veh.kind == 'bag' else 'vehicle.yaml '}{veh.sources[arm]}" if v is not None else "default"
         vals = ", ".join(_num(x) for x in (v if v is not None else default))
         lines.append(f"  {arm}: [{vals}]".ljust(58) + f"  # {src}; {comments.get(arm, '')}".rstrip("; "))
+    if det.ros:
+        lines += ["# REVIEW: which topic is which sensor (chosen by message type; core/dive_spec.py RosTopics).",
+                  "ros:", *[f"  {k}: {_q(v)}" for k, v in det.ros.items()],
+                  "  base_frame: base_link", "  water_density_kgm3: 1025.0      # REVIEW: pressure to depth",
+                  "  surface_pressure_pa: 101325.0"]
     lines += [
         "# Plausibility limits for `seafloor check` (warnings only). REVIEW max_depth_m: the vehicle's rated depth.",
         "limits: {max_depth_m: 6000.0, min_depth_m: -1.0, max_vertical_speed_mps: 2.0, usbl_max_dr_distance_m: 10.0}",
@@ -586,7 +617,8 @@ def init_dive(root: str | Path, origin: tuple[float, float] | None = None, force
         det.notes.append(f"the dive has its own dive.yaml; this one, in the products folder, takes precedence "
                          f"for products in {products}")
     if det.images_folder is not None:
-        det.levels = measure_image_levels(root / det.images_folder, list_image_files(root / det.images_folder))
+        det.levels = measure_image_levels(root / det.images_folder,
+                                          det.image_names or list_image_files(root / det.images_folder))
     text = render_dive_yaml(det, name, dive_root=root if products is not None and products != root else None)
     import tempfile
 
@@ -664,6 +696,7 @@ class CheckResult:
     navigation: dict = field(default_factory=dict)  # plausibility counts: kind -> {count, examples}
     spec_path: str = ""
     problems: list[Problem] = field(default_factory=list)
+    sources: list[StreamStats] = field(default_factory=list)  # per bag topic or oplab file (detect_other)
 
     @property
     def ok(self) -> bool:
@@ -679,7 +712,8 @@ class CheckResult:
                 "streams": [asdict(s) | {"span_s": s.span_s} for s in self.streams], "n_pairs": self.n_pairs,
                 "unpaired": list(self.unpaired), "n_unpaired": self.n_unpaired, "calibration": self.calibration,
                 "skipped": self.skipped, "skipped_labels": dict(self.skipped_labels), "images": self.images,
-                "navigation": self.navigation, "problems": [asdict(p) for p in self.problems]}
+                "navigation": self.navigation, "problems": [asdict(p) for p in self.problems],
+                "sources": [asdict(s) | {"span_s": s.span_s} for s in self.sources]}
 
     def findings(self, f, fatal: bool = False) -> None:
         """One problem per kind of a check_inputs.Findings: the first example's place, the count, its detail and
@@ -795,6 +829,7 @@ def feature_rectification_error(calib, pairs: list[tuple[np.ndarray, np.ndarray]
 
 def _load_pairs_for_check(folder: Path, images, bayer: str, n: int,
                           levels=None) -> list[tuple[np.ndarray, np.ndarray]]:
+    from core.image_source import image_exists
     from stereo.preprocess import load_raw_image, to_grey
 
     if n <= 0 or images is None or len(images) == 0:
@@ -804,7 +839,7 @@ def _load_pairs_for_check(folder: Path, images, bayer: str, n: int,
     b = None if bayer.lower() == "none" else bayer.lower()
     for i in idx:
         lp, rp = folder / images.left[i], folder / images.right[i]
-        if lp.exists() and rp.exists():
+        if image_exists(lp) and image_exists(rp):
             out.append((to_grey(load_raw_image(lp, b, levels=levels)), to_grey(load_raw_image(rp, None, levels=levels))))
     return out
 
@@ -846,6 +881,13 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
         where, _, what = msg.partition(": ") if msg.startswith("/") else ("dive.yaml", "", msg)
         res.problem(True, where, what)
         return res
+    if spec.nav.format in ("rosbag", "oplab"):
+        from pipeline.detect_other import source_stats
+
+        try:
+            res.sources = source_stats(root, spec)
+        except SeafloorError as e:
+            res.problem(True, "navigation", str(e))
     try:
         nav = load_nav(root, spec)
     except SeafloorError as e:
@@ -904,7 +946,9 @@ def check_dive(root: str | Path, n_image_pairs: int = 3, out: str | Path | None 
                 res.problem(False, "images", f"{n_unp} unpaired image(s), e.g. {', '.join(res.unpaired[:3])}")
             folder = root / spec.images.folder
             names = [*nav.images.left, *nav.images.right]
-            missing = [n for n in names if not (folder / n).is_file()]
+            from core.image_source import image_exists
+
+            missing = [n for n in names if not image_exists(folder / n)]
             if missing and not folder.is_dir():
                 # A navigation-only dive (e.g. `seafloor simulate --no-images`, or images not yet copied off):
                 # navigation can be processed, so this is not fatal for check.
@@ -1150,6 +1194,13 @@ def format_check(res: CheckResult) -> str:
         for s in res.streams:
             out.append(f"  {s.name:<12} {s.count:>7} {s.rate_hz:>8.2f} {s.span_s:>9.1f}  {_fmt_t(s.start_s):<23} "
                        f"{s.n_gaps:>4} {s.largest_gap_s:>7.1f}s  {s.extra}")
+    if res.sources:
+        w = max(12, *(len(s.name) for s in res.sources))
+        out.append(f"  {'topic' if res.sources[0].name.startswith('/') else 'file':<{w}} {'count':>7} {'rate Hz':>8} "
+                   f"{'span s':>9}  {'start (UTC)':<23} {'gaps':>4} {'largest':>8}  type; used as")
+        for s in res.sources:
+            out.append(f"  {printable(s.name, 80):<{w}} {s.count:>7} {s.rate_hz:>8.2f} {s.span_s:>9.1f}  "
+                       f"{_fmt_t(s.start_s):<23} {s.n_gaps:>4} {s.largest_gap_s:>7.1f}s  {s.extra}")
     if res.skipped_labels:
         out.append("  skipped labels (sensors seafloor does not use): "
                    + ", ".join(f"{printable(k, 30)} {v}" for k, v in sorted(res.skipped_labels.items())))

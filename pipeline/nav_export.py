@@ -6,6 +6,7 @@ in each of its formats, at the paths `dive.trajectory(name, fmt)` gives:
   csv              the same poses with lat/lon, Euler angles and the 21 unique covariance values
   stereo_pose_est  ACFR stereo pose file (left camera), via core.formats.acfr_pose
   vehicle_pose_est ACFR vehicle pose file (body), via core.formats.acfr_pose
+  nav_standard     oplab's processed vehicle CSV (body), via core.formats.oplab.write_oplab_nav_csv
   geojson          the camera track as a LineString of lon/lat (WGS84), plus USBL fixes as points
 
 CSV columns (docs/navigation.md): `pose_id,stamp_s,x_north_m,y_east_m,z_down_m,qx,qy,qz,qw,latitude_deg,
@@ -155,6 +156,10 @@ def write_solution(dive, name: str, camera: Trajectory, body: Trajectory | None,
         balt = np.interp(body.stamp_s, camera.stamp_s, alt) if len(camera) else np.zeros(len(body))
         write_vehicle_pose_est(dive.trajectory(name, "vehicle_pose_est"), body, balt, frame, stats=stats)
         out.append(dive.trajectory(name, "vehicle_pose_est"))
+        from core.formats.oplab import write_oplab_nav_csv
+
+        write_oplab_nav_csv(dive.trajectory(name, "nav_standard"), body, frame, balt)
+        out.append(dive.trajectory(name, "nav_standard"))
     gj = track_geojson(camera, frame, name, usbl_ne, usbl_outlier)
     atomic_write_text(dive.trajectory(name, "geojson"), json.dumps(gj) + "\n")
     out.append(dive.trajectory(name, "geojson"))

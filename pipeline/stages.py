@@ -239,8 +239,10 @@ def item_key(item: Any, *extra: Any, inputs: Sequence[str | Path] = ()) -> str:
             h.update(json.dumps(e, sort_keys=True, default=str).encode())
         else:
             h.update(repr(e).encode())
+    from core.image_source import source_stat
+
     for p in inputs:
-        st = Path(p).stat()
+        st = source_stat(p)  # an image inside a ROS bag: the bag's
         h.update(f"{p}|{st.st_size}|{st.st_mtime_ns}".encode())
     return h.hexdigest()
 

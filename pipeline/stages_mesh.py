@@ -151,11 +151,11 @@ def _surface_items(dive, cfg, skipped: dict | None = None) -> list[dict]:
             if skipped is not None:
                 skipped[p.stem] = f"no stereo points ({why})"
             continue
-        left = _find_image(dive.image_dir, p.stem)
+        left = dive.pair_image(p.stem) or _find_image(dive.image_dir, p.stem)
         item = {"npz": str(p), "stem": p.stem, "surface": str(dive.surface(p.stem)),
                 "left": str(left) if left else None}
         if cfg.dense:
-            right = _find_image(dive.image_dir, _right_name(p.stem))
+            right = dive.pair_image(p.stem, "right") or _find_image(dive.image_dir, _right_name(p.stem))
             item.update(right=str(right) if right else None, bayer=bayer,
                         **({"levels": levels} if levels else {}))
         items.append(item)
@@ -445,7 +445,7 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
     out = []
     for k in members:
         r = index[k]
-        path = r.get("left_image") or (str(_find_image(dive.image_dir, r["stem"]) or ""))
+        path = r.get("left_image") or str(dive.pair_image(r["stem"]) or _find_image(dive.image_dir, r["stem"]) or "")
         if not path:
             continue
         out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),

@@ -112,15 +112,20 @@ def _imread(path: str | Path, bayer: str | None, levels: Levels | None = None) -
 
     from core.errors import SensorDataError
 
-    try:
-        size = os.path.getsize(path)
-    except OSError:
-        raise SensorDataError(f"{path}: cannot read the image: no such file") from None
-    if size == 0:
-        raise SensorDataError(f"{path}: cannot read the image: empty file (0 bytes)")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SensorDataError(f"{path}: cannot read the image (truncated or not an image file)")
+    from core.image_source import in_bag, read_bag_image
+
+    if in_bag(path):  # a ROS bag's image message, decoded from the bag (no file)
+        img = read_bag_image(path)
+    else:
+        try:
+            size = os.path.getsize(path)
+        except OSError:
+            raise SensorDataError(f"{path}: cannot read the image: no such file") from None
+        if size == 0:
+            raise SensorDataError(f"{path}: cannot read the image: empty file (0 bytes)")
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise SensorDataError(f"{path}: cannot read the image (truncated or not an image file)")
     if bayer and img.ndim != 2:
         raise SensorDataError(f"{path}: expected a single-channel Bayer mosaic, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16, np.float32, np.float64):

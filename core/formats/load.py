@@ -53,6 +53,8 @@ def load_images(dive_root: Path, spec: DiveSpec, report: ReadReport | None = Non
     from core.formats.native import read_native_images
 
     folder = Path(dive_root) / spec.images.folder
+    if spec.images.format == "rosbag":  # the bag reader pairs them; here only when the topics are not named
+        raise DiveLayoutError(f"{folder}: dive.yaml names no ros.image_left / ros.image_right topics")
     if spec.images.format == "native":
         for p in (folder / "images.csv", Path(dive_root) / _native_folder(spec) / "images.csv"):
             if p.exists():
@@ -65,6 +67,25 @@ def load_images(dive_root: Path, spec: DiveSpec, report: ReadReport | None = Non
         for n in unpaired:
             report.add("unpaired image", str(folder / n))
     return pairs
+
+
+def bag_files(dive_root: Path, spec: DiveSpec) -> list[Path]:
+    """The bags of a rosbag dive: dive.yaml's nav.files (bags, or folders of bags), else the images.folder bag."""
+    from core.formats.rosbag import is_bag
+
+    dive_root = Path(dive_root)
+    named = [dive_root / f for f in spec.nav.files] or [dive_root / spec.images.folder]
+    out: list[Path] = []
+    for p in named:
+        if is_bag(p):
+            out.append(p)
+        elif p.is_dir():
+            out += sorted(q for q in p.iterdir() if is_bag(q))
+        else:
+            raise DiveLayoutError(f"{p}: no such bag (dive.yaml nav.files: .bag files or ROS 2 bag folders)")
+    if not out:
+        raise DiveLayoutError(f"{', '.join(map(str, named))}: no ROS bag in it (dive.yaml nav.files)")
+    return out
 
 
 def _native_folder(spec: DiveSpec) -> str:
@@ -85,8 +106,16 @@ def load_nav(dive_root: Path, spec: DiveSpec) -> NavMeasurements:
         from core.formats.native import read_native_nav
 
         nav, report = read_native_nav(dive_root / _native_folder(spec), spec)
+    elif spec.nav.format == "rosbag":
+        from core.formats.rosbag import read_rosbag_nav
+
+        nav, report = read_rosbag_nav(bag_files(dive_root, spec), spec)
+    elif spec.nav.format == "oplab":
+        from core.formats.oplab import read_oplab_nav
+
+        nav, report = read_oplab_nav(dive_root, spec)
     else:  # the schema's Literal keeps this out, but a hand-built spec might not
-        raise DiveLayoutError(f"nav.format {spec.nav.format!r} is not one of acfr_raw, native")
+        raise DiveLayoutError(f"nav.format {spec.nav.format!r} is not one of acfr_raw, native, oplab, rosbag")
     if nav.images is None or len(nav.images) == 0:
         if nav.images is not None:
             report.add("VIS lines gave no stereo pair; pairs taken from the image folder's names", str(dive_root))
@@ -107,6 +136,10 @@ def load_nav(dive_root: Path, spec: DiveSpec) -> NavMeasurements:
 def load_calibration(dive_root: Path, spec: DiveSpec) -> StereoCalibration:
     """The stereo calibration that dive.yaml names (ACFR .calib or OpenCV YAML)."""
     path = Path(dive_root) / spec.calibration.file
+    if spec.calibration.format == "camera_info":
+        from core.formats.rosbag import read_camera_info_calibration
+
+        return read_camera_info_calibration([path], spec.ros)
     if spec.calibration.format == "acfr_calib":
         from core.formats.acfr_calib import read_acfr_calib
 

@@ -26,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a setting, e.g. survey.length_m=20, noise.enabled=false, area_m=20, lines=3, "
                              "resolution=680x512 (repeatable; keys in docs/simulation.md)")
     parser.add_argument("--workers", type=int, default=None, help="render processes (default: the preset's)")
+    parser.add_argument("--layout", default="acfr", choices=("acfr", "rosbag2", "rosbag2-sqlite3", "rosbag1", "oplab"),
+                        help="how the dive is written: ACFR (default), a ROS 2 bag (MCAP, or sqlite3), a ROS 1 bag, "
+                             "or an oplab dive (simulation/writers_ros.py, writers_oplab.py); truth/ either way")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,11 +38,35 @@ def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    out = write_dive(args.out, args.preset, args.seed, parse_set(args.overrides),
-                     images=False if args.no_images else None, workers=args.workers,
-                     progress=logging.getLogger().getEffectiveLevel() <= logging.INFO
-                     and not getattr(args, "quiet", False))
-    cov = json.loads((Path(out) / "truth" / "coverage.json").read_text(encoding="utf-8"))
+    layout = getattr(args, "layout", "acfr")
+    target = Path(args.out)
+    if layout != "acfr" and target.exists() and any(target.iterdir()):
+        raise SystemExit(f"seafloor simulate: {target} exists and is not empty (--layout {layout} writes a new dive)")
+    import contextlib
+    import tempfile
+
+    if layout != "acfr":
+        target.resolve().parent.mkdir(parents=True, exist_ok=True)
+    with (tempfile.TemporaryDirectory(prefix=".acfr-", dir=target.resolve().parent) if layout != "acfr"
+          else contextlib.nullcontext(None)) as tmp:
+        # other layouts are converted from the ACFR dive, which holds every reading the simulator made
+        out = write_dive(args.out if tmp is None else Path(tmp) / "dive", args.preset, args.seed,
+                         parse_set(args.overrides), images=False if args.no_images else None, workers=args.workers,
+                         progress=logging.getLogger().getEffectiveLevel() <= logging.INFO
+                         and not getattr(args, "quiet", False))
+        cov = json.loads((Path(out) / "truth" / "coverage.json").read_text(encoding="utf-8"))
+        if layout == "oplab":
+            from simulation.writers_oplab import write_oplab_dive
+
+            out = write_oplab_dive(out, target)
+        elif layout != "acfr":
+            from simulation.writers_ros import write_rosbag_dive
+
+            write_rosbag_dive(out, target, {"rosbag2": "mcap", "rosbag2-sqlite3": "sqlite3",
+                                            "rosbag1": "rosbag1"}[layout])
+            out = target
+    if layout != "acfr":
+        print(f"{layout} dive written to {out}; run `seafloor init {out}` to describe it")
     plan, real = cov["predicted_by_plan"], cov["realised_by_images"]
     print(f"simulated dive written to {out}: {real['n_footprints']} stereo pairs, {plan['path_length_m']:.0f} m of "
           f"survey track, {real['covered_fraction']:.0%} of the area imaged (plan predicted "
