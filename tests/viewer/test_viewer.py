@@ -105,11 +105,27 @@ def _footprint_holds(poly, n: float, e: float) -> bool:
 
 # --- the checks, on any products ----------------------------------------------------------------------------------
 
-def check_rendering_matches_orthomosaic(v: Viewer, products: Path, manifest: dict) -> dict:
-    """From straight above, the canvas shows the model where and as the orthomosaic layer has it: the orthomosaic
-    warped into the screen through the viewer's own projection of the layer's corners correlates with the
-    screenshot, and their mean colours agree."""
+def _screen_of_many(v: Viewer, ned: np.ndarray) -> np.ndarray:
+    """CSS pixel (x, y) of many local NED points through the viewer's camera matrices."""
+    m = v.js("() => window.seafloorViewer.cameraMatrices()")
+    view = np.asarray(m["view"]).reshape(4, 4).T
+    proj = np.asarray(m["projection"]).reshape(4, 4).T
+    world = np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2], np.ones(len(ned))])
+    clip = world @ (proj @ view).T
+    x, y = clip[:, 0] / clip[:, 3], clip[:, 1] / clip[:, 3]
+    left, top, width, height = m["rect"]
+    return np.column_stack([left + (x + 1) / 2 * width, top + (1 - y) / 2 * height])
+
+
+def check_rendering_matches_orthomosaic(v: Viewer, products: Path, manifest: dict, cell_px: int = 4) -> dict:
+    """From straight above, the canvas shows the model where and as the orthomosaic layer has it.
+
+    Each orthomosaic pixel, at the depth of the height field under it (the relief moves it on the screen), goes
+    through the viewer's own camera onto the screen, into cells of `cell_px` pixels; over the cells that both the
+    map and the canvas cover, the blurred brightness of the two correlates and their mean colours agree. Cells the
+    map covers but the canvas leaves blank are counted."""
     import cv2
+    from scipy.interpolate import RegularGridInterpolator
 
     for t in manifest["tracks"]:
         v.js("(n) => window.seafloorViewer.setTrackVisible(n, false)", t["name"])
@@ -120,24 +136,35 @@ def check_rendering_matches_orthomosaic(v: Viewer, products: Path, manifest: dic
     ortho = cv2.imread(str(products / "viewer" / layer["image"]), cv2.IMREAD_UNCHANGED)
     h, w = ortho.shape[:2]
     n0, e0, n1, e1 = layer["bounds_ne"]
-    d = manifest["depth_m"]
-    src = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
-    dst = np.float32([v.screen_of((n1, e0, d)), v.screen_of((n1, e1, d)), v.screen_of((n0, e1, d)),
-                      v.screen_of((n0, e0, d))])
-    H = cv2.getPerspectiveTransform(src, dst)
-    size = (shot.shape[1], shot.shape[0])
-    warped = cv2.warpPerspective(ortho, H, size, flags=cv2.INTER_AREA).astype(np.float32)
-    rgb_o, alpha = warped[..., [2, 1, 0]], warped[..., 3]
-    background = np.all(np.abs(shot - shot[2, 2]) < 3, axis=2)
-    both = (alpha > 250) & ~background
-    both = cv2.erode(both.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
-    blank_share = float(background[alpha > 250].mean())
-    g_s = cv2.GaussianBlur(shot.mean(axis=2), (0, 0), 3)[both]
-    g_o = cv2.GaussianBlur(rgb_o.mean(axis=2), (0, 0), 3)[both]
-    corr = float(np.corrcoef(g_s, g_o)[0, 1])
-    mean_diff = np.abs(shot[both].mean(axis=0) - rgb_o[both].mean(axis=0))
-    return {"n_px": int(both.sum()), "blank_share": blank_share, "correlation": corr,
-            "mean_colour_diff": mean_diff.tolist(), "shot": shot.astype(np.uint8)}
+    rows, cols = np.nonzero(ortho[..., 3] == 255)
+    north = n1 - (rows + 0.5) / h * (n1 - n0)
+    east = e0 + (cols + 0.5) / w * (e1 - e0)
+    s = manifest["surface"]
+    sn0, se0, sn1, se1 = s["bounds_ne"]
+    grid = np.array([s["fill_depth_m"] if d is None else d for d in s["depth_m"]]).reshape(s["rows"], s["cols"])
+    depth = RegularGridInterpolator((np.linspace(sn1, sn0, s["rows"]), np.linspace(se0, se1, s["cols"])), grid,
+                                    bounds_error=False, fill_value=s["fill_depth_m"])(np.column_stack([north, east]))
+    xy = _screen_of_many(v, np.column_stack([north, east, depth]))
+    H, W = shot.shape[0] // cell_px, shot.shape[1] // cell_px
+    ci = np.floor(xy / cell_px).astype(int)
+    ok = (ci[:, 0] >= 0) & (ci[:, 0] < W) & (ci[:, 1] >= 0) & (ci[:, 1] < H)
+    flat = ci[ok, 1] * W + ci[ok, 0]
+    count = np.bincount(flat, minlength=H * W).reshape(H, W)
+    rgb_o = np.stack([np.bincount(flat, ortho[rows[ok], cols[ok], 2 - c].astype(float), minlength=H * W)
+                      for c in range(3)], axis=-1).reshape(H, W, 3) / np.maximum(count, 1)[..., None]
+    small = cv2.resize(shot, (W, H), interpolation=cv2.INTER_AREA)
+    bg = cv2.resize(np.all(np.abs(shot - shot[2, 2]) < 3, axis=2).astype(np.float32), (W, H),
+                    interpolation=cv2.INTER_AREA)
+    # cells the map covers whole (its edge cells are partly empty)
+    mapped = cv2.erode((count >= 0.5 * count[count > 0].mean()).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    blank = mapped & (bg > 0.5)
+    both = mapped & (bg == 0)
+    g_s = cv2.GaussianBlur(small.mean(axis=2), (0, 0), 1.0)[both]
+    g_o = cv2.GaussianBlur(rgb_o.mean(axis=2).astype(np.float32), (0, 0), 1.0)[both]
+    return {"n_cells": int(both.sum()), "blank_share": float(blank.sum() / max(1, mapped.sum())),
+            "correlation": float(np.corrcoef(g_s, g_o)[0, 1]),
+            "mean_colour_diff": np.abs(small[both].mean(axis=0) - rgb_o[both].mean(axis=0)).tolist(),
+            "shot": shot.astype(np.uint8)}
 
 
 def check_zoom_fetches_finer_tiles(v: Viewer, n: float, e: float, depth: float) -> tuple[set, set]:
@@ -243,7 +270,7 @@ def _grid_mesh(n0, n1, e0, e1, step):
     return V, F, _colour(V[:, 0], V[:, 1])
 
 
-def _map_geotiff(path: Path, frame, fn, res: float, epsg: int = 32756) -> None:
+def _map_geotiff(path: Path, frame, fn, res: float, epsg: int = 32756, writer=None) -> None:
     """A GeoTIFF in UTM of fn(n, e) -> (h, w, C) over the surface's extent (no data outside)."""
     from pyproj import Transformer
     from rasterio.transform import from_origin
@@ -259,8 +286,7 @@ def _map_geotiff(path: Path, frame, fn, res: float, epsg: int = 32756) -> None:
     X, Y = np.meshgrid(x0 + (np.arange(w) + 0.5) * res, y1 - (np.arange(h) + 0.5) * res)
     e, n = to_local.transform(X, Y)
     inside = (n >= N_RANGE[0]) & (n <= N_RANGE[1]) & (e >= E_RANGE[0]) & (e <= E_RANGE[1])
-    bands = fn(n, e, inside)
-    write_geotiff(path, bands, epsg, from_origin(x0, y1, res, res))
+    (writer or write_geotiff)(path, fn(n, e, inside), epsg, from_origin(x0, y1, res, res))
 
 
 @pytest.fixture(scope="module")
@@ -293,6 +319,16 @@ def synthetic(tmp_path_factory) -> Path:
         [np.moveaxis(_colour(n, e), -1, 0), (255 * ok)[None].astype(np.uint8)]), 0.005)
     _map_geotiff(ortho / "bathymetry.tif", frame, lambda n, e, ok: np.where(ok, _depth(n, e), np.nan)[None].astype(
         np.float32), 0.05)
+    from core.formats.geotiff import write_class_geotiff
+
+    def classes(n, e, ok):
+        return np.where(ok, (n >= 0).astype(np.uint8), 255).astype(np.uint8)
+
+    habitat = products / "habitat"
+    habitat.mkdir()
+    _map_geotiff(habitat / "class_map.tif", frame, classes, 0.05,
+                 writer=lambda path, bands, epsg, t: write_class_geotiff(path, bands, epsg, t, ["sand", "reef"],
+                                                                         [(230, 159, 0), (0, 114, 178)]))
     nav = products / "nav"
     nav.mkdir()
     t = np.linspace(0, 2 * np.pi, 50)
@@ -308,12 +344,84 @@ def synthetic(tmp_path_factory) -> Path:
     (products / "meshing" / "pairs_index.json").write_text(json.dumps(pairs))
     inp = ViewerInputs(products=products, tileset=tiles / "tileset.json", frame=frame, name="known surface",
                        crs_json=products / "meshing" / "model.crs.json", orthomosaic=ortho / "orthomosaic.tif",
-                       bathymetry=ortho / "bathymetry.tif", tracks={"dead_reckoning": nav / "dead_reckoning.tum",
+                       bathymetry=ortho / "bathymetry.tif", class_map=habitat / "class_map.tif", tracks={"dead_reckoning": nav / "dead_reckoning.tum",
                                                                     "slam": nav / "slam.tum"},
                        pairs_index=products / "meshing" / "pairs_index.json")
     res = write_viewer(inp, products / "viewer")
-    assert res["layers"] == ["orthomosaic", "bathymetry"] and res["n_pairs"] == 6
+    assert res["layers"] == ["orthomosaic", "bathymetry", "class_map"] and res["n_pairs"] == 6
     return products
+
+
+def test_the_layers_are_where_the_manifest_says(synthetic):
+    """Each layer PNG, read at the local north/east of a point through the manifest's bounds, has that point's
+    colour (the orthomosaic), depth colour order (the bathymetry) and class (the class map): the GeoTIFFs in UTM were
+    reprojected onto the local frame, not just copied."""
+    import cv2
+
+    manifest = json.loads((synthetic / "viewer" / "manifest.json").read_text())
+    layers = {x["name"]: x for x in manifest["layers"]}
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(-0.9, 0.9, 400), rng.uniform(-1.4, 1.4, 400)])
+    # away from the checker's edges (2 cm) and the class boundary, where a pixel mixes two colours
+    frac = np.abs((pts / 0.25) - np.round(pts / 0.25)) * 0.25
+    pts = pts[(frac.min(axis=1) > 0.02) & (np.abs(pts[:, 0]) > 0.1)]
+
+    def sample(name, flags=cv2.IMREAD_UNCHANGED):
+        layer = layers[name]
+        img = cv2.imread(str(synthetic / "viewer" / layer["image"]), flags)
+        n0, e0, n1, e1 = layer["bounds_ne"]
+        h, w = img.shape[:2]
+        r = ((n1 - pts[:, 0]) / (n1 - n0) * h).astype(int)
+        c = ((pts[:, 1] - e0) / (e1 - e0) * w).astype(int)
+        return img[r, c]
+
+    ortho = sample("orthomosaic")
+    assert np.all(ortho[:, 3] == 255)
+    assert np.abs(ortho[:, [2, 1, 0]].astype(int) - _colour(pts[:, 0], pts[:, 1]).astype(int)).max() <= 3
+    classes = sample("class_map")
+    assert np.array_equal(classes[:, [2, 1, 0]], np.where((pts[:, 0] >= 0)[:, None], [0, 114, 178], [230, 159, 0]))
+    assert [c["name"] for c in layers["class_map"]["legend"]["classes"]] == ["sand", "reef"]
+    # the height field the layers are draped on is the bathymetry: within 1 cm of the surface at its vertices
+    s = manifest["surface"]
+    n0, e0, n1, e1 = s["bounds_ne"]
+    N, E = np.meshgrid(np.linspace(n1, n0, s["rows"]), np.linspace(e0, e1, s["cols"]), indexing="ij")
+    D = np.array([np.nan if v is None else v for v in s["depth_m"]]).reshape(N.shape)
+    inner = (np.abs(N) < 0.9) & (np.abs(E) < 1.4)
+    assert np.isfinite(D[inner]).all() and np.abs(D[inner] - _depth(N[inner], E[inner])).max() < 0.01
+
+
+def test_a_viewer_of_a_model_alone_and_a_broken_pairs_index(synthetic, tmp_path):
+    """Without maps, tracks or pairs the page still gets its model (and says what it left out); a pairs index that
+    is not JSON is named with its line."""
+    from core.errors import StageError
+    from core.geo import LocalFrame
+    from viewer.build import ViewerInputs, write_viewer
+
+    tileset = synthetic / "meshing" / "tiles" / "tileset.json"
+    res = write_viewer(ViewerInputs(products=synthetic, tileset=tileset, frame=LocalFrame(*ORIGIN)),
+                       tmp_path / "viewer")
+    manifest = json.loads((tmp_path / "viewer" / "manifest.json").read_text())
+    assert manifest["layers"] == [] and manifest["tracks"] == [] and manifest["surface"] is None
+    assert set(res["left_out"]) == {"orthomosaic", "bathymetry", "class_map", "cluster_map", "pairs"}
+    assert (tmp_path / "viewer" / manifest["tileset"]).resolve() == tileset.resolve()
+    bad = tmp_path / "pairs_index.json"
+    bad.write_text('[{"stem": "a",\n "footprint_ne": [}]')
+    with pytest.raises(StageError, match=r"pairs_index.json: line 2"):
+        write_viewer(ViewerInputs(products=synthetic, tileset=tileset, frame=LocalFrame(*ORIGIN), pairs_index=bad),
+                     tmp_path / "viewer2")
+
+
+def test_the_server_sends_the_3d_formats_with_their_types(synthetic):
+    import urllib.request
+
+    with served(synthetic) as base:
+        for rel, mime in (("meshing/tiles/west_L1.glb", "model/gltf-binary"),
+                          ("meshing/tiles/tileset.json", "application/json"),
+                          ("ortho/orthomosaic.tif", "image/tiff"), ("viewer/viewer.js", "text/javascript"),
+                          ("viewer/index.html", "text/html")):
+            with urllib.request.urlopen(f"{base}/{rel}") as r:
+                assert r.headers["Content-Type"].split(";")[0] == mime, rel
+                assert r.read() == (synthetic / rel).read_bytes()
 
 
 def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
@@ -327,12 +435,13 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
 
             r = check_rendering_matches_orthomosaic(v, synthetic, manifest)
             print("viewer, known surface:", {k: r[k] for k in r if k != "shot"})
-            assert r["n_px"] > 100_000, r["n_px"]
+            assert r["n_cells"] > 8000, r["n_cells"]
             assert r["blank_share"] < 0.02, f"{r['blank_share']:.1%} of the model's area is blank on the canvas"
             assert r["correlation"] > 0.8, r["correlation"]
             assert max(r["mean_colour_diff"]) < 12, r["mean_colour_diff"]
 
             before, after = check_zoom_fetches_finer_tiles(v, 0.3, -0.6, float(_depth(0.3, -0.6)))
+            print(f"viewer, known surface: tiles fetched for the overview {sorted(before)}, on zooming in {sorted(after)}")
             assert "west_L0.glb" in after and "west_L0.glb" not in before, (before, after)
 
             # a click on a known point of the surface, from 1.5 m above it
@@ -342,7 +451,7 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
             v.set_view(pos, tgt)
             got = click_at(v, (n, e, d))
             err = np.linalg.norm([got["north_m"] - n, got["east_m"] - e, got["depth_m"] - d])
-            print(f"viewer, known surface: a click {err * 100:.2f} cm off the known point")
+            print(f"viewer, known surface: a click {err * 1000:.3f} mm off the known point")
             assert err < 0.02, f"picked {got} for ({n}, {e}, {d}): {err * 100:.1f} cm off"
             check_pick_readout(got, manifest)
             assert {i["image"] for i in got["images"]} == {"PR_003_LC16.tif", "PR_004_LC16.tif"}
@@ -420,6 +529,7 @@ def test_the_viewer_of_the_tiny_dive(browser, tiny_dive, processed_tiny, tmp_pat
             n, e = centres[0]
             d = model_depth(n, e)
             before, after = check_zoom_fetches_finer_tiles(v, n, e, d)
+            print(f"viewer, tiny dive: tiles fetched for the overview {sorted(before)}, on zooming in {sorted(after)}")
             assert any(u.endswith("_L0.glb") for u in after), (before, after)
 
             errors = []
@@ -430,7 +540,8 @@ def test_the_viewer_of_the_tiny_dive(browser, tiny_dive, processed_tiny, tmp_pat
                 errors.append(np.linalg.norm([got["north_m"] - n, got["east_m"] - e, got["depth_m"] - d]))
                 check_pick_readout(got, manifest)
                 assert got["images"], f"no image saw the middle of a pair's footprint ({n:.3f}, {e:.3f})"
-            print(f"viewer: clicks on {len(errors)} known points of the model: max {max(errors) * 100:.2f} cm off")
+            print(f"viewer, tiny dive: clicks on {len(errors)} known points of the model: median "
+                  f"{np.median(errors) * 1000:.2f} mm, max {max(errors) * 1000:.2f} mm off")
             assert max(errors) < 0.02, [f"{x * 100:.1f} cm" for x in errors]
 
             check_view_in_url(browser, v)

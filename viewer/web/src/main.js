@@ -513,5 +513,13 @@ window.seafloorViewer = {
   setTrackVisible: (name, visible) => { if (trackObjects[name]) { trackObjects[name].visible = visible; requestRender(); } },
   get lastPick() { return lastPick; },
   get requested() { return [...requested]; },
+  // the camera's view and projection matrices (column-major) and the canvas's place on the page: world (east, north,
+  // up) -> CSS pixels, for checking a rendering against the maps
+  cameraMatrices: () => {
+    camera.updateMatrixWorld();
+    const r = canvas.getBoundingClientRect();
+    return { view: camera.matrixWorldInverse.toArray(), projection: camera.projectionMatrix.toArray(),
+      rect: [r.left, r.top, r.width, r.height] };
+  },
   get camera() { return { position: camera.position.toArray(), target: controls.target.toArray(), fov: camera.fov }; },
 };
