@@ -83,6 +83,11 @@ def write_viewer(inp: ViewerInputs, out_dir: Path) -> dict:
         raise StageError(why)
     if not inp.tileset.is_file():
         raise StageError(f"{inp.tileset}: no tileset (run the lod stage first)")
+    # every path the page reads is relative: the viewer and the tiles must lie in the products folder for a copy of
+    # it to show the same
+    for path in (out_dir, inp.tileset):
+        if not path.resolve().is_relative_to(inp.products.resolve()):
+            raise StageError(f"{path}: outside the products folder {inp.products}; the viewer reads only from there")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "layers").mkdir(exist_ok=True)
     left_out: dict[str, str] = {}

@@ -390,25 +390,28 @@ def test_the_layers_are_where_the_manifest_says(synthetic):
     assert np.isfinite(D[inner]).all() and np.abs(D[inner] - _depth(N[inner], E[inner])).max() < 0.01
 
 
-def test_a_viewer_of_a_model_alone_and_a_broken_pairs_index(synthetic, tmp_path):
+def test_a_viewer_of_a_model_alone_and_bad_inputs(synthetic, tmp_path):
     """Without maps, tracks or pairs the page still gets its model (and says what it left out); a pairs index that
-    is not JSON is named with its line."""
+    is not JSON is named with its line; a viewer outside the products folder, which a copy of it would lose, is
+    refused."""
     from core.errors import StageError
     from core.geo import LocalFrame
     from viewer.build import ViewerInputs, write_viewer
 
     tileset = synthetic / "meshing" / "tiles" / "tileset.json"
-    res = write_viewer(ViewerInputs(products=synthetic, tileset=tileset, frame=LocalFrame(*ORIGIN)),
-                       tmp_path / "viewer")
-    manifest = json.loads((tmp_path / "viewer" / "manifest.json").read_text())
+    alone = synthetic / "model_alone"
+    res = write_viewer(ViewerInputs(products=synthetic, tileset=tileset, frame=LocalFrame(*ORIGIN)), alone)
+    manifest = json.loads((alone / "manifest.json").read_text())
     assert manifest["layers"] == [] and manifest["tracks"] == [] and manifest["surface"] is None
     assert set(res["left_out"]) == {"orthomosaic", "bathymetry", "class_map", "cluster_map", "pairs"}
-    assert (tmp_path / "viewer" / manifest["tileset"]).resolve() == tileset.resolve()
-    bad = tmp_path / "pairs_index.json"
+    assert (alone / manifest["tileset"]).resolve() == tileset.resolve()
+    bad = synthetic / "bad_pairs_index.json"
     bad.write_text('[{"stem": "a",\n "footprint_ne": [}]')
-    with pytest.raises(StageError, match=r"pairs_index.json: line 2"):
+    with pytest.raises(StageError, match=r"bad_pairs_index.json: line 2"):
         write_viewer(ViewerInputs(products=synthetic, tileset=tileset, frame=LocalFrame(*ORIGIN), pairs_index=bad),
-                     tmp_path / "viewer2")
+                     synthetic / "model_bad")
+    with pytest.raises(StageError, match="outside the products folder"):
+        write_viewer(ViewerInputs(products=synthetic, tileset=tileset, frame=LocalFrame(*ORIGIN)), tmp_path / "v")
 
 
 def test_the_server_sends_the_3d_formats_with_their_types(synthetic):

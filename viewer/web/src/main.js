@@ -49,14 +49,18 @@ function vertexMaterial(old) {
   return m;
 }
 
-function restyleModel() {
-  tiles.forEachLoadedModel((sceneObj) => sceneObj.traverse((c) => {
+function styleTile(sceneObj) {
+  sceneObj.traverse((c) => {
     if (!c.isMesh) return;
     if (shaded && !c.geometry.attributes.normal) c.geometry.computeVertexNormals();
     const old = c.material;
     c.material = vertexMaterial(old);
     old.dispose();
-  }));
+  });
+}
+
+function restyleModel() {
+  tiles.forEachLoadedModel(styleTile);
   requestRender();
 }
 
@@ -78,16 +82,7 @@ function setupTiles() {
     requestRender();
   });
   tiles.addEventListener('tile-download-start', (e) => { requested.push(e.url); });
-  tiles.addEventListener('load-model', (e) => {
-    e.scene.traverse((c) => {
-      if (!c.isMesh) return;
-      if (shaded && !c.geometry.attributes.normal) c.geometry.computeVertexNormals();
-      const old = c.material;
-      c.material = vertexMaterial(old);
-      old.dispose();
-    });
-    requestRender();
-  });
+  tiles.addEventListener('load-model', (e) => { styleTile(e.scene); requestRender(); });
   tiles.addEventListener('needs-update', requestRender);
   tiles.addEventListener('tiles-load-end', requestRender);
   tiles.addEventListener('load-error', (e) => {
