@@ -49,6 +49,29 @@ def served(products: Path):
         server.server_close()
 
 
+@contextlib.contextmanager
+def seafloor_view(dive: Path, products: Path):
+    """`seafloor view DIVE --out PRODUCTS --no-browser --port 0` running; yields the page's address it prints."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-u", "-m", "pipeline.cli", "view", str(dive), "--out", str(products),
+                             "--no-browser", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if " at http://" in line:
+                yield line.split(" at ", 1)[1].split()[0]
+                break
+        else:
+            raise AssertionError(f"seafloor view exited with {proc.wait()}: {''.join(lines)}")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
 class Viewer:
     """One page of the viewer, with what it logged and requested."""
 
@@ -513,8 +536,11 @@ def test_the_viewer_of_the_tiny_dive(browser, tiny_dive, processed_tiny, tmp_pat
     # The known points are the model's (meshing/model.ply, the full-resolution mesh that the finest tiles hold):
     # the viewer must show them where they are. The model's own error against the truth is evaluate's to measure.
     model_depth = _surface_depth(products / "meshing" / "model.ply")
-    with served(products) as base:
-        v = Viewer(browser, f"{base}/viewer/index.html")
+    # `seafloor view` writes the page again when it is missing, and serves it
+    (products / "viewer" / "index.html").unlink()
+    with seafloor_view(tiny_dive, products) as url:
+        assert (products / "viewer" / "index.html").exists()
+        v = Viewer(browser, url)
         try:
             assert not v.errors(), v.errors()
             overview = v.tiles_requested()
