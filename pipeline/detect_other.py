@@ -184,7 +184,7 @@ def _bag_with(bags: list[Path], inv, topic: str | None, root: Path) -> str:
 
 def _bag_images(root: Path, bags: list[Path], topics: dict) -> tuple[str, list[str]]:
     """(bayer pattern from the left topic's encoding, a sample of image names to measure the levels on)."""
-    from core.formats.rosbag import IMAGE_SUFFIX, open_bags
+    from core.formats.rosbag import IMAGE_SUFFIX, messages, open_bags
 
     bayer, names = "none", []
     reader = open_bags(bags)
@@ -192,7 +192,7 @@ def _bag_images(root: Path, bags: list[Path], topics: dict) -> tuple[str, list[s
         for side in ("image_left", "image_right"):
             conns = [c for c in reader.connections if c.topic == topics[side]]
             stamps = []
-            for c, t_ns, raw in reader.messages(connections=conns):
+            for c, t_ns, raw in messages(reader, connections=conns):
                 stamps.append(t_ns)
                 if side == "image_left" and len(stamps) == 1:
                     try:
@@ -211,7 +211,7 @@ def _bag_images(root: Path, bags: list[Path], topics: dict) -> tuple[str, list[s
 
 
 def _bag_origin(bags: list[Path], inv, topics: dict) -> tuple[tuple[float, float] | None, str]:
-    from core.formats.rosbag import open_bags
+    from core.formats.rosbag import messages, open_bags
 
     fixes = [t.topic for t in inv if t.msgtype == "sensor_msgs/msg/NavSatFix"]
     order = [t for t in fixes if "origin" in t.lower() or "datum" in t.lower()]
@@ -220,7 +220,7 @@ def _bag_origin(bags: list[Path], inv, topics: dict) -> tuple[tuple[float, float
     try:
         for topic in order:
             conns = [c for c in reader.connections if c.topic == topic]
-            for c, _, raw in reader.messages(connections=conns):
+            for c, _, raw in messages(reader, connections=conns):
                 try:
                     m = reader.deserialize(raw, c.msgtype)
                 except Exception:  # noqa: BLE001

@@ -108,13 +108,15 @@ def _image_task(item: dict, max_px: int, bayer: str | None, levels=None) -> dict
 
 
 def _image_items(ctx, stems: list[str], lefts: list[str]) -> list[dict]:
+    from core.image_source import image_exists  # a file, or an image inside a ROS bag
+
     dive = ctx.dive
     settings = ctx.item_settings(*IMAGE_SETTINGS)
     items = []
     for stem, left in zip(stems, lefts):
         img, pair = dive.image_path(left), dive.pair_product(stem)
         key = item_key({"image": left}, dive.image_levels, dive.bayer, settings,
-                       inputs=[p for p in (img, pair) if p.exists()])
+                       inputs=[p for p in (img, pair) if image_exists(p)])
         items.append({"image": str(img), "pair": str(pair), "out": str(dive.habitat_image(stem)), "key": key})
     return items
 

@@ -174,11 +174,13 @@ def _pair_key(left: Path, right: Path, stamp: float, calib, levels, bayer: str |
     """The item key of one pair's product: the pair (its images' names, size and mtime, its stamp), the calibration,
     the image levels and Bayer pattern, and the settings of PAIR_SETTINGS. A missing image is left out of the
     inputs (the pair is then skipped as unreadable), so its appearing changes the key."""
+    from core.image_source import image_exists  # a file, or an image inside a ROS bag
+
     arrays = [np.asarray(a, float) for a in (calib.K_left, calib.dist_left, calib.K_right, calib.dist_right,
                                               calib.right_R_left, calib.right_t_left_m)]
     return item_key({"left": left.name, "right": right.name, "stamp_s": stamp}, *arrays,
                     (calib.image_size, calib.image_size_right), levels, bayer, settings,
-                    inputs=[p for p in (left, right) if p.exists()])
+                    inputs=[p for p in (left, right) if image_exists(p)])
 
 
 def stereo_pairs(ctx) -> dict:

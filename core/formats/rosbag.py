@@ -105,6 +105,24 @@ def open_bags(paths) -> "object":
     return reader
 
 
+def messages(reader, connections=(), start=None, stop=None):
+    """reader.messages(...), with a damaged bag (a chunk or record rosbags cannot parse) turned into a
+    SensorDataError naming the bags and how far the read got: the container itself is broken, so nothing after
+    that point can be trusted (a bad message inside a sound container is the caller's to count)."""
+    n = 0
+    it = reader.messages(connections=connections, start=start, stop=stop)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except Exception as e:  # noqa: BLE001 - rosbags' errors for damaged bags have no common base
+            names = ", ".join(str(p) for p in getattr(reader, "paths", [])) or "bag"
+            raise SensorDataError(f"{names}: damaged bag after {n} messages ({type(e).__name__}: {e})") from None
+        n += 1
+        yield item
+
+
 # ------------------------------------------------------------------------------------------------ inventory
 
 @dataclass
@@ -128,7 +146,7 @@ def bag_inventory(paths, with_stamps: bool = True) -> list[TopicInfo]:
         if with_stamps:
             stamps: dict[str, list[int]] = {k: [] for k in by_topic}
             first: dict[str, bytes] = {}
-            for c, t_ns, raw in reader.messages():
+            for c, t_ns, raw in messages(reader):
                 stamps[c.topic].append(t_ns)
                 if c.topic not in first:
                     first[c.topic] = raw
@@ -210,7 +228,7 @@ def read_static_tf(reader, report: ReadReport | None = None) -> dict[str, tuple[
     """child frame -> (parent frame, parent_T_child 4x4) from every /tf_static message."""
     out: dict[str, tuple[str, np.ndarray]] = {}
     conns = [c for c in reader.connections if c.topic == "/tf_static"]
-    for i, (c, _, raw) in enumerate(reader.messages(connections=conns)):
+    for i, (c, _, raw) in enumerate(messages(reader, connections=conns)):
         try:
             msg = reader.deserialize(raw, c.msgtype)
             for tr in msg.transforms:
@@ -277,7 +295,7 @@ def lever_arms_from_bag(paths, topics: dict[str, str], base: str = "base_link") 
         frames: dict[str, str] = {}
         for key, topic in topics.items():
             conns = [c for c in reader.connections if c.topic == topic]
-            for c, _, raw in reader.messages(connections=conns):
+            for c, _, raw in messages(reader, connections=conns):
                 try:
                     frames[key] = str(reader.deserialize(raw, c.msgtype).header.frame_id).lstrip("/")
                 except Exception:  # noqa: BLE001
@@ -349,7 +367,7 @@ def _connections(reader, topic: str, key: str, required: bool) -> list:
 def _read_topic(reader, conns, topic: str, parse, report: ReadReport, bag: str) -> list:
     """parse(msg, msgtype) -> a row, for each message; bad messages counted; SensorDataError when most are bad."""
     rows, n, bad, first = [], 0, 0, ""
-    for c, t_ns, raw in reader.messages(connections=conns):
+    for c, t_ns, raw in messages(reader, connections=conns):
         where = f"{bag}:{topic}#{n}"
         n += 1
         try:
@@ -508,7 +526,7 @@ def _read_image_pairs(reader, ros, spec, report: ReadReport, bag: str) -> ImageP
 
         # the header alone would do, but rosbags decodes whole messages; image bytes stay a view of the buffer
         n = 0
-        for c, t_ns, raw in reader.messages(connections=conns):
+        for c, t_ns, raw in messages(reader, connections=conns):
             where = f"{bag}:{topic}#{n}"
             n += 1
             try:
@@ -533,7 +551,7 @@ def _read_image_pairs(reader, ros, spec, report: ReadReport, bag: str) -> ImageP
 
 def _camera_info(reader, topic: str, key: str):
     conns = _connections(reader, topic, key, True)
-    for c, _, raw in reader.messages(connections=conns):
+    for c, _, raw in messages(reader, connections=conns):
         try:
             return reader.deserialize(raw, c.msgtype)
         except Exception as e:  # noqa: BLE001
@@ -645,7 +663,7 @@ def read_bag_image(path: str | os.PathLike) -> np.ndarray:
         conns = _CONNS[(key, topic)] = [c for c in reader.connections if c.topic == topic]
     if not conns:
         raise SensorDataError(f"{bag}:{topic}: no such image topic in the bag")
-    for c, t, raw in reader.messages(connections=conns, start=t_ns, stop=t_ns + 1):
+    for c, t, raw in messages(reader, connections=conns, start=t_ns, stop=t_ns + 1):
         if t != t_ns:
             continue
         try:

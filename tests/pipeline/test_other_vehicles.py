@@ -15,7 +15,7 @@ BOUND = 0.10
 
 def _figures(products) -> dict:
     f = json.loads((products / "evaluation" / "truth.json").read_text(encoding="utf-8"))["figures"]
-    return {"refined ATE (m)": f["slam"]["ate_aligned_m"], "model error median (m)": f["mesh_error_median_m"]}
+    return {"refined ATE (m)": f["slam ate_aligned_m"], "model error median (m)": f["mesh_error_median_m"]}
 
 
 @pytest.mark.slow
