@@ -18,7 +18,8 @@ from pipeline.logs import configure_logging
 logger = logging.getLogger("seafloor")
 
 # In the order `seafloor --help` lists them.
-COMMANDS = ["demo", "process", "init", "check", "simulate", "plan", "compare", "calibrate", "classify", "view", "stages"]
+COMMANDS = ["demo", "process", "init", "check", "simulate", "plan", "compare", "calibrate", "classify", "mosaic", "view",
+            "stages"]
 
 
 def _command_modules() -> list:

@@ -26,6 +26,7 @@ SECTIONS = {
     "stereo": ("stereo.config", "StereoConfig"),
     "mesh": ("meshing.config", "MeshConfig"),
     "habitat": ("habitat.config", "HabitatConfig"),
+    "mosaic": ("mosaic.config", "MosaicConfig"),
 }
 
 

@@ -77,6 +77,13 @@ LAYOUT: dict[str, str] = {
     "evaluation": "evaluation/truth.json",
     "evaluation_nav_html": "evaluation/navigation.html",
     "evaluation_nav": "evaluation/nav",
+    # the camera-only mosaic (mosaic stage; seafloor mosaic writes the same names into its OUT folder)
+    "mosaic_image": "mosaic/mosaic.png",
+    "mosaic_tiff": "mosaic/mosaic.tif",
+    "mosaic_geotiff": "mosaic/mosaic_geo.tif",
+    "mosaic_transforms": "mosaic/transforms.csv",
+    "mosaic_graph_png": "mosaic/match_graph.png",
+    "mosaic_summary": "mosaic/mosaic.json",
     # the browser viewer (seafloor view)
     "viewer": "viewer/index.html",
     "viewer_manifest": "viewer/manifest.json",

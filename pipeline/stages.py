@@ -37,11 +37,11 @@ PREPARE_PRIORITY = -10
 
 # Modules that contribute stages. Each defines STAGES = [Stage(name, fn, inputs, outputs, settings, ...)].
 STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
-                 "pipeline.stages_habitat", "pipeline.stages_evaluate", "pipeline.stages_viewer",
-                 "pipeline.stages_report"]
+                 "pipeline.stages_habitat", "pipeline.stages_mosaic", "pipeline.stages_evaluate",
+                 "pipeline.stages_viewer", "pipeline.stages_report"]
 # The pipeline order; a stage not named here runs after the named ones of its module.
-ORDER = ["check", "dead_reckoning", "slam_initial", "stereo_pairs", "colour_model", "loop_closures", "bundle_adjust",
-         "habitat", "pair_meshes", "fuse", "texture", "lod", "ortho", "evaluate", "viewer",
+ORDER = ["check", "mosaic", "dead_reckoning", "slam_initial", "stereo_pairs", "colour_model", "loop_closures",
+         "bundle_adjust", "habitat", "pair_meshes", "fuse", "texture", "lod", "ortho", "evaluate", "viewer",
          "report"]
 
 

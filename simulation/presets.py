@@ -8,6 +8,9 @@ reef    an 8 x 8 m grid, 4 lines each way, at 3.5 m over bommies 1-2 m high with
         texturing, LOD, ortho), ~300 pairs at 680x512.
 habitats a 16 x 16 m grid, 4 lines each way, ~650 pairs at 340x256 over four habitat zones (sand, rubble, reef,
         rock) in comparable shares (terrain.habitat_layout: zones), for habitat classification.
+mosaic  a 7 x 3.6 m lawnmower of 5 lines (no cross lines) at 680x512 over a near-flat plain (no mounds, 0.08 m
+        undulation), ~150 pairs:
+        camera-only mosaicking with the navigation withheld (tests/mosaic); 2.5 min to generate on a busy 2-core VM.
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
 """
@@ -67,6 +70,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         "terrain": {"cell_m": 0.03, "margin_m": 3.0, "habitat_layout": "zones", "zone_size_m": 8.0,
                     "mounds_per_100m2": 0.0, "min_mounds": 0},
         "vehicle": {"surface_time_s": 10.0},
+        "render": {"workers": 2},
+    },
+    "mosaic": {
+        "name": "mosaic",
+        "camera": {"width_px": 680, "height_px": 512},
+        # 5 lines 0.9 m apart under a 1.6 m wide footprint (about 45 % side overlap), so neighbouring strips overlap
+        # enough for cross-strip links; no mounds and a low undulation (0.08 m, the default 0.3 m), so the seafloor
+        # is close to one plane as a 2-D mosaic assumes
+        "survey": {"pattern": "lawnmower", "length_m": 7.0, "width_m": 3.6, "lines": 5, "cross_lines": False,
+                   "turn_radius_m": 0.45},
+        "terrain": {"cell_m": 0.02, "margin_m": 2.0, "mounds_per_100m2": 0.0, "min_mounds": 0,
+                    "undulation_m": 0.08},
+        "vehicle": {"descend": False, "lead_in_s": 1.0},
         "render": {"workers": 2},
     },
     "nav4h": {
