@@ -488,6 +488,8 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
             m = check_measure(v, [(n, e, float(_depth(n, e))) for n, e in corners])
             truth = sum(np.linalg.norm(np.subtract((*corners[k], _depth(*corners[k])),
                                                    (*corners[k - 1], _depth(*corners[k - 1])))) for k in (1, 2, 3))
+            print(f"viewer, known surface: distance {m['distance']['length_m']:.4f} m (true {truth:.4f} m), area "
+                  f"{m['area']['area_m2']:.4f} m2 (true 0.2000 m2)")
             assert abs(m["distance"]["length_m"] - truth) < 0.02, (m["distance"], truth)
             assert abs(m["area"]["area_m2"] - 0.2) < 0.01, m["area"]
 

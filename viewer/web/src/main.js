@@ -86,7 +86,12 @@ function setupTiles() {
   tiles.addEventListener('needs-update', requestRender);
   tiles.addEventListener('tiles-load-end', requestRender);
   tiles.addEventListener('load-error', (e) => {
-    // a missing tile is shown, not thrown: the rest of the model still pages
+    if (!e.tile) {  // the tileset itself: there is no model to show
+      console.error(`tileset failed to load: ${e.url}: ${e.error}`);
+      $('status').textContent = `The model's tileset (${e.url}) did not load: ${e.error}`;
+      return;
+    }
+    // a missing tile is reported, not thrown: the rest of the model still pages
     console.warn(`tile failed to load: ${e.url}: ${e.error}`);
   });
   scene.add(tiles.group);
