@@ -140,13 +140,15 @@ def _screen_of_many(v: Viewer, ned: np.ndarray) -> np.ndarray:
     return np.column_stack([left + (x + 1) / 2 * width, top + (1 - y) / 2 * height])
 
 
-def check_rendering_matches_orthomosaic(v: Viewer, products: Path, manifest: dict, cell_px: int = 4) -> dict:
+def check_rendering_matches_orthomosaic(v: Viewer, products: Path, manifest: dict, cell_px: int = 4,
+                                        mirror: bool = False) -> dict:
     """From straight above, the canvas shows the model where and as the orthomosaic layer has it.
 
     Each orthomosaic pixel, at the depth of the height field under it (the relief moves it on the screen), goes
     through the viewer's own camera onto the screen, into cells of `cell_px` pixels; over the cells that both the
     map and the canvas cover, the blurred brightness of the two correlates and their mean colours agree. Cells the
-    map covers but the canvas leaves blank are counted."""
+    map covers but the canvas leaves blank are counted. mirror: the map flipped east to west (a control: the check
+    must fail on it)."""
     import cv2
     from scipy.interpolate import RegularGridInterpolator
 
@@ -157,6 +159,8 @@ def check_rendering_matches_orthomosaic(v: Viewer, products: Path, manifest: dic
     shot = v.canvas_rgb().astype(np.float32)
     layer = next(x for x in manifest["layers"] if x["name"] == "orthomosaic")
     ortho = cv2.imread(str(products / "viewer" / layer["image"]), cv2.IMREAD_UNCHANGED)
+    if mirror:
+        ortho = np.ascontiguousarray(ortho[:, ::-1])
     h, w = ortho.shape[:2]
     n0, e0, n1, e1 = layer["bounds_ne"]
     rows, cols = np.nonzero(ortho[..., 3] == 255)
@@ -265,6 +269,9 @@ def check_view_in_url(browser, v: Viewer) -> None:
 # --- products whose surface is known exactly --------------------------------------------------------------------
 
 N_RANGE, E_RANGE, DEPTH = (-1.0, 1.0), (-1.5, 1.5), 20.0
+CELLS = {(n0, e0): f"cell_{'sn'[k]}{j}" for k, n0 in enumerate((-1.0, 0.0)) for j, e0 in enumerate((-1.5, -0.5, 0.5))}
+"""South-west corner (north, east) of each cell of the known surface -> its name (s/n: south/north row, 0-2 west to
+east)."""
 
 
 def _depth(n, e):
@@ -326,10 +333,11 @@ def synthetic(tmp_path_factory) -> Path:
     tiles.mkdir(parents=True)
     frame = LocalFrame(*ORIGIN)
     cells = []
-    for name, (e0, e1) in (("west", (E_RANGE[0], 0.0)), ("east", (0.0, E_RANGE[1]))):
+    # six cells of 1 m x 1 m, named by their south-west corner
+    for (n0, e0), name in CELLS.items():
         levels = []
         for k, (step, err) in enumerate(((0.01, 0.0), (0.1, 0.005))):
-            V, F, C = _grid_mesh(*N_RANGE, e0, e1, step)
+            V, F, C = _grid_mesh(n0, n0 + 1.0, e0, e0 + 1.0, step)
             (tiles / f"{name}_L{k}.glb").write_bytes(glb_tile(V, F, C))
             levels.append({"uri": f"{name}_L{k}.glb", "geometric_error_m": err})
             box = bounding_box(V)
@@ -441,7 +449,7 @@ def test_the_server_sends_the_3d_formats_with_their_types(synthetic):
     import urllib.request
 
     with served(synthetic) as base:
-        for rel, mime in (("meshing/tiles/west_L1.glb", "model/gltf-binary"),
+        for rel, mime in (("meshing/tiles/cell_s0_L1.glb", "model/gltf-binary"),
                           ("meshing/tiles/tileset.json", "application/json"),
                           ("ortho/orthomosaic.tif", "image/tiff"), ("viewer/viewer.js", "text/javascript"),
                           ("viewer/index.html", "text/html")):
@@ -457,7 +465,7 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
         try:
             assert not v.errors(), v.errors()
             # the overview needs only the coarse level
-            assert v.tiles_requested() == {"west_L1.glb", "east_L1.glb"}
+            assert v.tiles_requested() == {f"{c}_L1.glb" for c in CELLS.values()}
 
             r = check_rendering_matches_orthomosaic(v, synthetic, manifest)
             print("viewer, known surface:", {k: r[k] for k in r if k != "shot"})
@@ -468,7 +476,21 @@ def test_the_viewer_shows_and_measures_a_known_surface(browser, synthetic):
 
             before, after = check_zoom_fetches_finer_tiles(v, 0.3, -0.6, float(_depth(0.3, -0.6)))
             print(f"viewer, known surface: tiles fetched for the overview {sorted(before)}, on zooming in {sorted(after)}")
-            assert "west_L0.glb" in after and "west_L0.glb" not in before, (before, after)
+            assert "cell_n0_L0.glb" in after and "cell_n0_L0.glb" not in before, (before, after)
+
+            # paged by distance: from low in the west looking east, the near cells at the fine level, the far at
+            # the coarse one
+            v.set_view([-2.3, 0.0, -DEPTH + 0.35], [1.0, 0.0, -DEPTH])
+            shown = v.js("() => window.seafloorViewer.visibleTiles()")
+            print(f"viewer, known surface: tiles shown from low in the west: {sorted(shown)}")
+            assert {"cell_s0_L0.glb", "cell_n0_L0.glb"} <= set(shown), shown
+            assert {"cell_s2_L1.glb", "cell_n2_L1.glb"} <= set(shown), shown
+
+            # the comparison with the orthomosaic can fail: against the map mirrored east to west it does
+            v.js("() => window.seafloorViewer.homeView()")
+            mirrored = check_rendering_matches_orthomosaic(v, synthetic, manifest, mirror=True)
+            print(f"viewer, known surface: against the mirrored orthomosaic: correlation {mirrored['correlation']:.3f}")
+            assert mirrored["correlation"] < 0.5, mirrored["correlation"]
 
             # a click on a known point of the surface, from 1.5 m above it
             n, e = 0.37, -0.51

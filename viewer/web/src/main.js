@@ -511,6 +511,9 @@ window.seafloorViewer = {
   measure,
   showLayer: (name) => { $('layer').value = name || ''; showLayer(name); saveView(); },
   setTrackVisible: (name, visible) => { if (trackObjects[name]) { trackObjects[name].visible = visible; requestRender(); } },
+  // the content of the tiles drawn now (their file names)
+  visibleTiles: () => [...tiles.visibleTiles].map((t) => t.content && t.content.uri).filter(Boolean)
+    .map((u) => u.split('/').pop()),
   get lastPick() { return lastPick; },
   get requested() { return [...requested]; },
   // the camera's view and projection matrices (column-major) and the canvas's place on the page: world (east, north,
