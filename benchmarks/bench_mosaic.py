@@ -21,6 +21,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=0, help="the first N frames only (0: all)")
     ap.add_argument("--workers", type=int, default=2, help="threads for features and matching")
     ap.add_argument("--model", default="similarity")
+    ap.add_argument("--save", metavar="PNG", help="write the mosaic, at most 1600 px wide, to this PNG")
     args = ap.parse_args()
 
     from mosaic.build import build, output_frame, render
@@ -39,8 +40,16 @@ def main() -> None:
     res = build(n, src.load, cfg, camera=src.camera, workers=args.workers)
     t1 = time.perf_counter()
     M, shape, _ = output_frame(res, max_px=cfg.max_mosaic_px)
-    _, _, info = render(res, src.load, M, shape, cfg, camera=src.camera)
+    img, cov, info = render(res, src.load, M, shape, cfg, camera=src.camera)
     t2 = time.perf_counter()
+    if args.save:
+        import cv2
+        import numpy as np
+
+        f = min(1.0, 1600 / img.shape[1])
+        small = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        u8 = np.round(np.clip(small, 0, 1) * 255).astype(np.uint8)
+        cv2.imwrite(args.save, cv2.cvtColor(u8, cv2.COLOR_RGB2BGR) if u8.ndim == 3 else u8)
     cpu = time.process_time() - cpu0
     load1 = os.getloadavg()
     ts = res.info["time_s"]

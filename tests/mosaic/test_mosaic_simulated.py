@@ -5,7 +5,6 @@ the links between strips taken away, too. Slow: the dive takes minutes to simula
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from mosaic.build import build
@@ -37,8 +36,13 @@ def _mosaic(truth: DiveTruth, step: int = 1, **settings):
     return res, strip_drift(res, truth, frames)
 
 
-def test_mosaic_against_the_true_orthophoto(mosaic_dive):
-    res, drift = _mosaic(mosaic_dive)
+@pytest.fixture(scope="module")
+def full(mosaic_dive):
+    return _mosaic(mosaic_dive)
+
+
+def test_mosaic_against_the_true_orthophoto(full):
+    res, drift = full
     ev = drift["error"]
     assert ev["placed_share"] == 1.0
     assert len(drift["strips"]) >= 4
@@ -54,11 +58,11 @@ def test_every_other_frame_dropped(mosaic_dive):
     assert ev["median_share"] < 0.0075, ev["median_share"]
 
 
-def test_links_between_strips_hold_the_drift(mosaic_dive):
+def test_links_between_strips_hold_the_drift(mosaic_dive, full):
     """Without the links between strips each strip hangs on the one before through the turn: its direction and
     scale errors add up along the lawnmower."""
-    _, with_links = _mosaic(mosaic_dive)
+    _, with_links = full
     _, without = _mosaic(mosaic_dive, cross_strip=False)
     assert without["error"]["median_share"] > 2 * with_links["error"]["median_share"]
     assert without["max_centre_error_m"] > 2 * with_links["max_centre_error_m"]
-    assert np.isfinite(with_links["drift_share_median"])
+    assert without["drift_share_median"] > 2 * with_links["drift_share_median"]
