@@ -21,7 +21,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=0, help="the first N frames only (0: all)")
     ap.add_argument("--workers", type=int, default=2, help="threads for features and matching")
     ap.add_argument("--model", default="similarity")
+    ap.add_argument("--n-features", type=int, default=None, help="mosaic.n_features (default: the setting's)")
+    ap.add_argument("--feature-width", type=int, default=None, help="mosaic.feature_width_px")
     ap.add_argument("--save", metavar="PNG", help="write the mosaic, at most 1600 px wide, to this PNG")
+    ap.add_argument("--graph", metavar="PNG", help="write the match graph figure to this PNG")
     args = ap.parse_args()
 
     from mosaic.build import build, output_frame, render
@@ -32,7 +35,8 @@ def main() -> None:
     dive = Dive(args.dive)
     src = dive_frames(dive)
     n = args.frames or len(src.names)
-    cfg = MosaicConfig(model=args.model)
+    extra = {k: v for k, v in (("n_features", args.n_features), ("feature_width_px", args.feature_width)) if v}
+    cfg = MosaicConfig(model=args.model, **extra)
     h, w = src.load(0).shape[:2]
     load0 = os.getloadavg()
     cpu0 = time.process_time()
@@ -50,10 +54,17 @@ def main() -> None:
         small = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
         u8 = np.round(np.clip(small, 0, 1) * 255).astype(np.uint8)
         cv2.imwrite(args.save, cv2.cvtColor(u8, cv2.COLOR_RGB2BGR) if u8.ndim == 3 else u8)
+    if args.graph:
+        from pathlib import Path
+
+        from pipeline.stages_mosaic import write_graph_figure
+
+        write_graph_figure(Path(args.graph), res)
     cpu = time.process_time() - cpu0
     load1 = os.getloadavg()
     ts = res.info["time_s"]
-    print(f"mosaic of {n} frames at {w}x{h}, {args.workers} threads, model {cfg.model}: "
+    print(f"mosaic of {n} frames at {w}x{h}, {args.workers} threads, model {cfg.model}, {cfg.n_features} features "
+          f"at {cfg.feature_width_px} px: "
           f"{len(res.transforms)} placed, {len(res.links)} links ({res.info['pairs_tried']} pairs tried), "
           f"mosaic {shape[1]}x{shape[0]} px")
     print(f"  features  {ts['features']:7.1f} s  {1000 * ts['features'] / n:6.0f} ms/frame")

@@ -16,9 +16,10 @@ class MosaicConfig:
     model: Literal["similarity", "affine", "homography"] = "similarity"
     """Transform of each frame into the mosaic: similarity (4 parameters: a camera looking straight down at a constant
     altitude), affine (6) or homography (8: tilted views of a plane)."""
-    feature_width_px: int = 400
-    """Frames are resized to at most this width for SIFT (the stereo stage's feature scale)."""
-    n_features: int = 1500
+    feature_width_px: int = 340
+    """Frames are resized to at most this width for SIFT (half of 680x512): on the mosaic preset the error against
+    the truth was the same as at 400 px with 1500 keypoints (0.21 % of the extent), at half the time per frame."""
+    n_features: int = 800
     """SIFT keypoints kept per frame, spread over the frame (stereo.features.spread_keypoints)."""
     ratio: float = 0.8
     """Lowe ratio test of the descriptor matches (mutual nearest neighbours as well)."""
