@@ -247,7 +247,8 @@ def source_stats(root: Path, spec) -> list:
 
         roles = {getattr(spec.ros, k): k for k in ROS_KEYS if getattr(spec.ros, k)}
         for t in bag_inventory(bag_files(root, spec)):
-            role = roles.get(t.topic, "not used")
+            role = roles.get(t.topic) or ("lever arms (init)" if t.topic == "/tf_static" else "origin (init)"
+                                          if any(w in t.topic.lower() for w in ("origin", "datum")) else "not used")
             out.append(stream_stats(t.topic, t.stamps_s, f"{t.msgtype.rsplit('/', 1)[-1]}; {role}"))
     elif spec.nav.format == "oplab":
         from core.formats.oplab import iter_nav_standard, nav_standard_path

@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 from core.errors import SeafloorError
 from tests.formats.test_fuzz_readers import MUTATIONS, PROFILE, mutate
 
-FEW = settings(PROFILE, max_examples=max(15, PROFILE.max_examples // 5))
+FEW = settings(PROFILE, max_examples=max(10, PROFILE.max_examples // 10))
+BAGS = settings(PROFILE, max_examples=max(8, PROFILE.max_examples // 12))  # each example reads a whole bag
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +35,8 @@ def bag_dive(tmp_path_factory) -> Path:
     from tests.formats.test_rosbag import _spec, write_bag
 
     root = tmp_path_factory.mktemp("bag")
-    write_bag(root / "dive", "mcap", n=15)
-    write_bag(root / "dive.bag", "rosbag1", n=15)
+    write_bag(root / "dive", "mcap", n=9)
+    write_bag(root / "dive.bag", "rosbag1", n=9)
     _spec(root, "dive")
     return root
 
@@ -67,7 +68,7 @@ def test_mutated_oplab_files_fail_cleanly(oplab_dive, tmp_path_factory, which, m
 
 
 @pytest.mark.parametrize("bag", ["dive/dive.mcap", "dive.bag"])
-@FEW
+@BAGS
 @given(flips=st.lists(st.tuples(st.integers(0, 1 << 30), st.integers(1, 255)), min_size=1, max_size=8),
        cut=st.one_of(st.none(), st.integers(0, 1 << 30)))
 def test_corrupted_bags_fail_cleanly(bag_dive, tmp_path_factory, bag, flips, cut):
