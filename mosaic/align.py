@@ -315,5 +315,9 @@ def solve_gains(n_frames: int, overlaps: list[tuple[int, int, np.ndarray, np.nda
                                                        np.r_[np.arange(n_frames), cols])),
                        shape=(n_frames, n_frames)).tocsc()
         gains[:, c] = spsolve(A, rhs)
+    # the overlap term alone is smallest with every gain at 0, so the prior only holds them near 1 against
+    # thousands of pixels: back to a mean of 1 over the frames that overlap (the mosaic as bright as its frames)
+    linked = sorted({o[0] for o in overlaps} | {o[1] for o in overlaps})
+    gains /= np.maximum(gains[linked].mean(axis=0, keepdims=True), 1e-6)
     return np.clip(gains, 0.2, 5.0)
 

@@ -21,6 +21,7 @@ import csv
 import io
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -380,13 +381,13 @@ def mosaic_stage(ctx) -> dict:
         return {"enabled": False, "not_made": {o: why for o in OUTPUTS}, "summary": f"not run ({why})"}
     source = dive_frames(dive)
     paths = {name: dive.path(name) for name in OUTPUTS}
-    workers = ctx.cfg.run.workers or 2
-    out = make_mosaic(source, cfg, paths, workers=workers)
+    # threads of this process (features and matching release the GIL); the results do not depend on their number
+    out = make_mosaic(source, cfg, paths, workers=max(1, min(4, os.cpu_count() or 1)))
     out.pop("_result", None)
     out["navigation_state"] = state
     return out
 
 
 STAGES = [
-    ("mosaic", mosaic_stage, ["raw:*"], OUTPUTS, MOSAIC_SETTINGS + ["run.workers"]),
+    ("mosaic", mosaic_stage, ["raw:*"], OUTPUTS, MOSAIC_SETTINGS),
 ]

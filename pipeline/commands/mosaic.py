@@ -32,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", type=float, help="frame rate: frame k is at --start-time + k / fps")
     parser.add_argument("--start-time", type=float, default=0.0, metavar="S", help="time of the first frame (s)")
     parser.add_argument("--scale", type=float, metavar="M_PER_PX", help="ground size of a pixel of the first frame")
-    parser.add_argument("--origin", metavar="LAT,LON", help="origin of the GeoTIFF's local transverse Mercator")
+    parser.add_argument("--origin", metavar="LAT,LON",
+                        help="origin of the GeoTIFF's local transverse Mercator (write --origin=-33.84,151.26 for a "
+                             "southern latitude)")
     parser.add_argument("--plan", metavar="LxB",
                         help="the survey as L frames per strip and B strips, alternate strips flown back: links "
                              "between strips are looked for where the plan puts frames side by side")

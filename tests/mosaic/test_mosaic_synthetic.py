@@ -168,3 +168,21 @@ def test_blended_mosaic_matches_the_texture(scene):
     a, b = img[..., 1][cov], ref[..., 1][cov]
     ncc = np.corrcoef(a, b)[0, 1]
     assert ncc > 0.95, ncc
+
+
+def test_visual_words_join_a_strip_that_time_order_does_not(scene):
+    """Two strips flown the same way: the last frame of the first and the first of the second are a strip length
+    apart, so no temporal neighbour links them, and the second strip has no placement to look near. The bag of
+    visual words proposes the frames that look alike, and every frame is placed where it was cut."""
+    tex = scene[0]
+    poses = _lawnmower(strips=2)
+    poses[9:, 0] = poses[:9, 0]  # the second strip forward too
+    poses[9:, 2] = poses[:9, 2]
+    frames, T_true = _frames(tex, poses)
+    res = build(len(frames), lambda k: frames[k], CFG, workers=1)
+    assert res.info["links_by_kind"]["vocabulary"] > 0
+    assert len(res.transforms) == len(frames)
+    assert np.median(_placement_error(res, T_true)) < 0.5
+    no_words = build(len(frames), lambda k: frames[k], MosaicConfig(**{**CFG.__dict__, "vocabulary_candidates": 0}),
+                     workers=1)
+    assert len(no_words.transforms) == 9 and "not linked" in no_words.skipped[12]
