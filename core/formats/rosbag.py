@@ -96,6 +96,10 @@ def open_bags(paths) -> "object":
     for p in paths:
         if not p.exists():
             raise DiveLayoutError(f"{p}: no such bag (dive.yaml nav.files)")
+    kinds = {p.suffix == ".bag" for p in paths}
+    if len(kinds) > 1:  # rosbags reads ROS 1 bags or ROS 2 bags together, not a mix
+        raise DiveLayoutError(f"{', '.join(map(str, paths))}: a mix of ROS 1 (.bag) and ROS 2 bags; name bags of "
+                              "one kind in dive.yaml nav.files")
     reader = AnyReader(paths, default_typestore=typestore())
     try:
         reader.open()

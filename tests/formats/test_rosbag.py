@@ -317,27 +317,47 @@ def test_an_image_name_pointing_at_no_message_is_a_sensor_data_error(tmp_path):
 
 
 def test_init_on_a_folder_of_bags_and_check_shows_every_topic(tmp_path):
-    """Two bags in a folder (one with the navigation, one with the cameras): init names both and maps the topics;
-    check prints each topic's count, rate and gaps."""
+    """Two ROS 1 bags in a folder (split bags: one with everything, one with the GPS): init names both and maps the
+    topics; the reader merges them; check prints each topic's count, rate and gaps and what it is used as. A mix of
+    ROS 1 and ROS 2 bags is refused with a clear error (rosbags reads one kind at a time)."""
+    from core.dive_spec import load_dive_spec
+    from core.formats.load import load_nav
     from pipeline.inspect_dive import check_dive, format_check, init_dive
 
     dive = tmp_path / "dive"
     dive.mkdir()
-    write_bag(dive / "all", "mcap")
+    write_bag(dive / "all.bag", "rosbag1")
+    ts = _ts()
+    with Bag(dive / "gps.bag", "rosbag1") as b:
+        for i in range(3):
+            b.put("/gps/fix", "sensor_msgs/msg/NavSatFix", T0 + i, ts.types["sensor_msgs/msg/NavSatFix"](
+                header=_hdr(ts, T0 + i, "gps"), status=ts.types["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+                latitude=LAT, longitude=LON + 1e-5 * i, altitude=0.0, position_covariance=np.zeros(9),
+                position_covariance_type=0))
     out, det = init_dive(dive)
     text = out.read_text()
-    for needle in ("format: rosbag", 'dvl: "/dvl/twist"', 'depth: "/pressure"', 'attitude: "/imu/data"',
-                   'usbl: "/usbl/fix"', 'image_left: "/stereo/left/image_raw"', "format: camera_info",
-                   "origin: {latitude_deg: -33.84, longitude_deg: 151.26}", "body_T_dvl: [0.3, -0.1, 0.4",
-                   "REVIEW"):
+    for needle in ('files: ["all.bag", "gps.bag"]', "format: rosbag", 'dvl: "/dvl/twist"', 'depth: "/pressure"',
+                   'attitude: "/imu/data"', 'usbl: "/usbl/fix"', 'gps: "/gps/fix"', 'image_left: "/stereo/left/image_raw"',
+                   "format: camera_info", "origin: {latitude_deg: -33.84, longitude_deg: 151.26}",
+                   "body_T_dvl: [0.3, -0.1, 0.4", "REVIEW"):
         assert needle in text, needle
+    nav = load_nav(dive, load_dive_spec(out))
+    assert len(nav.gps.stamp_s) == 3 and np.allclose(nav.gps.position_ne_m[:, 0], 0.0, atol=1e-6)
+    assert np.all(np.diff(nav.gps.position_ne_m[:, 1]) > 0.9)  # 1e-5 deg of longitude: about 0.93 m east
     res = check_dive(dive, n_image_pairs=0)
     shown = format_check(res)
-    assert [s.name for s in res.sources][:3] == ["/dvl/range", "/dvl/twist", "/imu/data"]
+    assert [s.name for s in res.sources][:3] == ["/dvl/range", "/dvl/twist", "/gps/fix"]
     row = next(s for s in res.sources if s.name == "/dvl/twist")
     assert row.count == 30 and abs(row.rate_hz - 5.0) < 1e-6 and row.n_gaps == 0
-    assert "/dvl/twist" in shown and "TwistWithCovarianceStamped; dvl" in shown and "not used" in shown
+    for needle in ("TwistWithCovarianceStamped; dvl", "NavSatFix; gps", "TFMessage; lever arms (init)",
+                   "NavSatFix; origin (init)"):
+        assert needle in shown, needle
     assert res.n_pairs == 9 and res.n_unpaired == 2
+    write_bag(dive / "ros2", "mcap", n=3)
+    from core.formats.rosbag import open_bags
+
+    with pytest.raises(SeafloorError, match=r"a mix of ROS 1 \(.bag\) and ROS 2 bags"):
+        open_bags([dive / "all.bag", dive / "ros2"])
 
 
 def test_a_simulated_dive_written_as_a_bag_reads_as_the_source(tmp_path):
