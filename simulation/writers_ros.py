@@ -54,7 +54,16 @@ def _ns(t: float) -> int:
 
 
 def _header(ts, t: float, frame: str):
-    return ts.types["std_msgs/msg/Header"](stamp=_time(ts, t), frame_id=frame)
+    H = ts.types["std_msgs/msg/Header"]
+    extra = {"seq": 0} if "seq" in H.__dataclass_fields__ else {}  # ROS 1's header has a sequence number
+    return H(stamp=_time(ts, t), frame_id=frame, **extra)
+
+
+def _camera_info(ts, **kw):
+    """A CameraInfo in the typestore's spelling: ROS 1 names the matrices D K R P, ROS 2 d k r p."""
+    C = ts.types["sensor_msgs/msg/CameraInfo"]
+    fields = C.__dataclass_fields__
+    return C(**{(k.upper() if k in "dkrp" and k not in fields else k): v for k, v in kw.items()})
 
 
 def _quat(ts, R: np.ndarray):
@@ -166,8 +175,8 @@ def dive_messages(dive_root: Path, spec, ts, read_image=None):
                 out.append((TOPICS[f"image_{side}"], "sensor_msgs/msg/Image", _ns(t), ("image", folder / name, b,
                                                                                       FRAMES[f"cam_{side}"]), 8))
                 out.append((TOPICS[f"camera_info_{side}"], "sensor_msgs/msg/CameraInfo", _ns(t),
-                            T["sensor_msgs/msg/CameraInfo"](
-                                header=_header(ts, t, FRAMES[f"cam_{side}"]), height=ci["height"],
+                            _camera_info(
+                                ts, header=_header(ts, t, FRAMES[f"cam_{side}"]), height=ci["height"],
                                 width=ci["width"], distortion_model="plumb_bob", d=ci["d"], k=ci["k"], r=ci["r"],
                                 p=ci["p"], binning_x=0, binning_y=0,
                                 roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
@@ -198,14 +207,15 @@ def write_rosbag_dive(source: str | os.PathLike, out: str | os.PathLike, storage
     rosbag1. Returns the bag's path. The truth/ folder is copied when the source has one. `read_image`: see
     dive_messages (the benchmarks give synthetic pixels)."""
     from core.dive_spec import load_dive_spec, locate_dive_spec
-    from core.formats.rosbag import typestore
+    from core.formats.rosbag import ros1_typestore, typestore
 
     source, out = Path(source), Path(out)
     spec = load_dive_spec(locate_dive_spec(source))
     if out.exists() and any(out.iterdir()):
         raise DiveLayoutError(f"{out}: exists and is not empty; give a new folder")
     out.mkdir(parents=True, exist_ok=True)
-    ts = typestore()
+    # ROS 1 bags carry ROS 1's own message definitions (CameraInfo's D K R P, Header's seq), as a ROS 1 vehicle's do
+    ts = ros1_typestore() if storage == "rosbag1" else typestore()
     if storage == "rosbag1":
         from rosbags.rosbag1 import Writer as Writer1
 

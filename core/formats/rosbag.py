@@ -87,6 +87,17 @@ def typestore():
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
+def ros1_typestore():
+    """ROS 1 (Noetic) message definitions, as a ROS 1 vehicle's bags carry them (CameraInfo's D K R P, Header's
+    seq), with tf2_msgs/TFMessage, which rosbags' Noetic store lacks: for writing ROS 1 bags."""
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    if "tf2_msgs/msg/TFMessage" not in ts.types:
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    return ts
+
+
 def open_bags(paths) -> "object":
     """An opened rosbags AnyReader over the bags (the caller closes it); DiveLayoutError naming a bag it cannot
     open."""
@@ -579,11 +590,12 @@ def read_camera_info_calibration(paths, ros):
         reader.close()
     parts = {}
     for side, m in zip(("left", "right"), msgs):
-        K = np.asarray(m.k, float).reshape(3, 3)
-        R = np.asarray(m.r, float).reshape(3, 3)
-        P = np.asarray(m.p, float).reshape(3, 4)
+        def f(name, m=m):  # ROS 2 spells the matrices k r p d, ROS 1 K R P D
+            return np.asarray(getattr(m, name, None) if hasattr(m, name) else getattr(m, name.upper()), float)
+
+        K, R, P = f("k").reshape(3, 3), f("r").reshape(3, 3), f("p").reshape(3, 4)
         D = np.zeros(5)
-        d = np.asarray(m.d, float).ravel()
+        d = f("d").ravel()
         if m.distortion_model not in ("plumb_bob", "rational_polynomial", "") and len(d):
             raise CalibrationError(f"{getattr(ros, f'camera_info_{side}')}: distortion model "
                                    f"{m.distortion_model!r} is not supported (expected plumb_bob)")

@@ -30,7 +30,8 @@ def _time(ts, t):
 
 
 def _hdr(ts, t, frame="base_link"):
-    return ts.types["std_msgs/msg/Header"](stamp=_time(ts, t), frame_id=frame)
+    H = ts.types["std_msgs/msg/Header"]
+    return H(stamp=_time(ts, t), frame_id=frame, **({"seq": 7} if "seq" in H.__dataclass_fields__ else {}))
 
 
 def _v3(ts, x, y, z):
@@ -47,8 +48,12 @@ class Bag:
 
     def __init__(self, path: Path, storage: str):
         self.ts = _ts()
-        if storage == "rosbag1":
+        if storage == "rosbag1":  # with ROS 1's own definitions (CameraInfo D K R P, Header seq)
             from rosbags.rosbag1 import Writer
+
+            from core.formats.rosbag import ros1_typestore
+
+            self.ts = ros1_typestore()
 
             self.w, self.ser = Writer(path), self.ts.serialize_ros1
         else:
@@ -80,8 +85,6 @@ def enu_quat_of(roll, pitch, heading):
 def write_bag(path: Path, storage: str = "mcap", *, n: int = 30, bad: bool = False, usbl_pose: bool = False,
               compressed: bool = False) -> dict:
     """A bag with every message type the reader takes (and /tf_static); returns the truth used to write it."""
-    ts = _ts()
-    T = ts.types
     rng = np.random.default_rng(1)
     truth = {"t": T0 + 0.2 * np.arange(n), "v_flu": rng.normal(0, 0.3, (n, 3)), "alt": 2 + 0.1 * rng.random(n),
              "depth": 20 + 0.5 * rng.random(n), "rpy": np.column_stack([0.05 * rng.standard_normal(n),
@@ -94,6 +97,8 @@ def write_bag(path: Path, storage: str = "mcap", *, n: int = 30, bad: bool = Fal
     truth["calib"] = calib
     imgs = []
     with Bag(path, storage) as b:
+        ts = b.ts
+        T = ts.types
         tf = [("dvl_link", [0.3, 0.1, -0.4], Rotation.from_euler("z", 45, degrees=True).as_matrix()),
               ("imu_link", [0.0, 0.0, 0.0], np.eye(3)),
               ("cam_opt", [0.6, 0.035, -0.45], np.array([[0.0, -1, 0], [-1, 0, 0], [0, 0, -1]]))]
@@ -156,10 +161,12 @@ def write_bag(path: Path, storage: str = "mcap", *, n: int = 30, bad: bool = Fal
                     imgs.append((side, tt, img))
                     K, R_, P = ((calib.K_left, R1, P1) if side == "left" else (calib.K_right, R2, P2))
                     D = calib.dist_left if side == "left" else calib.dist_right
+                    m = "dkrp" if "d" in T["sensor_msgs/msg/CameraInfo"].__dataclass_fields__ else "DKRP"
                     b.put(f"/stereo/{side}/camera_info", "sensor_msgs/msg/CameraInfo", tt,
                           T["sensor_msgs/msg/CameraInfo"](
                               header=_hdr(ts, tt, "cam_opt"), height=48, width=64, distortion_model="plumb_bob",
-                              d=np.asarray(D, float), k=np.asarray(K, float).ravel(), r=R_.ravel(), p=P.ravel(),
+                              **{m[0]: np.asarray(D, float), m[1]: np.asarray(K, float).ravel(), m[2]: R_.ravel(),
+                                 m[3]: P.ravel()},
                               binning_x=0, binning_y=0, roi=T["sensor_msgs/msg/RegionOfInterest"](
                                   x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)))
         if bad:
@@ -327,8 +334,8 @@ def test_init_on_a_folder_of_bags_and_check_shows_every_topic(tmp_path):
     dive = tmp_path / "dive"
     dive.mkdir()
     write_bag(dive / "all.bag", "rosbag1")
-    ts = _ts()
     with Bag(dive / "gps.bag", "rosbag1") as b:
+        ts = b.ts
         for i in range(3):
             b.put("/gps/fix", "sensor_msgs/msg/NavSatFix", T0 + i, ts.types["sensor_msgs/msg/NavSatFix"](
                 header=_hdr(ts, T0 + i, "gps"), status=ts.types["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
