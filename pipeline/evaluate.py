@@ -257,24 +257,18 @@ def lattice_map(fn, height: int, width: int, step: int = 32) -> tuple[np.ndarray
     return tuple((Wr @ np.asarray(v, float).reshape(R.shape) @ Wc.T).ravel() for v in (a, b))
 
 
-def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
-                          truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0,
-                          window_px: int = 1024, max_windows: int = 16) -> dict:
-    """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho sampled
-    at the same places; with `truth_T_est` the places are first moved by the trajectory's rigid alignment.
+def truth_on_ortho(ortho_path: Path, truth_texture_path: Path, frame, truth_T_est: np.ndarray | None = None,
+                   seafloor_depth_m: float = 0.0, window_px: int = 1024, max_windows: int = 16):
+    """Windows of the orthomosaic with the true albedo ortho sampled at the same places: yields (ortho (3, h, w)
+    float32, alpha (h, w) or None, truth (3, h, w) float32 (0 outside the truth), the window's transform, the
+    orthomosaic's CRS); with `truth_T_est` the places are first moved by the trajectory's rigid alignment.
 
-    Computed in windows of `window_px` (at most `max_windows` of those mostly mapped, evenly spread), reading only
-    the matching part of the true texture for each: a whole-survey orthomosaic (9k x 9k px) does not fit in memory
-    as per-pixel coordinates."""
+    At most `max_windows` windows of `window_px` that are mostly mapped, evenly spread, reading only the matching part
+    of the true texture for each: a whole-survey orthomosaic (9k x 9k px) does not fit in memory as per-pixel
+    coordinates."""
     import cv2
     from pyproj import Transformer
 
-    def grey(img: np.ndarray) -> np.ndarray:
-        g = img.mean(axis=0)
-        lo, hi = np.percentile(g[g > 0], [1, 99]) if (g > 0).any() else (0, 1)
-        return np.clip((g - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
-
-    dists = []
     with open_geotiff(ortho_path) as o, open_geotiff(truth_texture_path) as t:
         to_local = Transformer.from_crs(o.crs, frame.proj4, always_xy=True)
         to_tex = Transformer.from_crs(frame.proj4, t.crs, always_xy=True)
@@ -319,26 +313,135 @@ def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
             map_x = (col - 0.5 - c_lo).reshape(ortho.shape[1:]).astype(np.float32)
             map_y = (row - 0.5 - r_lo).reshape(ortho.shape[1:]).astype(np.float32)
             truth = np.stack([cv2.remap(tex[b], map_x, map_y, cv2.INTER_LINEAR, borderValue=0) for b in range(3)])
-            a, b = grey(ortho), grey(truth)
-            mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)) & (truth.sum(0) > 0)
-            mask = mask.astype(np.uint8) * 255
-            sift = cv2.SIFT_create(nfeatures=4000)
-            ka, da = sift.detectAndCompute(a, mask)
-            kb, db = sift.detectAndCompute(b, mask)
-            if da is None or db is None or len(ka) < 10 or len(kb) < 10:
-                continue
-            matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
-            good = [m for m, n in (p for p in matches if len(p) == 2) if m.distance < 0.8 * n.distance]
-            if good:
-                pa = np.array([ka[m.queryIdx].pt for m in good])
-                pb = np.array([kb[m.trainIdx].pt for m in good])
-                dists.append(np.linalg.norm(pa - pb, axis=1))
+            yield ortho, alpha, truth, wt, o.crs
+
+
+def ortho_geometric_error(ortho_path: Path, truth_texture_path: Path, frame,
+                          truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0,
+                          window_px: int = 1024, max_windows: int = 16) -> dict:
+    """Displacement (orthomosaic pixels) of SIFT matches between the orthomosaic and the true albedo ortho sampled
+    at the same places (truth_on_ortho)."""
+    import cv2
+
+    def grey(img: np.ndarray) -> np.ndarray:
+        g = img.mean(axis=0)
+        lo, hi = np.percentile(g[g > 0], [1, 99]) if (g > 0).any() else (0, 1)
+        return np.clip((g - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
+
+    dists = []
+    for ortho, alpha, truth, _, _ in truth_on_ortho(ortho_path, truth_texture_path, frame, truth_T_est,
+                                                     seafloor_depth_m, window_px, max_windows):
+        a, b = grey(ortho), grey(truth)
+        mask = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)) & (truth.sum(0) > 0)
+        mask = mask.astype(np.uint8) * 255
+        sift = cv2.SIFT_create(nfeatures=4000)
+        ka, da = sift.detectAndCompute(a, mask)
+        kb, db = sift.detectAndCompute(b, mask)
+        if da is None or db is None or len(ka) < 10 or len(kb) < 10:
+            continue
+        matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+        good = [m for m, n in (p for p in matches if len(p) == 2) if m.distance < 0.8 * n.distance]
+        if good:
+            pa = np.array([ka[m.queryIdx].pt for m in good])
+            pb = np.array([kb[m.trainIdx].pt for m in good])
+            dists.append(np.linalg.norm(pa - pb, axis=1))
     d = np.concatenate(dists) if dists else np.zeros(0)
     d = d[d < 20]
     return {"ortho_matches": int(len(d)), "ortho_windows": len(dists),
             "ortho_error_median_px": float(np.median(d)) if len(d) else float("nan"),
             "ortho_error_p90_px": float(np.percentile(d, 90)) if len(d) else float("nan")}
 
+
+COLOUR_BLOCK_M = 0.04
+"""The orthomosaic and the true albedo are compared in blocks of about this size: the map's registration error (a
+pixel or two) then barely enters the colour figures."""
+
+
+def ortho_colour_error(ortho_path: Path, truth_texture_path: Path, frame, camera_ne: np.ndarray,
+                       truth_T_est: np.ndarray | None = None, seafloor_depth_m: float = 0.0,
+                       strip_gap: int = 10, seam_step_m: float = 0.3, max_windows: int = 16) -> dict:
+    """The orthomosaic's colours against the true albedo (linear, x 255), over the mapped area.
+
+    * colour error: per channel, the orthomosaic is fitted to the truth by a gain and an offset (least squares; a
+      map's colours are right up to the camera's scale and balance), and the RMS of what is left is taken, in
+      albedo x 255 and relative to the truth's mean; also with a gain alone (no offset).
+    * seam step between strips: each map block is given to the image whose true camera is nearest (the one that
+      coloured it, near enough); two blocks `seam_step_m` apart whose images are more than `strip_gap` pairs apart
+      in the dive lie on either side of a seam between strips. The figure is the mean absolute difference of the
+      fitted colour error (smoothed over a few blocks) across such seams, against the same within strips.
+    camera_ne: (N, 2) true north/east of the left cameras, in pair order.
+    """
+    import cv2
+    from pyproj import Transformer
+    from scipy.spatial import cKDTree
+
+    o_all, t_all, lab_all, offsets = [], [], [], []
+    tree = cKDTree(np.asarray(camera_ne, float))
+    to_local = None
+    for ortho, alpha, truth, wt, crs in truth_on_ortho(ortho_path, truth_texture_path, frame, truth_T_est,
+                                                        seafloor_depth_m, 1024, max_windows):
+        if to_local is None:
+            to_local = Transformer.from_crs(crs, frame.proj4, always_xy=True)
+        f = max(1, int(round(COLOUR_BLOCK_M / abs(wt.a))))
+        valid = ((alpha > 0) if alpha is not None else (ortho.sum(0) > 0)) & (truth.sum(0) > 0)
+        h, w = valid.shape[0] // f * f, valid.shape[1] // f * f
+        if h == 0 or w == 0:
+            continue
+
+        def blocks(a: np.ndarray) -> np.ndarray:
+            return a[..., :h, :w].reshape(a.shape[:-2] + (h // f, f, w // f, f)).mean(axis=(-3, -1))
+
+        vb = blocks(valid.astype(np.float32)) > 0.999
+        ob, tb = blocks(ortho), blocks(truth)
+        rows, cols = np.mgrid[0:h // f, 0:w // f]
+        xs, ys = pixel_centres(wt, (rows.ravel() * f + (f - 1) / 2), (cols.ravel() * f + (f - 1) / 2))
+        east, north = to_local.transform(xs, ys)
+        _, near = tree.query(np.column_stack([north, east]))
+        o_all.append(ob)
+        t_all.append(tb)
+        lab_all.append(np.where(vb, near.reshape(vb.shape), -1))
+        offsets.append(max(1, int(round(seam_step_m / (abs(wt.a) * f)))))
+    if not o_all:
+        return {}
+    O = np.concatenate([o[:, lab >= 0] for o, lab in zip(o_all, lab_all)], axis=1).astype(float)
+    T = np.concatenate([t[:, lab >= 0] for t, lab in zip(t_all, lab_all)], axis=1).astype(float)
+    out: dict = {}
+    affine = []
+    for c, name in enumerate(("red", "green", "blue")):
+        A = np.column_stack([O[c], np.ones(O.shape[1])])
+        (g, b), *_ = np.linalg.lstsq(A, T[c], rcond=None)
+        affine.append((g, b))
+        rmse = float(np.sqrt(np.mean((g * O[c] + b - T[c]) ** 2)))
+        gain = float(O[c] @ T[c] / max(O[c] @ O[c], 1e-12))
+        out[f"ortho colour RMSE, {name} (albedo x 255)"] = rmse
+        out[f"ortho colour RMSE, {name}, gain only (albedo x 255)"] = float(np.sqrt(np.mean((gain * O[c] - T[c]) ** 2)))
+        out[f"ortho colour RMSE, {name} (% of the mean albedo)"] = 100 * rmse / max(float(T[c].mean()), 1e-9)
+    out["ortho colour RMSE, mean of channels (albedo x 255)"] = float(np.mean(
+        [out[f"ortho colour RMSE, {n} (albedo x 255)"] for n in ("red", "green", "blue")]))
+    out["ortho colour blocks compared"] = int(O.shape[1])
+    seam, within = [], []
+    for ob, tb, lab, d in zip(o_all, t_all, lab_all, offsets):
+        err = np.stack([g * ob[c] + b - tb[c] for c, (g, b) in enumerate(affine)])
+        ok = (lab >= 0).astype(np.float32)
+        # the error smoothed over about half the step: the texture's own noise averages out, a seam's step stays
+        k = max(3, 2 * (d // 2) + 1)
+        num = np.stack([cv2.blur(np.where(lab >= 0, e, 0).astype(np.float32), (k, k)) for e in err])
+        den = cv2.blur(ok, (k, k))
+        sm = num / np.maximum(den, 1e-6)
+        for dy, dx in ((0, d), (d, 0)):
+            a_lab, b_lab = lab[:lab.shape[0] - dy, :lab.shape[1] - dx], lab[dy:, dx:]
+            both = (a_lab >= 0) & (b_lab >= 0)
+            diff = np.abs(sm[:, :lab.shape[0] - dy, :lab.shape[1] - dx] - sm[:, dy:, dx:]).mean(axis=0)
+            gap = np.abs(a_lab - b_lab)
+            seam.append(diff[both & (gap > strip_gap)])
+            within.append(diff[both & (gap <= 1)])
+    seam_d, within_d = np.concatenate(seam), np.concatenate(within)
+    if len(seam_d):
+        out["seam step between strips (albedo x 255)"] = float(seam_d.mean())
+        out["seam block pairs compared"] = int(len(seam_d))
+    if len(within_d):
+        out["colour step within a strip (albedo x 255)"] = float(within_d.mean())
+    return out
 
 
 def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dict:

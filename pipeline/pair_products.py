@@ -47,3 +47,16 @@ def pair_skip_reason(path: str | os.PathLike) -> str:
     """Why `stereo_pairs` skipped the pair of this product ("" for a pair with points), without reading its arrays."""
     with np.load(path) as z:
         return str(z["skip_reason"]) if "skip_reason" in z.files else ""
+
+
+def pair_range_grid(product: str, image_size: tuple[int, int], grid_shape: tuple[int, int]) -> np.ndarray | None:
+    """The range grid (stereo.preprocess.range_grid) of a pair's stereo points, for the colour model; None for a
+    pair without any (not made, skipped): the colour model then takes the flat seabed at the altitude."""
+    from stereo.preprocess import range_grid
+
+    try:
+        with np.load(product) as z:  # only the two arrays are read, not the descriptors
+            pts, uv = z["points_cam_m"], z["uv_left_px"]
+    except (OSError, KeyError, ValueError):
+        return None
+    return range_grid(pts, uv, image_size, grid_shape) if len(pts) else None

@@ -171,7 +171,7 @@ def evaluate(ctx) -> dict:
         # Independent parts, one task each: two workers finish them together
         parts = [k for k, p in products.items() if p.exists()]
         for part in ctx.map(_evaluate_part, parts, products, str(terrain), _truth(dive, "texture"), grids,
-                            truth_T_est, dive.local_frame, desc="evaluate", unit="part"):
+                            truth_T_est, dive.local_frame, truth.positions_xyz[:, :2], desc="evaluate", unit="part"):
             figures.update(part)
 
     habitat = _habitat_figures(dive)
@@ -270,9 +270,10 @@ def prepare_evaluate(ctx) -> list:
 
 
 def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_texture: Path | None, grids: dict,
-                   truth_T_est: np.ndarray | None, frame) -> dict:
+                   truth_T_est: np.ndarray | None, frame, camera_ne: np.ndarray | None = None) -> dict:
     """The figures of the model ("model": error against the terrain, coverage), of the bathymetry or of the
-    orthomosaic, each against the true terrain (products: the paths of the three, by kind; grids: _imaged_task's)."""
+    orthomosaic (its placement, and its colours against the true albedo), each against the truth (products: the
+    paths of the three, by kind; grids: _imaged_task's; camera_ne: the true cameras' north/east)."""
     from core.formats.ply import read_ply
     from pipeline import evaluate as ev
 
@@ -282,6 +283,12 @@ def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_tex
         if truth_texture is not None:
             figures.update(ev.ortho_geometric_error(products["ortho"], truth_texture, frame, truth_T_est,
                                                    grids["seafloor_depth_m"]))
+            if camera_ne is not None:
+                try:
+                    figures.update(ev.ortho_colour_error(products["ortho"], truth_texture, frame, camera_ne,
+                                                         truth_T_est, grids["seafloor_depth_m"]))
+                except (ValueError, np.linalg.LinAlgError) as e:  # the colour figures must not cost the others
+                    logger.warning("evaluate: ortho colour figures failed: %s", e)
         return figures
     scene = ev.terrain_scene(ev.Mesh(*read_ply(terrain)[:2]))
     if kind == "model":

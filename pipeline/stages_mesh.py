@@ -421,8 +421,9 @@ def _colour_model(path: str, mtime_ns: int):
 
 
 def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour_model: str | None,
-                     altitude_m: float | None, levels=None) -> np.ndarray:
-    """A view's colour-corrected RGB image, uint8, at `size` (w, h), read at the camera's levels."""
+                     altitude_m: float | None, levels=None, pair_product: str | None = None) -> np.ndarray:
+    """A view's colour-corrected RGB image, uint8, at `size` (w, h), read at the camera's levels; a range-aware
+    colour model takes each pixel's range from the pair's stereo points (`pair_product`)."""
     import cv2
 
     from stereo.preprocess import load_raw_image
@@ -432,7 +433,13 @@ def _load_view_image(path: str, bayer: str | None, size: tuple[int, int], colour
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     if colour_model:
-        img = _colour_model(colour_model, os.stat(colour_model).st_mtime_ns).apply(img, altitude_m)
+        model = _colour_model(colour_model, os.stat(colour_model).st_mtime_ns)
+        ranges = None
+        if model.kind == "range" and pair_product:
+            from pipeline.pair_products import pair_range_grid
+
+            ranges = pair_range_grid(pair_product, (img.shape[1], img.shape[0]), model.grid_shape)
+        img = model.apply(img, altitude_m, ranges)
     if (img.shape[1], img.shape[0]) != tuple(size):
         img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
     return cv2.convertScaleAbs(img, alpha=255.0)
@@ -451,6 +458,7 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
         out.append({"path": path, "bayer": bayer, "size": list(cal.image_size), "K": cal.K_left.tolist(),
                     "dist": cal.dist_left.tolist(), "world_T_cam": r["world_T_cam"],
                     "colour_model": str(cm) if cm.exists() else None, "altitude_m": r.get("altitude_m"),
+                    "pair_product": str(dive.pair_product(r["stem"])),
                     **({"levels": levels} if levels else {})})
     return out
 
@@ -458,7 +466,9 @@ def _cell_views(dive, cfg, index: list[dict], members: list[int]) -> list[dict]:
 def _view_files(view_specs: list[dict]) -> list[str]:
     """The files that views read, for an item's key: their images and the colour model that corrects them."""
     models = sorted({v["colour_model"] for v in view_specs if v.get("colour_model")})
-    return [v["path"] for v in view_specs] + models
+    # the stereo points give a range-aware colour model each pixel's range
+    products = [v["pair_product"] for v in view_specs if v.get("colour_model") and v.get("pair_product")]
+    return [v["path"] for v in view_specs] + models + [p for p in products if os.path.exists(p)]
 
 
 def _make_views(view_specs: list[dict], altitude_m: float | None):
@@ -469,7 +479,7 @@ def _make_views(view_specs: list[dict], altitude_m: float | None):
     for v in view_specs:
         alt = v.get("altitude_m") if v.get("altitude_m") is not None else altitude_m
         loader = partial(_load_view_image, v["path"], v["bayer"], tuple(v["size"]), v["colour_model"], alt,
-                         v.get("levels"))
+                         v.get("levels"), v.get("pair_product"))
         view = View(np.asarray(v["K"]), np.asarray(v["dist"]), np.asarray(v["world_T_cam"]), tuple(v["size"]),
                     loader=loader)
         # Measured on the image that the cell loads anyway, not once per image in pair_meshes: most images serve
@@ -861,10 +871,11 @@ STAGES = [
           STAGE_SETTINGS["pair_meshes"],
           prepare=prepare_pair_meshes, prepare_inputs=["pairs"], prepare_after="loop_closures"),
     ("fuse", fuse, ["pairs_index", "pair_meshes"], ["fused"], STAGE_SETTINGS["fuse"]),
-    ("texture", texture, ["raw:*", "fused", "pairs_index", "colour_model"],
+    # the pairs' stereo points give a range-aware colour model each pixel's range
+    ("texture", texture, ["raw:*", "fused", "pairs_index", "colour_model", "pairs"],
      ["model.ply", "model.obj", "model.mtl", "model.glb", "model.crs.json", "model.prj"], STAGE_SETTINGS["texture"]),
     ("lod", lod, ["model.ply"], ["tileset"], STAGE_SETTINGS["lod"]),
     # the pair meshes for the bathymetry's spread, the colour model for mesh.ortho_source = "views"
-    ("ortho", ortho, ["raw:*", "fused", "pairs_index", "pair_meshes", "model.glb", "colour_model"],
+    ("ortho", ortho, ["raw:*", "fused", "pairs_index", "pair_meshes", "model.glb", "colour_model", "pairs"],
      ["orthomosaic", "bathymetry"], STAGE_SETTINGS["ortho"]),
 ]

@@ -23,15 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.pair_products import pair_skip_reason, read_pair_product, write_pair_product
+from pipeline.pair_products import pair_range_grid, pair_skip_reason, read_pair_product, write_pair_product
 from pipeline.stages import forget_items, item_done, item_key, mark_item_done, reason_counts
 from pipeline.stages_nav import NAV_GRAPH_SETTINGS
 
 logger = logging.getLogger(__name__)
 
-COLOUR_MODEL_SETTINGS = ["stereo.colour_model_images", "stereo.frames.min_contrast", "stereo.frames.dark_gain_max",
-                         "stereo.frames.max_saturated_share"]
-"""What colour_model reads: the sample size and stereo.frames.assess's checks of each image."""
+COLOUR_MODEL_SETTINGS = ["stereo.colour_model_images", "stereo.colour_correction", "stereo.frames.min_contrast",
+                         "stereo.frames.dark_gain_max", "stereo.frames.max_saturated_share"]
+"""What colour_model reads: the sample size, the kind of model and stereo.frames.assess's checks of each image."""
 
 PAIR_SETTINGS = ["stereo.features", "stereo.matching", "stereo.frames", "stereo.calibration.rectify_alpha"]
 """What one pair's product depends on (stereo.pair.pair_problem and process_pair): its item key holds them."""
@@ -57,10 +57,12 @@ def _pair_stems(pairs) -> list[str]:
 
 # --- colour_model ---------------------------------------------------------------------------------------------
 
-def _colour_grids_task(paths: list[str], bayer: str | None, levels=None,
-                       frames_cfg=None) -> tuple[list[tuple[int, np.ndarray]], tuple[int, int] | None, dict]:
-    """The colour model's statistics grids of some images ((index in paths, grid) for those fit to learn from), the
-    (H, W) they were made at, and {index: reason} for those that were not (unreadable, blank, over-exposed)."""
+def _colour_grids_task(chunk: list[tuple[str, str | None]], bayer: str | None, levels=None,
+                       frames_cfg=None) -> tuple[list[tuple], tuple[int, int] | None, dict]:
+    """The colour model's statistics grids of some images ((index in chunk, grid, range grid or None) for those fit
+    to learn from), the (H, W) they were made at, and {index: reason} for those that were not (unreadable, blank,
+    over-exposed). chunk: (image path, its pair's stereo product or None), the product's points give the range
+    grid."""
     import cv2
 
     from core.errors import SensorDataError
@@ -68,7 +70,7 @@ def _colour_grids_task(paths: list[str], bayer: str | None, levels=None,
     from stereo.preprocess import ColourModel, load_raw_image, to_grey
 
     grids, shape, skipped = [], None, {}
-    for k, path in enumerate(paths):
+    for k, (path, product) in enumerate(chunk):
         try:
             img = load_raw_image(path, bayer, levels=levels)
         except SensorDataError as e:
@@ -85,7 +87,9 @@ def _colour_grids_task(paths: list[str], bayer: str | None, levels=None,
             skipped[k] = f"{path}: image is {w}x{h} px, unlike the others"
             continue
         shape = small.shape[:2]
-        grids.append((k, ColourModel.statistics_grid(small)))
+        grid = ColourModel.statistics_grid(small)
+        ranges = pair_range_grid(product, (w, h), grid.shape[:2]) if product else None
+        grids.append((k, grid, ranges))
     return grids, shape, skipped
 
 
@@ -102,9 +106,14 @@ def colour_model(ctx) -> dict:
     idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
     alts = dive.nav.dvl.altitude_at(pairs.stamp_s[idx])
     paths = [str(dive.image_path(pairs.left[k])) for k in idx]
+    by_range = cfg.colour_correction == "range"
+    if cfg.colour_correction not in ("range", "altitude"):
+        raise StageError(f"stereo.colour_correction = {cfg.colour_correction!r}: expected 'range' or 'altitude'")
+    products = [str(dive.pair_product(Path(pairs.left[k]).stem)) if by_range else None for k in idx]
+    jobs = list(zip(paths, products))
     # reading the images is the work: chunks of them on the cluster, the fit here
     starts = list(range(0, len(paths), 20))
-    done = ctx.map(_colour_grids_task, [paths[k:k + 20] for k in starts], dive.bayer, dive.image_levels, cfg.frames,
+    done = ctx.map(_colour_grids_task, [jobs[k:k + 20] for k in starts], dive.bayer, dive.image_levels, cfg.frames,
                    desc="colour model", unit="chunk")
     # the most common size is the camera's; an image of another size is skipped like an unreadable one
     sizes = Counter(shape for _, shape, _ in done if shape is not None)
@@ -116,16 +125,34 @@ def colour_model(ctx) -> dict:
     for start, (grids, sh, sk) in zip(starts, done):
         skipped.update({paths[start + k]: why for k, why in sk.items()})
         if sh == shape:
-            used += [(start + k, g) for k, g in grids]
+            used += [(start + k, g, r) for k, g, r in grids]
         else:
-            skipped.update({paths[start + k]: "image size unlike the others" for k, _ in grids})
-    model = ColourModel.fit_grids([g for _, g in used], shape, alts[[k for k, _ in used]])
+            skipped.update({paths[start + k]: "image size unlike the others" for k, _, _ in grids})
+    used_alts = alts[[k for k, _, _ in used]]
+    grids = [g for _, g, _ in used]
+    n_ranged = sum(r is not None for _, _, r in used)
+    if by_range:
+        from stereo.preprocess import ray_scale_grid
+
+        calib = dive.calibration
+        model = ColourModel.fit_range(grids, [r for _, _, r in used], shape,
+                                      ray_scale_grid(calib.K_left, calib.image_size, grids[0].shape[:2]), used_alts)
+    else:
+        model = ColourModel.fit_grids(grids, shape, used_alts)
     model.save(dive.path("colour_model"))
-    return {"n_images": len(used), "n_skipped": len(skipped), "skipped_reasons": reason_counts(skipped.values()),
-            "skipped": [{"item": f"image {Path(p).name}", "reason": why} for p, why in skipped.items()],
-            "atten_per_m": model.atten_per_m.tolist(), "ref_altitude_m": model.ref_altitude_m,
-            "summary": f"colour model from {len(used)} images ({len(skipped)} skipped), attenuation "
-                       f"{np.round(model.atten_per_m, 3).tolist()} /m"}
+    res = {"n_images": len(used), "n_skipped": len(skipped), "skipped_reasons": reason_counts(skipped.values()),
+           "skipped": [{"item": f"image {Path(p).name}", "reason": why} for p, why in skipped.items()],
+           "atten_per_m": model.atten_per_m.tolist(), "ref_altitude_m": model.ref_altitude_m, "kind": model.kind}
+    if model.kind == "range":
+        res.update({"n_images_with_range": n_ranged, "range_ref_m": model.range_ref_m,
+                    "range_min_m": float(np.min(model.range_lo_m)), "range_max_m": float(np.max(model.range_hi_m))})
+        res["summary"] = (f"range-aware colour model from {len(used)} images ({len(skipped)} skipped; "
+                          f"{n_ranged} with the ranges of their stereo points, the rest at their altitude), "
+                          f"ranges {res['range_min_m']:.1f}-{res['range_max_m']:.1f} m")
+    else:
+        res["summary"] = (f"altitude colour model from {len(used)} images ({len(skipped)} skipped), attenuation "
+                          f"{', '.join(f'{a:.2f}' for a in model.atten_per_m)} per m (red, green, blue)")
+    return res
 
 
 # --- stereo_pairs ---------------------------------------------------------------------------------------------
@@ -546,8 +573,9 @@ BUNDLE_SETTINGS = NAV_GRAPH_SETTINGS + ["stereo.bundle", "stereo.relative_pose",
 feature-scale rectification (stereo.pair.feature_rectification)."""
 
 STAGES = [
-    ("colour_model", colour_model, ["raw:*"], ["colour_model"], COLOUR_MODEL_SETTINGS),
     ("stereo_pairs", stereo_pairs, ["raw:*"], ["pairs"], PAIR_SETTINGS),
+    # the pairs' stereo points give each pixel's range
+    ("colour_model", colour_model, ["raw:*", "pairs"], ["colour_model"], COLOUR_MODEL_SETTINGS),
     # raw:*: both read the dive's navigation and calibration themselves
     ("loop_closures", loop_closures, ["raw:*", "pairs", "slam_initial.tum", "dead_reckoning.tum?"],
      ["loop_closures", "slam_pose_graph.tum", "pose_graph", "registration_errors", "visual_odometry"],

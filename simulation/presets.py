@@ -11,6 +11,8 @@ habitats a 16 x 16 m grid, 4 lines each way, ~650 pairs at 340x256 over four hab
 mosaic  a 7 x 3.6 m lawnmower of 5 lines (no cross lines) at 680x512 over a near-flat plain (no mounds, 0.08 m
         undulation), ~150 pairs:
         camera-only mosaicking with the navigation withheld (tests/mosaic); 2.5 min to generate on a busy 2-core VM.
+slope   a 7 x 7 m grid, 3 lines each way, ~200 pairs at 340x256, flown at one depth over a 15 deg slope with small
+        mounds: the camera's altitude runs from 1.6 to 3.3 m (the colour model's range terms; benchmarks/bench_colour.py).
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
 """
@@ -84,6 +86,16 @@ PRESETS: dict[str, dict[str, Any]] = {
                     "undulation_m": 0.08},
         "vehicle": {"descend": False, "lead_in_s": 1.0},
         "render": {"workers": 2},
+    },
+    "slope": {
+        "name": "slope",
+        "camera": {"width_px": 340, "height_px": 256},
+        "survey": {"pattern": "lawnmower", "length_m": 7.0, "width_m": 7.0, "lines": 3, "cross_lines": True,
+                   "altitude_m": 1.6},
+        # the depth is held (a very slow altitude controller) over a steep slope, so the altitude varies by 1.7 m
+        "vehicle": {"descend": False, "lead_in_s": 1.0, "altitude_tau_s": 10000.0},
+        "terrain": {"cell_m": 0.02, "margin_m": 3.0, "slope_deg": 15.0, "mound_height_m": [0.2, 0.45],
+                    "mound_radius_m": [0.6, 1.2], "mounds_per_100m2": 3.0},
     },
     "nav4h": {
         "name": "nav4h",

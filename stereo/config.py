@@ -204,3 +204,8 @@ class StereoConfig:
     """Stereo bundle adjustment (the refined trajectory nav/slam.tum)."""
     colour_model_images: int = 200
     """Images sampled evenly over the dive to learn the colour model."""
+    colour_correction: str = "range"
+    """"range": the colour model divides each pixel by the lighting at its own range to the seabed (from the pair's
+    stereo points; the flat seabed at the DVL altitude where a pixel has none) and its place in the image (strobe
+    pattern, vignetting), so the colours are proportional to the albedo; "altitude": the per-image altitude
+    attenuation and per-pixel mean/variance normalisation (stereo.preprocess.ColourModel)."""

@@ -12,6 +12,23 @@ ACFR stores the left (colour) camera as a raw 16-bit RGGB Bayer mosaic and the r
   3. apply(): corrected = target_mean + target_std * (I / exp(a_c - b_c h) - mean_pc) / std_pc, clipped to [0, 1].
 So every channel ends with the same mean and spread at every pixel: the colour cast, the vignetting and the
 altitude-dependent darkening are removed together.
+
+The range-aware model (`ColourModel.fit_range`, the default of the colour_model stage) follows the image formation
+instead: a pixel's brightness is its albedo times a lighting term that depends on where it lies in the image (the
+strobes' beam pattern, their incidence and the lens vignetting) and on its range to the camera (the 1/d^2 spread of
+the strobes' light and the water's attenuation on the way there and back), plus a little backscatter. Per channel k
+and per cell (u, v) of the statistics grid,
+    log I_k = log albedo + A_k(u, v) + B_k(u, v) (r - r0) + C_k(u, v) (r - r0)^2
+with r the cell's range to the seabed (from the pair's stereo points, `range_grid`), fitted by iteratively
+reweighted (Huber) least squares over the cells of many images (the dive's mean albedo is absorbed in A: the grey
+world assumption, over many images), smoothed over the grid, and evaluated only within the ranges each cell saw.
+The image-space terms make the strobes' pattern free to change with range (it does: two strobes 0.75 m fore and
+aft light a close seabed as two pools). apply() divides the image by exp(model), so the result is proportional to
+the albedo: contrast is kept, not normalised, and no colour is invented at a range the fit never saw.
+Backscatter (veiling light, additive) is not separated: from cell means alone it cannot be told from the lighting's
+range terms, which absorb it at the dive's mean albedo; it is what is left in the red channel at the longest ranges.
+Fallback where a pixel has no range (no stereo points near it, or none at all): the range of a flat seabed at the
+image's DVL altitude (r = altitude x |ray| / ray_z), else the reference range r0 (the image-space pattern alone).
 """
 
 from __future__ import annotations
@@ -184,6 +201,64 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     return np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
+def range_grid(points_cam_m: np.ndarray, uv_px: np.ndarray, image_size: tuple[int, int],
+               grid_shape: tuple[int, int], sigma_cells: float = 1.5, min_weight: float = 0.05) -> np.ndarray:
+    """Range (m) from the camera to the seabed at each cell of an image's statistics grid, from its stereo points.
+
+    Args:
+        points_cam_m: (N, 3) points in the camera frame (the range is their distance from its centre).
+        uv_px: (N, 2) their pixel positions in the image of `image_size` (w, h).
+        grid_shape: (gh, gw) of the grid.
+        sigma_cells: the points' ranges are averaged with a Gaussian of this many cells (normalised convolution), so
+            a cell between points takes its neighbours' range.
+        min_weight: cells whose Gaussian weight of points is below this stay NaN (no point within ~3 sigma).
+    Returns:
+        (gh, gw) float64, NaN where no point is near.
+    """
+    import cv2
+
+    gh, gw = grid_shape
+    out = np.full((gh, gw), np.nan)
+    pts = np.asarray(points_cam_m, float).reshape(-1, 3)
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    if len(pts) == 0 or len(uv) != len(pts):
+        return out
+    r = np.linalg.norm(pts, axis=1)
+    w, h = image_size
+    ok = np.isfinite(r) & (r > 0.05) & np.all(np.isfinite(uv), axis=1)
+    if ok.sum() >= 5:
+        # a mismatched stereo point can lie metres off: the points' own spread bounds what is kept
+        med = np.median(r[ok])
+        mad = 1.4826 * np.median(np.abs(r[ok] - med)) + 0.02 * med
+        ok &= np.abs(r - med) <= 6 * mad
+    gx = np.floor(uv[ok, 0] * gw / w).astype(int)
+    gy = np.floor(uv[ok, 1] * gh / h).astype(int)
+    inside = (gx >= 0) & (gx < gw) & (gy >= 0) & (gy < gh)
+    if not inside.any():
+        return out
+    cell = gy[inside] * gw + gx[inside]
+    total = np.bincount(cell, weights=r[ok][inside], minlength=gh * gw).reshape(gh, gw)
+    count = np.bincount(cell, minlength=gh * gw).reshape(gh, gw).astype(float)
+    k = int(2 * np.ceil(3 * sigma_cells) + 1)
+    total = cv2.GaussianBlur(total, (k, k), sigma_cells, borderType=cv2.BORDER_CONSTANT)
+    count = cv2.GaussianBlur(count, (k, k), sigma_cells, borderType=cv2.BORDER_CONSTANT)
+    good = count >= min_weight
+    out[good] = total[good] / count[good]
+    return out
+
+
+def ray_scale_grid(K: np.ndarray, image_size: tuple[int, int], grid_shape: tuple[int, int]) -> np.ndarray:
+    """(gh, gw) |ray| / ray_z at each grid cell's centre of a camera with intrinsics K at `image_size` (w, h): the
+    range to a flat seabed facing the camera is the altitude times this (lens distortion left out: a fallback)."""
+    gh, gw = grid_shape
+    w, h = image_size
+    u = (np.arange(gw) + 0.5) * w / gw
+    v = (np.arange(gh) + 0.5) * h / gh
+    x = (u[None, :] - K[0, 2]) / K[0, 0]
+    y = (v[:, None] - K[1, 2]) / K[1, 1]
+    return np.sqrt(1.0 + x * x + y * y)
+
+
 @dataclass
 class ColourModel:
     """Per-pixel, per-channel mean/variance normalisation plus a per-channel altitude attenuation model.
@@ -204,10 +279,29 @@ class ColourModel:
     target_mean: float = 0.45
     target_std: float = 0.15
     n_images: int = 0
+    range_coef: np.ndarray | None = None
+    """Range-aware model (fit_range): (gh, gw, C, 3) coefficients A, B, C of log I = A + B dr + C dr^2, dr = r - r0;
+    None for the altitude model."""
+    range_ref_m: float = 0.0
+    """r0 (m): the median range of the fit."""
+    range_lo_m: np.ndarray | None = None
+    range_hi_m: np.ndarray | None = None
+    """(gh, gw) the ranges each cell saw in the fit (2nd and 98th percentiles): apply() clamps to them."""
+    ray_scale: np.ndarray | None = None
+    """(gh, gw) |ray| / ray_z at each cell's centre: a flat seabed at altitude h lies at range h * ray_scale."""
 
     @property
     def n_channels(self) -> int:
         return int(self.mean.shape[2])
+
+    @property
+    def kind(self) -> str:
+        """"range" (fit_range) or "altitude" (fit)."""
+        return "altitude" if self.range_coef is None else "range"
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        return (int(self.mean.shape[0]), int(self.mean.shape[1]))
 
     @staticmethod
     def statistics_grid(image: np.ndarray, grid_width_px: int = 64) -> np.ndarray:
@@ -285,6 +379,116 @@ class ColourModel:
                    np.asarray(atten, float), ref_alt, (int(image_shape[0]), int(image_shape[1])), target_mean,
                    target_std, len(stack))
 
+    @classmethod
+    def fit_range(cls, grids: Sequence[np.ndarray], range_grids: Sequence[np.ndarray | None],
+                  image_shape: tuple[int, int], ray_scale: np.ndarray,
+                  altitudes: Iterable[float | None] | None = None, target_mean: float = 0.45,
+                  smooth_cells: float = 1.0, huber_k: float = 1.5, iterations: int = 4,
+                  min_range_spread_m: float = 0.1) -> "ColourModel":
+        """The range-aware model (module docstring) from the images' statistics grids and their range grids.
+
+        Args:
+            grids: per image, its statistics grid (gh, gw, C) (`statistics_grid`).
+            range_grids: per image, the range (m) of each grid cell (`range_grid`; NaN where unknown), or None.
+            image_shape: (H, W) of the images the grids were made from.
+            ray_scale: (gh, gw) `ray_scale_grid` of the camera, for the flat-seabed fallback.
+            altitudes: per image, its altitude (m) or None/NaN: cells without a range take the flat seabed's.
+            smooth_cells: Gaussian smoothing of the coefficient fields over the grid (the lighting is smooth).
+            huber_k: Huber threshold in robust standard deviations of the residual (shadows, odd albedo).
+            min_range_spread_m: a range slope is learnt at a cell as far as the ranges it saw spread more than
+                this (ridge towards no range dependence below it: a dive flown at one altitude learns A alone).
+        """
+        import cv2
+
+        base = cls.fit_grids(grids, image_shape, altitudes, target_mean)
+        n = len(grids)
+        if len(range_grids) != n:
+            raise ValueError(f"ColourModel.fit_range: {len(range_grids)} range grids for {n} images")
+        gh, gw, C = base.mean.shape
+        ray_scale = np.asarray(ray_scale, float)
+        if ray_scale.shape != (gh, gw):
+            raise ValueError(f"ColourModel.fit_range: ray_scale of shape {ray_scale.shape}, grid is {(gh, gw)}")
+        alts = list(altitudes) if altitudes is not None else [None] * n
+        R = np.full((n, gh, gw), np.nan)
+        for k in range(n):
+            rg = range_grids[k]
+            if rg is not None:
+                R[k] = _resize_grid(np.asarray(rg, float), (gh, gw))
+            a = alts[k] if k < len(alts) else None
+            if a is not None and np.isfinite(a):
+                R[k] = np.where(np.isfinite(R[k]), R[k], float(a) * ray_scale)
+        stack = np.stack(grids).astype(float)  # (n, gh, gw, C)
+        # dark (unlit) and saturated cells say nothing about the lighting
+        ok = np.isfinite(R)[..., None] & (stack > 2e-3) & (stack < 0.98)
+        if not ok.any():
+            logger.warning("ColourModel.fit_range: no cell with a range; the altitude model is kept")
+            return base
+        r0 = float(np.median(R[np.isfinite(R)]))
+        dr = np.nan_to_num(R - r0)[..., None]  # (n, gh, gw, 1)
+        X = [np.ones_like(dr), dr, dr * dr]
+        # ridge: a slope and a curvature only where the cell's ranges spread enough to tell them from albedo
+        ridge = np.array([0.0, min_range_spread_m ** 2, min_range_spread_m ** 4])
+
+        def solve(Y: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Per-cell robust fit of Y (n, gh, gw, C): coefficients (gh, gw, C, 3), robust residual scale (C,)."""
+            wts = ok.astype(float)
+            prior = np.array([np.median(Y[..., c][ok[..., c]]) if ok[..., c].any() else np.log(target_mean)
+                              for c in range(C)])
+            for _ in range(iterations):
+                S = np.empty((gh, gw, C, 3, 3))
+                b = np.empty((gh, gw, C, 3))
+                for i in range(3):
+                    b[..., i] = (wts * X[i] * Y).sum(axis=0)
+                    for j in range(i, 3):
+                        S[..., i, j] = S[..., j, i] = (wts * X[i] * X[j]).sum(axis=0)
+                # one pseudo-sample of the channel's mean keeps a cell that no image lit well solvable
+                S[..., 0, 0] += 1.0
+                b[..., 0] += prior
+                S = S + (S[..., 0, 0][..., None, None] * np.eye(3) * ridge)
+                coef = np.linalg.solve(S, b[..., None])[..., 0]
+                res = np.where(ok, Y - (coef[None, ..., 0] + coef[None, ..., 1] * dr + coef[None, ..., 2] * dr * dr),
+                               np.nan)
+                scale = 1.4826 * np.nanmedian(np.abs(res - np.nanmedian(res, axis=(0, 1, 2))), axis=(0, 1, 2))
+                a = np.abs(np.nan_to_num(res)) / np.maximum(huber_k * scale, 1e-6)
+                wts = ok * np.minimum(1.0, 1.0 / np.maximum(a, 1e-9))
+            return coef, scale
+
+        coef, _ = solve(np.log(np.clip(stack, 1e-4, None)), ok)
+        if smooth_cells > 0:
+            flat = coef.reshape(gh, gw, C * 3).astype(np.float32)
+            k = int(2 * np.ceil(3 * smooth_cells) + 1)
+            coef = cv2.GaussianBlur(flat, (k, k), smooth_cells, borderType=cv2.BORDER_REPLICATE).reshape(
+                gh, gw, C, 3).astype(float)
+        lo = np.nanpercentile(np.where(np.isfinite(R), R, np.nan), 2, axis=0)
+        hi = np.nanpercentile(np.where(np.isfinite(R), R, np.nan), 98, axis=0)
+        lo = np.where(np.isfinite(lo), lo, r0)
+        hi = np.where(np.isfinite(hi), hi, r0)
+        logger.debug("ColourModel.fit_range: %d images, r0 %.2f m, ranges %.2f-%.2f m", n, r0, lo.min(), hi.max())
+        base.range_coef = coef
+        base.range_ref_m = r0
+        base.range_lo_m, base.range_hi_m = lo, hi
+        base.ray_scale = ray_scale
+        base.mean = np.exp(coef[..., 0]).astype(np.float32)  # the lighting at r0 (what a display of it shows)
+        return base
+
+    def cell_ranges(self, range_grid: np.ndarray | None = None, altitude_m: float | None = None) -> np.ndarray:
+        """(gh, gw) the range used at each cell: `range_grid` (any grid size; NaN cells unknown), else the flat
+        seabed at `altitude_m`, else r0."""
+        gh, gw = self.grid_shape
+        r = np.full((gh, gw), np.nan) if range_grid is None else _resize_grid(np.asarray(range_grid, float), (gh, gw))
+        if altitude_m is not None and np.isfinite(altitude_m) and self.ray_scale is not None:
+            r = np.where(np.isfinite(r), r, float(altitude_m) * self.ray_scale)
+        return np.where(np.isfinite(r), r, self.range_ref_m)
+
+    def log_lighting(self, range_grid: np.ndarray | None = None, altitude_m: float | None = None) -> np.ndarray:
+        """(gh, gw, C) the range-aware model's log brightness of the dive's mean albedo at each cell."""
+        if self.range_coef is None:
+            raise ValueError("log_lighting: an altitude model has no range terms (fit_range makes them)")
+        r = np.clip(self.cell_ranges(range_grid, altitude_m), self.range_lo_m, self.range_hi_m)
+        dr = (r - self.range_ref_m)[..., None]
+        c = self.range_coef
+        return c[..., 0] + c[..., 1] * dr + c[..., 2] * dr * dr
+
     def gain(self, altitude_m: float | None) -> np.ndarray:
         """(C,) expected mean intensity of each channel at this altitude."""
         h = self.ref_altitude_m if altitude_m is None or not np.isfinite(altitude_m) else float(altitude_m)
@@ -310,9 +514,16 @@ class ColourModel:
             cache[(w, h)] = (scale, offset)
         return cache[(w, h)]
 
-    def apply(self, image: np.ndarray, altitude_m: float | None = None) -> np.ndarray:
+    def apply(self, image: np.ndarray, altitude_m: float | None = None,
+              range_grid: np.ndarray | None = None) -> np.ndarray:
         """Correct one image (float in [0, 1], or uint8/uint16 taken as their full range; any resolution with the
-        fitted aspect ratio) -> float32 in [0, 1]."""
+        fitted aspect ratio) -> float32 in [0, 1].
+
+        range_grid: the range-aware model's per-cell ranges of this image (`range_grid`); cells without one, or
+            all when None, fall back to the flat seabed at altitude_m (module docstring). The altitude model
+            ignores it."""
+        if self.range_coef is not None:
+            return self._apply_range(image, altitude_m, range_grid)
         img = np.asarray(image)
         # integer images are scaled to [0, 1] in the same multiply as the gain: one pass fewer over the image
         full = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype)
@@ -334,6 +545,25 @@ class ColourModel:
         np.clip(out, 0.0, 1.0, out=out)
         return out[..., 0] if grey_in else out
 
+    def _apply_range(self, image: np.ndarray, altitude_m: float | None, range_grid: np.ndarray | None) -> np.ndarray:
+        import cv2
+
+        img = np.asarray(image)
+        full = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype, 1.0)
+        grey_in = img.ndim == 2
+        c = 1 if grey_in else img.shape[2]
+        if c != self.n_channels:
+            raise ValueError(f"ColourModel has {self.n_channels} channels, image has {c}")
+        h, w = img.shape[:2]
+        # the gain is smooth: made on the grid in the log domain, then resized (cell centres onto pixel centres)
+        log_gain = (np.log(self.target_mean / full) - self.log_lighting(range_grid, altitude_m)).astype(np.float32)
+        gain = np.exp(cv2.resize(log_gain, (w, h), interpolation=cv2.INTER_LINEAR))
+        gain = gain.reshape(h, w, c)
+        x = img[..., None] if grey_in else img
+        out = np.multiply(x, gain, dtype=np.float32)
+        np.clip(out, 0.0, 1.0, out=out)
+        return out[..., 0] if grey_in else out
+
     def save(self, path: str | Path) -> None:
         """Write the model as .npz, atomically."""
         from core.atomic import atomic_path
@@ -342,7 +572,11 @@ class ColourModel:
             with open(tmp, "wb") as f:
                 np.savez(f, mean=self.mean, std=self.std, log_gain=self.log_gain, atten_per_m=self.atten_per_m,
                          ref_altitude_m=self.ref_altitude_m, image_shape=np.asarray(self.image_shape),
-                         target_mean=self.target_mean, target_std=self.target_std, n_images=self.n_images)
+                         target_mean=self.target_mean, target_std=self.target_std, n_images=self.n_images,
+                         **({} if self.range_coef is None else {
+                             "range_coef": self.range_coef, "range_ref_m": self.range_ref_m,
+                             "range_lo_m": self.range_lo_m, "range_hi_m": self.range_hi_m,
+                             "ray_scale": self.ray_scale}))
 
     @classmethod
     def load(cls, path: str | Path) -> "ColourModel":
@@ -350,8 +584,26 @@ class ColourModel:
 
         try:
             with np.load(path) as z:
+                rng = {}
+                if "range_coef" in z.files:
+                    rng = {"range_coef": z["range_coef"], "range_ref_m": float(z["range_ref_m"]),
+                           "range_lo_m": z["range_lo_m"], "range_hi_m": z["range_hi_m"], "ray_scale": z["ray_scale"]}
                 return cls(z["mean"], z["std"], z["log_gain"], z["atten_per_m"], float(z["ref_altitude_m"]),
                            tuple(int(v) for v in z["image_shape"]), float(z["target_mean"]),
-                           float(z["target_std"]), int(z["n_images"]))
+                           float(z["target_std"]), int(z["n_images"]), **rng)
         except (OSError, KeyError, ValueError) as e:
             raise SensorDataError(f"{path}: not a colour model .npz ({e})") from e
+
+
+def _resize_grid(grid: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A (h, w) grid of values (NaN: unknown) at another grid size; NaN stays NaN where it dominates."""
+    import cv2
+
+    if grid.shape == tuple(shape):
+        return grid
+    gh, gw = shape
+    known = np.isfinite(grid)
+    val = cv2.resize(np.where(known, grid, 0.0).astype(np.float32), (gw, gh), interpolation=cv2.INTER_AREA)
+    wt = cv2.resize(known.astype(np.float32), (gw, gh), interpolation=cv2.INTER_AREA)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(wt > 0.5, val / np.maximum(wt, 1e-6), np.nan).astype(float)

@@ -38,7 +38,7 @@ def test_stereo_stages_on_tiny_dive(tiny_dive, tmp_path):
     truth = read_tum(tiny_dive / "truth" / "camera_poses.tum")
     write_tum(dive.trajectory("slam_initial"), _drifted_nav(truth))
     cfg = load_config("default", tiny_dive)
-    names = ("colour_model", "stereo_pairs", "loop_closures", "bundle_adjust")
+    names = ("stereo_pairs", "colour_model", "loop_closures", "bundle_adjust")
     stages = [s for s in all_stages() if s.name in names]
     assert [s.name for s in stages] == list(names)
     run_stages(dive, cfg, stages)
