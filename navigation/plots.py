@@ -46,6 +46,57 @@ def _save(fig, path: str | os.PathLike) -> str:
     return str(path)
 
 
+def robust_limits(points_xy: np.ndarray, pct: tuple[float, float] = (0.5, 99.5), margin: float = 0.08,
+                  min_span: float = 1.0) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) around the bulk of the points: their pct percentiles each way, widened by `margin` of the
+    span (at least min_span in all), so that a stray point (a far USBL fix) does not shrink the survey to a corner."""
+    p = np.asarray(points_xy, float).reshape(-1, 2)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0:
+        return (-min_span / 2, min_span / 2, -min_span / 2, min_span / 2)
+    lo, hi = np.percentile(p, pct[0], axis=0), np.percentile(p, pct[1], axis=0)
+    span = np.maximum(hi - lo, min_span)
+    mid = (lo + hi) / 2
+    half = span * (0.5 + margin)
+    return (float(mid[0] - half[0]), float(mid[0] + half[0]), float(mid[1] - half[1]), float(mid[1] + half[1]))
+
+
+def include_near(limits: tuple[float, float, float, float], points_xy: np.ndarray,
+                 reach: float = 0.3) -> tuple[float, float, float, float]:
+    """`limits` widened to take in the points that lie within `reach` of their span beyond them (fixes around
+    the survey); points further off stay outside, for mark_outside."""
+    x0, x1, y0, y1 = limits
+    p = np.asarray(points_xy, float).reshape(-1, 2)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    rx, ry = reach * (x1 - x0), reach * (y1 - y0)
+    near = (p[:, 0] > x0 - rx) & (p[:, 0] < x1 + rx) & (p[:, 1] > y0 - ry) & (p[:, 1] < y1 + ry)
+    if not near.any():
+        return limits
+    q = p[near]
+    pad_x, pad_y = 0.03 * (x1 - x0), 0.03 * (y1 - y0)
+    return (min(x0, q[:, 0].min() - pad_x), max(x1, q[:, 0].max() + pad_x), min(y0, q[:, 1].min() - pad_y),
+            max(y1, q[:, 1].max() + pad_y))
+
+
+def mark_outside(ax, x: np.ndarray, y: np.ndarray, limits: tuple[float, float, float, float], colour: str,
+                 what: str) -> int:
+    """Points outside `limits` drawn on the frame's edge where they lie off it, each with a marker and its
+    distance from the frame ("USBL fix 480 m off"); returns how many there were."""
+    x0, x1, y0, y1 = limits
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    out = np.isfinite(x) & np.isfinite(y) & ((x < x0) | (x > x1) | (y < y0) | (y > y1))
+    if not out.any():
+        return 0
+    cx, cy = np.clip(x[out], x0, x1), np.clip(y[out], y0, y1)
+    dist = np.hypot(x[out] - cx, y[out] - cy)
+    ax.scatter(cx, cy, s=60, c=colour, marker="D", edgecolors="k", linewidths=0.6, zorder=6, clip_on=False,
+               label=f"{what} off the map (at its edge)")
+    for xe, ye, d in zip(cx, cy, dist):
+        ax.annotate(f"{d:.0f} m off" if d >= 10 else f"{d:.1f} m off", (xe, ye), textcoords="offset points", xytext=(4, 4), fontsize=7, color=colour,
+                    annotation_clip=False)
+    return int(out.sum())
+
+
 def plot_tracks(path, solutions: dict[str, Trajectory], truth: Trajectory | None = None,
                 usbl_ne: np.ndarray | None = None, usbl_outlier: np.ndarray | None = None,
                 links: list[tuple[int, int]] | None = None, links_outlier: np.ndarray | None = None) -> str:
@@ -73,9 +124,20 @@ def plot_tracks(path, solutions: dict[str, Trajectory], truth: Trajectory | None
         ax.plot([], [], color="green", lw=0.8, label="loop closures")
         if bad.any():
             ax.plot([], [], color="red", lw=0.8, label="rejected closures")
+    # zoomed to the tracks: a USBL fix far off is marked at the edge instead of setting the scale
+    tracks = [t.positions_xyz[:, [1, 0]] for t in solutions.values()] + \
+        ([truth.positions_xyz[:, [1, 0]]] if truth is not None else [])
+    if tracks:
+        limits = robust_limits(np.concatenate(tracks))
+        if usbl_ne is not None and len(usbl_ne):
+            limits = include_near(limits, usbl_ne[:, [1, 0]])
+        ax.set_xlim(limits[0], limits[1])
+        ax.set_ylim(limits[2], limits[3])
+        if usbl_ne is not None and len(usbl_ne):
+            mark_outside(ax, usbl_ne[:, 1], usbl_ne[:, 0], limits, "red", "USBL fixes")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.legend(fontsize=8, loc="best")
     ax.set_title("tracks")
     return _save(fig, path)

@@ -28,6 +28,7 @@ from core.atomic import atomic_write_text
 from pipeline.config import settings_dict
 from pipeline.dive import Dive
 from core.errors import ConfigError, StageError
+from pipeline.logs import SummarySeen
 
 logger = logging.getLogger(__name__)
 
@@ -495,8 +496,10 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
             # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release
             # the GIL), not before it: hashing every pair product would otherwise hold up the driver
             fp_future = hasher.submit(fingerprint, dive, stage, cfg, cache) if fp is None else None
-            ctx = Context(dive=dive, cfg=cfg, force=force, client=client,
-                          log=logging.getLogger(f"seafloor.{stage.name}"), stage=stage.name,
+            stage_log = logging.getLogger(f"seafloor.{stage.name}")
+            said = SummarySeen(stage.name)  # the stage's own summary line makes the runner's a debug line
+            stage_log.addFilter(said)
+            ctx = Context(dive=dive, cfg=cfg, force=force, client=client, log=stage_log, stage=stage.name,
                           settings_read=stage.settings, prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
             deferred = []
             logger.debug("%s: settings %s", stage.name, settings_dict(cfg, stage.settings))
@@ -534,7 +537,9 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
             dive.save_report(stage.name, report)
             cache.save()
             summary = result.get("summary") if isinstance(result, dict) else None
-            logger.info("%s: %s in %.1f s", stage.name, summary or "done", wall)
+            stage_log.removeFilter(said)
+            logger.log(logging.DEBUG if said.seen else logging.INFO, "%s: %s in %.1f s", stage.name,
+                       summary or "done", wall)
             summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
             finished.add(stage.name)
             deferred += ready_prepares()

@@ -23,7 +23,8 @@ def check(ctx) -> dict:
         fatal = [str(p) for p in res.problems if p.fatal]
         raise DiveLayoutError(f"{dive.root}: the dive has fatal problems (see `seafloor check`): "
                               + "; ".join(fatal[:3]))
-    streams = {s.name: s.count for s in res.streams}
+    # the image pairs are counted once, as pairs (they are also one of the streams)
+    streams = {s.name: s.count for s in res.streams if s.name != "image pairs"}
     return {
         "summary": f"{res.n_pairs} image pairs, " + ", ".join(f"{n} {k}" for k, n in streams.items()),
         "metrics": {"image pairs": res.n_pairs, "unpaired images": res.n_unpaired,
