@@ -267,6 +267,20 @@ def read_nav_standard(path: str | os.PathLike, time_offset_s: dict | None = None
     return rows, images, report
 
 
+def nearest_within(stamps: np.ndarray, values: np.ndarray, at: np.ndarray, tol_s: float) -> np.ndarray:
+    """values[k] of the stamp nearest each of `at` (stamps sorted), NaN where none lies within tol_s: a DVL's
+    altitude for its ping, which it reports at the same time in another message or record."""
+    out = np.full(len(at), np.nan)
+    if len(stamps) == 0 or len(at) == 0:
+        return out
+    k = np.clip(np.searchsorted(stamps, at), 1, len(stamps) - 1) if len(stamps) > 1 else np.zeros(len(at), int)
+    if len(stamps) > 1:
+        k = np.where(np.abs(stamps[k - 1] - at) <= np.abs(stamps[k] - at), k - 1, k)
+    near = np.abs(stamps[k] - at) <= tol_s
+    out[near] = values[k[near]]
+    return out
+
+
 def _sorted(rows: list, ncol: int, label: str, report: ReadReport, where: str) -> np.ndarray:
     a = np.asarray(rows, dtype=float).reshape(-1, ncol)
     for _ in range(int(np.sum(np.diff(a[:, 0]) < 0)) if len(a) > 1 else 0):
@@ -306,13 +320,8 @@ def read_oplab_nav(dive_root: str | os.PathLike, spec) -> tuple[NavMeasurements,
     w = str(js)
     dvl = _sorted(rows["dvl"], 4, "velocity", report, w)
     alt_rows = _sorted(rows["altitude"], 2, "altitude", report, w)
-    alt = np.full(len(dvl), np.nan)
-    if len(alt_rows) and len(dvl):
-        k = np.clip(np.searchsorted(alt_rows[:, 0], dvl[:, 0]), 0, len(alt_rows) - 1)
-        km = np.maximum(k - 1, 0)
-        k = np.where(np.abs(alt_rows[km, 0] - dvl[:, 0]) < np.abs(alt_rows[k, 0] - dvl[:, 0]), km, k)
-        near = np.abs(alt_rows[k, 0] - dvl[:, 0]) <= 0.005  # a DVL reports both at once
-        alt = np.where(near & (alt_rows[k, 1] > 0), alt_rows[k, 1], np.nan)
+    alt = nearest_within(alt_rows[:, 0], alt_rows[:, 1], dvl[:, 0], 0.005)
+    alt[~(alt > 0)] = np.nan
     dvl_s = DvlSamples(dvl[:, 0].copy(), dvl[:, 1:4].copy(), alt, np.ones(len(dvl), bool))
     dep = _sorted(rows["depth"], 2, "depth", report, w)
     depth = DepthSamples(dep[:, 0].copy(), dep[:, 1].copy())

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import CalibrationError, DiveLayoutError, SensorDataError
-from core.measurements import (AttitudeSamples, DepthSamples, DvlSamples, GpsFixes, ImagePairs, NavMeasurements,
+from core.measurements import (DepthSamples, DvlSamples, GpsFixes, ImagePairs, NavMeasurements,
                                ReadReport, UsblFixes)
 
 logger = logging.getLogger(__name__)
@@ -232,13 +232,6 @@ def _quat_to_R(x: float, y: float, z: float, w: float) -> np.ndarray:
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
-def _R_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return float(x), float(y), float(z), float(w)
-
-
 def read_static_tf(reader, report: ReadReport | None = None) -> dict[str, tuple[str, np.ndarray]]:
     """child frame -> (parent frame, parent_T_child 4x4) from every /tf_static message."""
     out: dict[str, tuple[str, np.ndarray]] = {}
@@ -350,18 +343,19 @@ def _finite(*vals: float) -> None:
         raise _Bad("non-finite value")
 
 
-def _sort_dedupe(rows: list, label: str, report: ReadReport) -> np.ndarray:
-    """Rows (stamp, ...) in bag order -> sorted by stamp; backwards (vs the previous) and repeated stamps counted."""
+def _sort_dedupe(rows: list, label: str, report: ReadReport, where: str = "") -> np.ndarray:
+    """Rows (stamp, ...) in bag order -> sorted by stamp; backwards (vs the previous) and repeated stamps counted
+    (at `where`, the bag and topic)."""
     if not rows:
         return np.zeros((0, 1))
     a = np.asarray(rows, dtype=float)
     back = int(np.sum(np.diff(a[:, 0]) < 0))
     for _ in range(back):
-        report.add(f"backwards stamp ({label})", label)
+        report.add(f"backwards stamp ({label})", where or label)
     a = a[np.argsort(a[:, 0], kind="stable")]
     keep = np.r_[True, np.diff(a[:, 0]) > 0]
     for _ in range(int((~keep).sum())):
-        report.add(f"duplicate stamp ({label})", label)
+        report.add(f"duplicate stamp ({label})", where or label)
     return a[keep]
 
 
@@ -403,6 +397,7 @@ def _read_topic(reader, conns, topic: str, parse, report: ReadReport, bag: str) 
 def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
     """The navigation and image pairs of a bag dive as dive.yaml's `ros` section maps them (see the module doc)."""
     from core.formats.acfr_raw import RawReadOptions, attitude_from_degrees
+    from core.formats.oplab import nearest_within
     from core.frames import matrix_to_rpy
 
     opt = RawReadOptions.from_spec(spec)
@@ -426,7 +421,7 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
             return (t, *v, float(np.all(np.isfinite(v))))
 
         dvl = _sort_dedupe(_read_topic(reader, _connections(reader, ros.dvl, "dvl", True), ros.dvl, twist, report,
-                                       bag), "DVL", report).reshape(-1, 5)
+                                       bag), "DVL", report, f"{bag}:{ros.dvl}").reshape(-1, 5)
         for _ in range(int(np.sum(dvl[:, 4] == 0))):
             report.add("DVL message without a finite velocity (kept as invalid)", ros.dvl)
         alt = np.full(len(dvl), np.nan)
@@ -441,14 +436,8 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
 
             conns = _connections(reader, ros.altitude, "altitude", False)
             a = _sort_dedupe(_read_topic(reader, conns, ros.altitude, rng, report, bag), "altitude",
-                             report).reshape(-1, 2)
-            if len(a) and len(dvl):
-                # each ping takes the altitude of the same stamp (within 5 ms), as a DVL reports both at once
-                k = np.clip(np.searchsorted(a[:, 0], dvl[:, 0]), 1, max(len(a) - 1, 1))
-                k = np.where(np.abs(a[k - 1, 0] - dvl[:, 0]) <= np.abs(a[np.minimum(k, len(a) - 1), 0] - dvl[:, 0]),
-                             k - 1, np.minimum(k, len(a) - 1))
-                near = np.abs(a[k, 0] - dvl[:, 0]) <= 0.005
-                alt = np.where(near, a[k, 1], np.nan)
+                             report, f"{bag}:{ros.altitude}").reshape(-1, 2)
+            alt = nearest_within(a[:, 0], a[:, 1], dvl[:, 0], 0.005)  # a DVL reports both at once
         valid = dvl[:, 4] > 0
         dvl_s = DvlSamples(dvl[:, 0] + off.get("dvl", 0.0), np.where(valid[:, None], dvl[:, 1:4], np.nan),
                            alt, valid)
@@ -463,7 +452,7 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
             return (t, (p - float(ros.surface_pressure_pa)) / rho_g)
 
         d = _sort_dedupe(_read_topic(reader, _connections(reader, ros.depth, "depth", True), ros.depth, pressure,
-                                     report, bag), "depth", report).reshape(-1, 2)
+                                     report, bag), "depth", report, f"{bag}:{ros.depth}").reshape(-1, 2)
         depth = DepthSamples(d[:, 0] + off.get("depth", 0.0), d[:, 1].copy())
 
         def imu(msg, mt):
@@ -478,7 +467,7 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
             return (t, math.degrees(r), math.degrees(p), math.degrees(h))
 
         a = _sort_dedupe(_read_topic(reader, _connections(reader, ros.attitude, "attitude", True), ros.attitude, imu,
-                                     report, bag), "attitude", report).reshape(-1, 4)
+                                     report, bag), "attitude", report, f"{bag}:{ros.attitude}").reshape(-1, 4)
         a[:, 0] += off.get("attitude", 0.0)
         attitude = attitude_from_degrees(a, "ros_imu", None)
 
@@ -502,7 +491,8 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
 
         if ros.usbl:
             conns = _connections(reader, ros.usbl, "usbl", False)
-            u = _sort_dedupe(_read_topic(reader, conns, ros.usbl, fix, report, bag), "USBL", report).reshape(-1, 4)
+            u = _sort_dedupe(_read_topic(reader, conns, ros.usbl, fix, report, bag), "USBL",
+                             report, f"{bag}:{ros.usbl}").reshape(-1, 4)
             if conns and len(u):
                 m = len(u)
                 usbl = UsblFixes(u[:, 0] + off.get("usbl", 0.0), u[:, 1:4].copy(), np.full((m, 2), np.nan),
@@ -511,7 +501,8 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
                 report.add("ros.usbl topic not in the bag (no USBL)", ros.usbl)
         if ros.gps:
             conns = _connections(reader, ros.gps, "gps", False)
-            g = _sort_dedupe(_read_topic(reader, conns, ros.gps, fix, report, bag), "GPS", report).reshape(-1, 4)
+            g = _sort_dedupe(_read_topic(reader, conns, ros.gps, fix, report, bag), "GPS",
+                             report, f"{bag}:{ros.gps}").reshape(-1, 4)
             if conns and len(g):
                 gps = GpsFixes(g[:, 0] + off.get("gps", 0.0), g[:, 1:3].copy())
         images = None
@@ -529,30 +520,28 @@ def _read_image_pairs(reader, ros, spec, report: ReadReport, bag: str) -> ImageP
 
     stamps: dict[str, float] = {}
     real: dict[str, str] = {}
+    seen: set[str] = set()
     off = spec.time_offsets_s.images
     for side, topic, key in (("L", ros.image_left, "image_left"), ("R", ros.image_right, "image_right")):
         conns = _connections(reader, topic, key, True)
 
-        def head(msg, mt, _topic=topic):
-            t = _stamp(msg)
-            if t <= 0:
-                raise _Bad("zero stamp")
-            return t
-
-        # the header alone would do, but rosbags decodes whole messages; image bytes stay a view of the buffer
+        # the header alone would do, but rosbags decodes whole messages (an Image's bytes stay a view)
         n = 0
         for c, t_ns, raw in messages(reader, connections=conns):
             where = f"{bag}:{topic}#{n}"
             n += 1
             try:
-                t = head(reader.deserialize(raw, c.msgtype), "")
-            except Exception:  # noqa: BLE001
+                t = _stamp(reader.deserialize(raw, c.msgtype))
+                if t <= 0:
+                    raise _Bad("zero stamp")
+            except Exception:  # noqa: BLE001 - a message rosbags cannot decode, or without a stamp
                 report.add(f"malformed image message ({topic})", where)
                 continue
             name = f"{topic.lstrip('/')}/{t_ns}{IMAGE_SUFFIX}"
-            if name in real.values():
+            if name in seen:
                 report.add(f"duplicate image message ({topic})", where)
                 continue
+            seen.add(name)
             surrogate = f"{len(stamps)}_{side}.x"
             stamps[surrogate] = t + off
             real[surrogate] = name

@@ -344,7 +344,8 @@ def test_init_on_a_folder_of_bags_and_check_shows_every_topic(tmp_path):
     out, det = init_dive(dive)
     text = out.read_text()
     for needle in ('files: ["all.bag", "gps.bag"]', "format: rosbag", 'dvl: "/dvl/twist"', 'depth: "/pressure"',
-                   'attitude: "/imu/data"', 'usbl: "/usbl/fix"', 'gps: "/gps/fix"', 'image_left: "/stereo/left/image_raw"',
+                   'attitude: "/imu/data"', 'usbl: "/usbl/fix"', 'gps: "/gps/fix"',
+                   'image_left: "/stereo/left/image_raw"',
                    "format: camera_info", "origin: {latitude_deg: -33.84, longitude_deg: 151.26}",
                    "body_T_dvl: [0.3, -0.1, 0.4", "REVIEW"):
         assert needle in text, needle
