@@ -47,8 +47,9 @@ class DiveTruth:
         self.K = cal.K_left
 
     def depth_at(self, north: np.ndarray, east: np.ndarray) -> np.ndarray:
-        inv = ~self.geo
-        col, row = inv * (east, north)
+        inv = ~self.geo  # (col, row) = inv (east, north), written out (Affine's * on arrays is deprecated)
+        col = inv.a * east + inv.b * north + inv.c
+        row = inv.d * east + inv.e * north + inv.f
         col = np.clip(np.round(col - 0.5).astype(int), 0, self.depth.shape[1] - 1)
         row = np.clip(np.round(row - 0.5).astype(int), 0, self.depth.shape[0] - 1)
         return self.depth[row, col]
