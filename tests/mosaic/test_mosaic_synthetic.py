@@ -85,9 +85,15 @@ def scene():
 CFG = MosaicConfig(feature_width_px=W, n_features=600, flat_field=False)
 
 
-def test_lawnmower_frames_are_placed_where_they_were_cut(scene):
+@pytest.fixture(scope="module")
+def built(scene):
+    frames = scene[2]
+    return build(len(frames), lambda k: frames[k], CFG, workers=1)
+
+
+def test_lawnmower_frames_are_placed_where_they_were_cut(scene, built):
     _, poses, frames, T_true = scene
-    res = build(len(frames), lambda k: frames[k], CFG, workers=1)
+    res = built
     assert len(res.transforms) == len(frames) and not res.skipped
     err = _placement_error(res, T_true)
     assert np.median(err) < 0.5 and np.percentile(err, 95) < 1.5, (np.median(err), np.percentile(err, 95))
@@ -96,13 +102,13 @@ def test_lawnmower_frames_are_placed_where_they_were_cut(scene):
     assert res.info["residual_px_median"] < 0.5
 
 
-def test_cross_strip_links_close_the_loops(scene):
+def test_cross_strip_links_close_the_loops(scene, built):
     """Without links between strips, the strips hang on the turns alone: the placement is no better, and the links
     between strips are none."""
     _, _, frames, T_true = scene
     res = build(len(frames), lambda k: frames[k], MosaicConfig(**{**CFG.__dict__, "cross_strip": False}), workers=1)
     assert res.info["links_by_kind"]["overlap"] == 0
-    with_links = build(len(frames), lambda k: frames[k], CFG, workers=1)
+    with_links = built
     assert np.median(_placement_error(with_links, T_true)) <= np.median(_placement_error(res, T_true)) + 0.05
 
 
@@ -147,11 +153,11 @@ def test_bad_frames_are_skipped_with_their_reason(scene):
     assert len(res.transforms) == len(frames) - 2
 
 
-def test_blended_mosaic_matches_the_texture(scene):
+def test_blended_mosaic_matches_the_texture(scene, built):
     import cv2
 
     tex, _, frames, T_true = scene
-    res = build(len(frames), lambda k: frames[k], CFG, workers=1)
+    res = built
     M, shape, _ = output_frame(res)
     img, cov, info = render(res, lambda k: frames[k], M, shape, CFG)
     assert info["frames"] >= len(frames) - 1 and cov.mean() > 0.5
