@@ -77,6 +77,9 @@ def add_log_file(log_dir: str | os.PathLike) -> Path:
     path = Path(log_dir) / "seafloor.log"
     for h in root.handlers:
         if isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path.resolve():
+            for f in h.filters:  # a new run in the same process: its lines are new
+                if isinstance(f, OncePerRun):
+                    f.seen.clear()
             return path
     path.parent.mkdir(parents=True, exist_ok=True)
     fh = logging.FileHandler(path, encoding="utf-8")

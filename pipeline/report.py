@@ -353,6 +353,13 @@ PRODUCT_WORDS = {
     "class_map": "Habitat class map", "cluster_map": "Habitat cluster map", "loop_closures": "Loop closures",
     "evaluation": "Accuracy against the truth", "colour_model": "Colour and lighting model", "report": "This report",
     "viewer": "Browser viewer", "check_text": "Input check (text)", "fused": "Fused mesh (untextured)",
+    "model.mtl": "OBJ materials", "model.crs.json": "The model's coordinate system", "model.prj": "The model's CRS (prj)",
+    "evaluation_nav_html": "Navigation against the truth (table)", "evaluation_nav": "Navigation figures against the truth",
+    "slam_initial_residuals": "Sensor residuals of the navigation-only SLAM", "pairs": "Stereo points of each pair",
+    "pose_graph": "Pose-graph covariances and closure inliers", "viewer_manifest": "What the viewer shows (manifest)",
+    "check": "Input check", "pairs_index": "Index of the per-pair meshes", "surfaces": "Dense surfaces of the pairs",
+    "pair_meshes": "Meshes of the pairs", "registration_errors": "Loop-closure registration errors",
+    "visual_odometry": "Visual odometry links",
 }
 for _t, _w in (("dead_reckoning", "Dead-reckoning"), ("slam_initial", "SLAM (navigation only)"),
                ("slam_pose_graph", "SLAM with loop closures"), ("slam", "SLAM, bundle-adjusted (final)")):
