@@ -153,3 +153,40 @@ def strip_drift(result, truth: DiveTruth, frames: list[int] | None = None) -> di
     return {"strips": out, "drift_share_median": float(np.median([o["drift_share"] for o in out])) if out else np.nan,
             "drift_share_max": float(max(o["drift_share"] for o in out)) if out else np.nan,
             "max_centre_error_m": float(max(ev["centre_error_m"].values())), "error": ev}
+
+
+def ortho_agreement(result, truth: DiveTruth, ev: dict, load, camera, max_px: int = 1500) -> dict:
+    """The blended mosaic against the true orthophoto (truth/texture_ortho.tif, albedo): the ortho is sampled at
+    the ground position of every mosaic pixel through the best similarity of `ev` (geometric_error), and the two
+    grey images are correlated (NCC) over the covered pixels, also with the ortho shifted by 5 cm to show how much
+    a misplacement of that size costs. Rendered at most max_px on a side."""
+    import cv2
+
+    from core.formats.geotiff import read_geotiff
+    from mosaic.build import output_frame, render
+
+    M, shape, _ = output_frame(result, max_px=max_px)
+    img, cov, _ = render(result, load, M, shape, camera=camera)
+    g = read_geotiff(truth.dive.root / "truth" / "texture_ortho.tif")
+    ortho = np.moveaxis(np.asarray(g.bands, np.float32), 0, -1)[..., :3].mean(-1) / 255.0
+    s, R, t = ev["similarity"]
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
+    out_px = np.column_stack([cols.ravel(), rows.ravel(), np.ones(cols.size)])
+    mos = (np.linalg.inv(M) @ out_px.T).T
+    mos = mos[:, :2] / mos[:, 2:3]
+    en = s * mos @ R.T + t
+
+    def sample(shift_east=0.0):
+        inv = ~g.transform
+        e, n = en[:, 0] + shift_east, en[:, 1]
+        c = (inv.a * e + inv.b * n + inv.c - 0.5).astype(np.float32).reshape(shape)
+        r = (inv.d * e + inv.e * n + inv.f - 0.5).astype(np.float32).reshape(shape)
+        return cv2.remap(ortho, c, r, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+
+    grey = img.mean(-1)
+    out = {}
+    for name, dx in (("ncc", 0.0), ("ncc_shifted_5cm", 0.05)):
+        ref = sample(dx)
+        ok = cov & np.isfinite(ref)
+        out[name] = float(np.corrcoef(grey[ok], ref[ok])[0, 1])
+    return out
