@@ -28,7 +28,9 @@ KEYS = ["ortho colour RMSE, red (albedo x 255)", "ortho colour RMSE, green (albe
         "ortho colour RMSE, red, gain only (albedo x 255)", "ortho colour RMSE, green, gain only (albedo x 255)",
         "ortho colour RMSE, blue, gain only (albedo x 255)", "ortho colour RMSE, red (% of the mean albedo)",
         "ortho colour RMSE, green (% of the mean albedo)", "ortho colour RMSE, blue (% of the mean albedo)",
-        "seam step between strips (albedo x 255)", "colour step within a strip (albedo x 255)"]
+        "seam step between strips (albedo x 255)", "colour step within a strip (albedo x 255)",
+        "model colour RMSE, mean of channels (albedo x 255)", "model colour RMSE, red (% of the mean albedo)",
+        "model colour RMSE, green (% of the mean albedo)", "model colour RMSE, blue (% of the mean albedo)"]
 
 
 def _run(*args: str) -> float:

@@ -444,6 +444,60 @@ def ortho_colour_error(ortho_path: Path, truth_texture_path: Path, frame, camera
     return out
 
 
+def _affine_rmse(est: np.ndarray, truth: np.ndarray, what: str) -> dict:
+    """Per-channel RMSE of est (3, N) against truth (3, N) after a least-squares gain and offset, and with a gain
+    alone, in albedo x 255 (module docstring of ortho_colour_error)."""
+    out: dict = {}
+    rmses = []
+    for c, name in enumerate(("red", "green", "blue")):
+        A = np.column_stack([est[c], np.ones(est.shape[1])])
+        (g, b), *_ = np.linalg.lstsq(A, truth[c], rcond=None)
+        rmse = float(np.sqrt(np.mean((g * est[c] + b - truth[c]) ** 2)))
+        gain = float(est[c] @ truth[c] / max(est[c] @ est[c], 1e-12))
+        rmses.append(rmse)
+        out[f"{what} colour RMSE, {name} (albedo x 255)"] = rmse
+        out[f"{what} colour RMSE, {name}, gain only (albedo x 255)"] = float(np.sqrt(np.mean((gain * est[c]
+                                                                                            - truth[c]) ** 2)))
+        out[f"{what} colour RMSE, {name} (% of the mean albedo)"] = 100 * rmse / max(float(truth[c].mean()), 1e-9)
+    out[f"{what} colour RMSE, mean of channels (albedo x 255)"] = float(np.mean(rmses))
+    return out
+
+
+def model_colour_error(vertices: np.ndarray, colours: np.ndarray, truth_texture_path: Path, frame) -> dict:
+    """The model's vertex colours against the true albedo (linear, x 255) below them, as ortho_colour_error does
+    for the map: in 4 cm ground blocks (mean vertex colour against the mean albedo at the vertices), per channel
+    after a gain and offset. vertices: (N, 3) local NED in the truth's frame (aligned); unseen (black) vertices are
+    left out."""
+    from pyproj import Transformer
+    from scipy.ndimage import map_coordinates
+
+    v = np.asarray(vertices, float)
+    col = np.asarray(colours, float)
+    seen = col.sum(axis=1) > 0
+    v, col = v[seen], col[seen]
+    if len(v) == 0:
+        return {}
+    with open_geotiff(truth_texture_path) as t:
+        x, y = Transformer.from_crs(frame.proj4, t.crs, always_xy=True).transform(v[:, 1], v[:, 0])
+        cc, rr = ~t.transform * (np.asarray(x), np.asarray(y))
+        c0, r0 = int(max(0, np.floor(cc.min()) - 2)), int(max(0, np.floor(rr.min()) - 2))
+        c1, r1 = int(min(t.width, np.ceil(cc.max()) + 3)), int(min(t.height, np.ceil(rr.max()) + 3))
+        tex = t.read([1, 2, 3], window=window(c0, r0, c1 - c0, r1 - r0)).astype(np.float32)
+    truth = np.stack([map_coordinates(tex[b], [rr - 0.5 - r0, cc - 0.5 - c0], order=1, mode="constant", cval=0)
+                      for b in range(3)])
+    ok = truth.sum(axis=0) > 0
+    key = np.floor(v[ok, :2] / COLOUR_BLOCK_M).astype(np.int64)
+    _, block = np.unique(key, axis=0, return_inverse=True)
+    block = block.ravel()
+    n = np.bincount(block)
+    keep = n >= 3
+    est = np.stack([np.bincount(block, col[ok, c]) for c in range(3)])[:, keep] / n[keep]
+    tru = np.stack([np.bincount(block, truth[c, ok]) for c in range(3)])[:, keep] / n[keep]
+    out = _affine_rmse(est, tru, "model")
+    out["model colour blocks compared"] = int(keep.sum())
+    return out
+
+
 def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dict:
     """Correctness of accepted closures and their coverage of the true crossovers (see the module docstring)."""
     from scipy.spatial import cKDTree

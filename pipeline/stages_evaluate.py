@@ -292,7 +292,7 @@ def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_tex
         return figures
     scene = ev.terrain_scene(ev.Mesh(*read_ply(terrain)[:2]))
     if kind == "model":
-        v, f, _ = read_ply(products["model"])
+        v, f, colours = read_ply(products["model"])
         figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
         if truth_T_est is not None:
             v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
@@ -303,6 +303,11 @@ def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_tex
         z = ev.lattice_depths(v, f, both[:, 0], both[:, 1], ev.IMAGED_GRID_M)
         figures["coverage_share"] = ev.covered_share(z[:len(imaged)], imaged)
         figures["coverage_share_of_left_image_area"] = ev.covered_share(z[len(imaged):], left_only)
+        if truth_texture is not None and colours is not None:
+            try:
+                figures.update(ev.model_colour_error(v, colours, truth_texture, frame))
+            except (ValueError, np.linalg.LinAlgError) as e:  # the colour figures must not cost the others
+                logger.warning("evaluate: model colour figures failed: %s", e)
         return figures
     figures.update(ev.bathymetry_error(products["bathymetry"], frame, scene, imaged,
                                        truth_T_est=truth_T_est))
