@@ -106,7 +106,12 @@ def read_mission_yaml(path: str | os.PathLike) -> Mission:
         raise DiveLayoutError(f"{path}: origin latitude/longitude are not numbers") from None
     if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
         raise DiveLayoutError(f"{path}: origin {lat}, {lon} is not a latitude/longitude")
-    m = Mission(path, int(data.get("version", 0) or 0), lat, lon)
+    try:
+        version = int(data.get("version", 0) or 0)
+    except (TypeError, ValueError):
+        raise DiveLayoutError(f"{path}: version {str(data.get('version'))[:20]!r} is not an integer (0 or 1)") \
+            from None
+    m = Mission(path, version, lat, lon)
     for k in SENSOR_NODES:
         if isinstance(data.get(k), dict):
             m.nodes[k] = data[k]
