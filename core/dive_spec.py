@@ -246,4 +246,7 @@ def _line_of_key(text: str, dotted: str) -> str:
 
 
 def dump_dive_spec(spec: DiveSpec) -> dict:
-    return to_dict(spec)
+    d = to_dict(spec)
+    if spec.nav.format != "rosbag" and spec.ros == RosTopics():
+        d.pop("ros", None)  # a section only bag dives have
+    return d

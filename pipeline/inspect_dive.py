@@ -511,7 +511,9 @@ def render_dive_yaml(det: Detection, name: str | None = None, dive_root: Path | 
                               "folder with dvl.csv, depth.csv, attitude.csv)")
     lat, lon = det.origin
     name = name or det.root.name
-    att = ", ".join(f"{k} ({v} lines)" for k, v in det.attitude_sources.items()) or "none found"
+    att = ", ".join(f"{k} ({v} lines)" for k, v in det.attitude_sources.items()) or (
+        "not used: the bag's ros.attitude topic" if det.nav_format == "rosbag" else
+        "not used: nav_standard.json's orientation records" if det.nav_format == "oplab" else "none found")
     lines = [
         "# dive.yaml written by `seafloor init`. REVIEW every value marked REVIEW before processing.",
         "# Schema: core/dive_spec.py; layout: docs/dive-folder.md; formats: docs/formats.md.",
