@@ -246,3 +246,18 @@ def test_a_simulated_dive_written_as_an_oplab_dive_reads_as_the_source(tmp_path)
     assert np.allclose(a.attitude.heading_rad, b.attitude.heading_rad, atol=1e-12)
     assert np.allclose(a.usbl.position_ned_m, b.usbl.position_ned_m) and np.allclose(a.usbl.ship_ne_m, b.usbl.ship_ne_m)
     assert a.images.left == b.images.left and np.array_equal(a.images.stamp_s, b.images.stamp_s)
+
+
+@pytest.mark.parametrize("layout", ["oplab", "rosbag2-sqlite3"])
+def test_simulate_writes_other_layouts_with_their_truth(tmp_path, layout):
+    """`seafloor simulate --layout`: the dive in the other layout, its truth beside it, and init recognises it."""
+    from pipeline.cli import main
+    from pipeline.inspect_dive import init_dive
+
+    out = tmp_path / "dive"
+    assert main(["-q", "simulate", "--preset", "tiny", "--no-images", "--layout", layout, str(out)]) == 0
+    assert (out / "truth" / "camera_poses.tum").is_file() and not (out / "dRAWLOGS_cv").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".acfr-")]  # the ACFR source is gone
+    _, det = init_dive(out)
+    assert det.nav_format == ("oplab" if layout == "oplab" else "rosbag")
+    assert det.origin == pytest.approx((-33.84, 151.26))
