@@ -385,6 +385,9 @@ def mosaic_stage(ctx) -> dict:
     out = make_mosaic(source, cfg, paths, workers=max(1, min(4, os.cpu_count() or 1)))
     out.pop("_result", None)
     out["navigation_state"] = state
+    # the report shows these (the mosaic itself when it is a PNG small enough for a page)
+    out["figures"] = [str(paths[n].relative_to(dive.products)) for n in ("mosaic_image", "mosaic_graph_png")
+                      if n not in out["not_made"] and paths[n].exists()]
     return out
 
 

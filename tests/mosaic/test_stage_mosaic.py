@@ -36,6 +36,9 @@ def test_mosaic_stage_runs_only_without_usable_navigation(tiny_dive, tmp_path):
     assert dive.path("mosaic_graph_png", make_parent=False).exists()
     summary = json.loads(dive.path("mosaic_summary", make_parent=False).read_text())
     assert summary["links_by_kind"]["overlap"] > 0  # the square loop closes on itself
+    # the report shows the mosaic and its match graph
+    assert set(res["figures"]) == {str(dive.path(n, make_parent=False).relative_to(out))
+                                   for n in ("mosaic_image", "mosaic_graph_png")}
 
     # unchanged inputs and settings: the stage is fresh and skipped
     mtime = dive.path("mosaic_summary", make_parent=False).stat().st_mtime_ns

@@ -13,7 +13,7 @@ import shutil
 import numpy as np
 import pytest
 
-MINE = ["check", "dead_reckoning", "slam_initial", "stereo_pairs", "colour_model", "loop_closures", "bundle_adjust"]
+MINE = ["check", "mosaic", "dead_reckoning", "slam_initial", "stereo_pairs", "colour_model", "loop_closures", "bundle_adjust"]
 BASE = ["run.workers=1", "stereo.features.n_features=400", "stereo.loops.max_iterations=2",
         "stereo.bundle.max_iterations=3"]
 
