@@ -338,6 +338,10 @@ class _Bad(Exception):
     pass
 
 
+class _Skip(Exception):
+    """A sound message that carries no reading (a NavSatFix without a fix): counted under its reason, not bad."""
+
+
 def _finite(*vals: float) -> None:
     if not all(math.isfinite(v) for v in vals):
         raise _Bad("non-finite value")
@@ -382,6 +386,9 @@ def _read_topic(reader, conns, topic: str, parse, report: ReadReport, bag: str) 
         try:
             msg = reader.deserialize(raw, c.msgtype)
             row = parse(msg, _norm_type(c.msgtype))
+        except _Skip as e:
+            report.add(str(e), where)
+            continue
         except Exception as e:  # noqa: BLE001 - a message rosbags cannot decode is as bad as one with bad values
             bad += 1
             report.add(f"malformed {_norm_type(c.msgtype).rsplit('/', 1)[-1]} message ({topic})", where)
@@ -480,8 +487,7 @@ def read_rosbag_nav(paths, spec) -> tuple[NavMeasurements, ReadReport]:
                 raise _Bad("zero stamp")
             if mt.endswith("NavSatFix"):
                 if msg.status.status < 0:
-                    report.add("NavSatFix without a fix (skipped)", f"{msg.header.frame_id}")
-                    return None
+                    raise _Skip("NavSatFix without a fix (skipped)")
                 _finite(msg.latitude, msg.longitude, msg.altitude)
                 n, e = frame.to_north_east(np.array([msg.latitude]), np.array([msg.longitude]))
                 return (t, float(n[0]), float(e[0]), -float(msg.altitude))

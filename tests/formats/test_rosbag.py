@@ -279,6 +279,7 @@ def test_bad_messages_are_counted_with_topic_and_index_and_never_fatal_alone(tmp
     assert rep.examples["malformed Imu message (/imu/data)"][0] == "dive:/imu/data#30"
     assert rep.counts["malformed FluidPressure message (/pressure)"] == 1
     assert rep.counts["NavSatFix without a fix (skipped)"] == 1
+    assert rep.examples["NavSatFix without a fix (skipped)"] == ["dive:/usbl/fix#6"]
     assert len(nav.attitude.stamp_s) == 30 and len(nav.depth.stamp_s) == 30 and len(nav.usbl.stamp_s) == 6
 
 
