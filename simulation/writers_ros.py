@@ -201,6 +201,34 @@ def dive_messages(dive_root: Path, spec, ts, read_image=None):
         yield topic, mt, ns, msg
 
 
+def _rename_truth_images(path: Path, source: Path, spec) -> None:
+    """truth/image_classes.csv names the source's left images; in the bag a left image is named by its topic and
+    log time (core.formats.rosbag), so evaluate's per-image habitat truth is rewritten to those names."""
+    import csv
+    import io
+
+    from core.atomic import atomic_write_text
+    from core.formats.load import load_nav
+
+    if not path.is_file():
+        return
+    im = load_nav(source, spec).images
+    if im is None:
+        return
+    topic = TOPICS["image_left"].lstrip("/")
+    bag_name = {Path(l).name: f"{topic}/{_ns(float(t))}.img" for l, t in zip(im.left, im.stamp_s)}
+    with open(path, encoding="utf-8", newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or "image" not in rows[0]:
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({**r, "image": bag_name.get(Path(r["image"]).name, r["image"])})
+    atomic_write_text(path, buf.getvalue())
+
+
 def write_rosbag_dive(source: str | os.PathLike, out: str | os.PathLike, storage: str = "mcap",
                       name: str = "dive", read_image=None) -> Path:
     """Write the dive at `source` as a bag dive folder `out` (module doc); storage mcap or sqlite3 (ROS 2), or
@@ -242,5 +270,6 @@ def write_rosbag_dive(source: str | os.PathLike, out: str | os.PathLike, storage
             n += 1
     if (source / "truth").is_dir():
         shutil.copytree(source / "truth", out / "truth")
+        _rename_truth_images(out / "truth" / "image_classes.csv", source, spec)
     logger.info("write_rosbag_dive: %d messages on %d topics -> %s", n, len(conns), bag)
     return bag

@@ -378,6 +378,9 @@ def test_a_simulated_dive_written_as_a_bag_reads_as_the_source(tmp_path):
 
     src = write_acfr_dive(tmp_path / "acfr")
     init_dive(src)
+    (src / "truth").mkdir()
+    left0 = load_nav(src, load_dive_spec(src / "dive.yaml")).images.left[0]
+    (src / "truth" / "image_classes.csv").write_text(f"image,class,class_index,share\n{left0},reef,2,0.9\n")
     write_rosbag_dive(src, tmp_path / "bag", "sqlite3")
     init_dive(tmp_path / "bag")
     a, sa = load_nav(src, load_dive_spec(src / "dive.yaml")), load_dive_spec(src / "dive.yaml")
@@ -394,6 +397,9 @@ def test_a_simulated_dive_written_as_a_bag_reads_as_the_source(tmp_path):
     assert np.allclose(ca.right_t_left_m, cb.right_t_left_m, atol=1e-9)
     for arm, v in vars(sa.lever_arms).items():  # through /tf_static and back
         assert np.allclose(getattr(sb.lever_arms, arm), v, atol=1e-6), arm
+    # evaluate's per-image habitat truth follows the images to their names in the bag
+    assert (tmp_path / "bag" / "truth" / "image_classes.csv").read_text().splitlines()[1] == \
+        f"{b.images.left[0]},reef,2,0.9"
     from core.image_source import read_bag_image
 
     img = cv2.imread(str(src / sa.images.folder / a.images.right[2]), cv2.IMREAD_UNCHANGED)
