@@ -11,7 +11,8 @@
         /stereo/{left,right}/image_raw    sensor_msgs/Image (bayer_rggb16 / mono16 as the files hold them)
         /stereo/{left,right}/camera_info  sensor_msgs/CameraInfo, one per image
         /tf_static              tf2_msgs/TFMessage: base_link -> each sensor frame (the dive's lever arms)
-    <out>/truth/                copied from the source dive (simulated dives), so that `seafloor evaluate` works
+    <out>/truth/                copied from the source dive (simulated dives), so that `seafloor evaluate` works;
+                                image_classes.csv then names the left images as the bag does
 
 Axes and conventions are those core.formats.rosbag reads (REP-103/105); the bag holds every reading of the
 source dive, at its stamps, so processing the bag must give what processing the source gives.
