@@ -10,7 +10,9 @@ HELP = "detect the raw data of a dive folder and write a commented dive.yaml to 
 DESCRIPTION = """Detect the navigation logs, images, calibration, origin (mission.cfg) and lever arms (an oplab
 vehicle.yaml in DIVE or beside it) of DIVE, measure the images' white level, and write a commented dive.yaml to
 review: DIVE/dive.yaml, or DIR/dive.yaml with --out DIR (the products folder), which is how a read-only dive is
-described; then pass the same --out DIR to `seafloor check` and `seafloor process`."""
+described; then pass the same --out DIR to `seafloor check` and `seafloor process`. Besides ACFR and native dives it
+recognises an oplab dive (mission.yaml with nav_standard.json) and ROS 1/2 bags (DIVE a bag folder, or holding bags),
+whose topic mapping, camera_info calibration and static-TF lever arms it writes into dive.yaml (docs/formats.md)."""
 
 logger = logging.getLogger(__name__)
 
