@@ -33,8 +33,6 @@ LAYOUT: dict[str, str] = {
     **{f"{t}.{kind}": f"nav/{t}_{kind}.data" for t in TRAJECTORIES for kind in ("stereo_pose_est", "vehicle_pose_est")},
     # the vehicle's poses as oplab's processed CSV (core.formats.oplab.write_oplab_nav_csv), for oplab users
     **{f"{t}.nav_standard": f"nav/{t}_nav_standard.csv" for t in TRAJECTORIES},
-    # the vehicle's poses as oplab's processed CSV (core.formats.oplab.write_oplab_nav_csv), for oplab users
-    **{f"{t}.nav_standard": f"nav/{t}_nav_standard.csv" for t in TRAJECTORIES},
     "slam_initial_residuals": "nav/slam_initial_residuals.npz",
     # stereo
     "colour_model": "stereo/colour_model.npz",
@@ -183,21 +181,6 @@ class Dive:
 
     def image_path(self, name: str) -> Path:
         return self.image_dir / name
-
-    def pair_image(self, stem: str, side: str = "left") -> Path | None:
-        """The left or right image of the pair whose left image has this stem (the name of its pair products), from
-        the dive's pairs; None for a stem that is not one. Images inside a bag have no file to find by name."""
-        from pathlib import PurePosixPath
-
-        from core.image_source import image_exists
-
-        im = self.nav.images
-        if im is None:
-            return None
-        index = self.__dict__.setdefault("_pair_stems", {PurePosixPath(l).stem: k for k, l in enumerate(im.left)})
-        k = index.get(stem)
-        path = None if k is None else self.image_path((im.left if side == "left" else im.right)[k])
-        return path if path is not None and image_exists(path) else None
 
     def pair_image(self, stem: str, side: str = "left") -> Path | None:
         """The left or right image of the pair whose left image has this stem (the name of its pair products), from
