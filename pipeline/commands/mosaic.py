@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     from core.errors import ConfigError
     from mosaic.config import MosaicConfig
     from pipeline.dive import LAYOUT
-    from pipeline.stages_mosaic import folder_frames, make_mosaic, read_positions
+    from core.formats.positions import read_positions
+    from pipeline.stages_mosaic import folder_frames, make_mosaic
     from stereo.preprocess import Levels
 
     values = {}

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from core.errors import SensorDataError
-from pipeline.stages_mosaic import (FrameSource, motion_against_navigation, read_positions, similarity_fit,
-                                    write_image, write_transforms)
+from core.formats.positions import read_positions
+from pipeline.stages_mosaic import FrameSource, motion_against_navigation, similarity_fit, write_image, write_transforms
 
 
 def test_navigation_csv_and_tum_are_read(tmp_path):
