@@ -558,9 +558,10 @@ def bundle_adjust(ctx) -> dict:
            "n_links": len(links),
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None,
-           "timings_s": {"neighbour_links": t_links, **res.timings_s}}
+           "timings_s": {"neighbour_links": t_links, **res.timings_s},
+           "windows": res.windows}  # empty when solved whole (stereo.bundle.window_pairs)
     out["summary"] = (f"{res.n_tracks} tracks, {res.n_observations} observations, error {res.initial_error:.3g} -> "
-                      f"{res.final_error:.3g}")
+                      f"{res.final_error:.3g}" + (f" over {len(res.windows)} window solves" if res.windows else ""))
     return out
 
 

@@ -9,6 +9,16 @@
 * Navigation: the navigation keeps the solution metric-georeferenced: a prior on every pose from the SLAM
   trajectory and its marginal covariance (times `nav_prior_scale`), or the caller's own navigation factors.
 * Memory: at most `max_landmarks` tracks (the longest), so the problem size is bounded whatever the dive length.
+* Partitioned (`window_pairs` > 0 and a dive longer than a window): overlapping windows of consecutive pairs, solved
+  in time order by block Gauss-Seidel with fixed separators (`bundle_adjust_windows`). A window's free variables are
+  its own poses (with the navigation nodes between them), the heading-bias nodes its factors touch and the landmarks
+  its pairs see; every other variable that one of its factors touches (the poses of a track's views in other
+  windows, as at a loop closure across the survey, and the poses just past its borders) enters held at its current
+  estimate: the previous windows' solution, else the SLAM start, which already holds the loop closures. Each pose is
+  taken from the window where it lies deepest inside. This is the local bundle adjustment with fixed poses of
+  Mouragnon et al. (2006, "Real time localization and 3D reconstruction", CVPR), over the submaps in time order of
+  Ni, Steedly and Dellaert (2007, "Tectonic SAM", ICCV) but with one sweep instead of their global alignment: memory
+  and the cost of one solve scale with the window, not the dive.
 """
 
 from __future__ import annotations
@@ -61,6 +71,7 @@ class BundleResult:
     final_error: float
     iterations: int
     timings_s: dict = field(default_factory=dict)  # tracks, graph, optimise
+    windows: list[dict] = field(default_factory=list)  # partitioned: one dict per window (its pairs, its sizes)
 
 
 @dataclass
@@ -137,29 +148,11 @@ def _prior_noise(cov: np.ndarray | None, scale: float):
     return gtsam.noiseModel.Gaussian.Covariance(c)
 
 
-def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
-                  rect: Rectification, cfg: BundleConfig = BundleConfig(),
-                  nav: NavFactors | None = None) -> BundleResult:
-    """Refine world_T_cam poses by stereo bundle adjustment.
-
-    Args:
-        initial: world_T_cam at the pair times (the pose-graph SLAM) with covariances.
-        pairs: pair index -> its StereoPoints (with uv_rect_left_px / uv_rect_right_px).
-        rect: the rectification at feature scale that produced those coordinates.
-        nav: the navigation graph's factors, kept as they are (the cameras then hang from its body poses, and
-            its other variables are re-estimated too); when None, a prior per pose from `initial` and its
-            covariance (standard deviations x cfg.nav_prior_scale).
-    """
-    import gtsam
-
-    X = gtsam.symbol_shorthand.X
-    Lk = gtsam.symbol_shorthand.L
-    t0 = time.perf_counter()
-    tracks = track_arrays(links, cfg.min_track_length, cfg.max_landmarks)
+def _observations(initial: Trajectory, pairs: Callable[[int], StereoPoints], tracks: Tracks):
+    """(track, pair, uv left, uv right, each landmark's start): every observation's measurement, gathered pair by
+    pair, and each landmark at the mean of its observations' points under `initial`."""
     track, pair, feat = tracks.observations()
-    n = len(initial)
     cache: dict[int, StereoPoints] = {p: pairs(p) for p in np.unique(pair).tolist()}
-    # every observation's measurement and world point, gathered pair by pair
     n_obs = len(track)
     uvl, uvr, pts_w = np.empty((n_obs, 2)), np.empty((n_obs, 2)), np.empty((n_obs, 3))
     by_pair = np.argsort(pair, kind="stable")
@@ -170,14 +163,58 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
         sp, f, T = cache[p], feat[rows], initial.world_T_x[p]
         uvl[rows], uvr[rows] = sp.uv_rect_left_px[f], sp.uv_rect_right_px[f]
         pts_w[rows] = sp.points_cam_m[f] @ T[:3, :3].T + T[:3, 3]
-    # each landmark starts at the mean of its observations' points
     lengths = (tracks.ends - tracks.starts).astype(float)
     mean_w = np.stack([np.bincount(track, pts_w[:, c], len(tracks)) for c in range(3)], axis=1) / lengths[:, None]
+    return track, pair, uvl, uvr, mean_w
+
+
+def _stereo_model(rect: Rectification, cam_on_pose: np.ndarray, cfg: BundleConfig):
+    """(calibration, noise, body_P_sensor) of the stereo factors."""
+    import gtsam
+
     K = gtsam.Cal3_S2Stereo(rect.f_px, rect.f_px, 0.0, rect.cx_px, rect.cy_px, rect.baseline_m)
     cam_T_rect = np.eye(4)
     cam_T_rect[:3, :3] = rect.R1.T
     noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.huber_k),
                                            gtsam.noiseModel.Isotropic.Sigma(3, cfg.sigma_px))
+    return K, noise, gtsam.Pose3(cam_on_pose @ cam_T_rect)
+
+
+def _lm(graph, values, cfg: BundleConfig):
+    import gtsam
+
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(cfg.relative_error_tol)
+    params.setlambdaInitial(max(params.getlambdaInitial(), cfg.lambda_min))
+    params.setlambdaLowerBound(cfg.lambda_min)
+    return gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+
+
+def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
+                  rect: Rectification, cfg: BundleConfig = BundleConfig(),
+                  nav: NavFactors | None = None) -> BundleResult:
+    """Refine world_T_cam poses by stereo bundle adjustment (in windows when the dive has more than
+    cfg.window_pairs pairs: `bundle_adjust_windows`).
+
+    Args:
+        initial: world_T_cam at the pair times (the pose-graph SLAM) with covariances.
+        pairs: pair index -> its StereoPoints (with uv_rect_left_px / uv_rect_right_px).
+        rect: the rectification at feature scale that produced those coordinates.
+        nav: the navigation graph's factors, kept as they are (the cameras then hang from its body poses, and
+            its other variables are re-estimated too); when None, a prior per pose from `initial` and its
+            covariance (standard deviations x cfg.nav_prior_scale).
+    """
+    if cfg.window_pairs > 0 and len(initial) > cfg.window_pairs:
+        return bundle_adjust_windows(initial, pairs, links, rect, cfg, nav)
+    import gtsam
+
+    X = gtsam.symbol_shorthand.X
+    Lk = gtsam.symbol_shorthand.L
+    t0 = time.perf_counter()
+    tracks = track_arrays(links, cfg.min_track_length, cfg.max_landmarks)
+    track, pair, uvl, uvr, mean_w = _observations(initial, pairs, tracks)
+    n, n_obs = len(initial), len(track)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     if nav is not None:
@@ -195,7 +232,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
             cov = None if initial.covariance is None else initial.covariance[k]
             graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(initial.world_T_x[k]),
                                              _prior_noise(cov, cfg.nav_prior_scale)))
-    body_P_sensor = gtsam.Pose3(cam_on_pose @ cam_T_rect)
+    K, noise, body_P_sensor = _stereo_model(rect, cam_on_pose, cfg)
     t1 = time.perf_counter()
     # the one loop over observations, on Python numbers (the factors cannot be made in bulk)
     pose_keys = [pose_key(k) for k in range(n)]
@@ -208,12 +245,7 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     for m in range(len(tracks)):
         values.insert(land_keys[m], mean_w[m])
     t2 = time.perf_counter()
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(cfg.max_iterations)
-    params.setRelativeErrorTol(cfg.relative_error_tol)
-    params.setlambdaInitial(max(params.getlambdaInitial(), cfg.lambda_min))
-    params.setlambdaLowerBound(cfg.lambda_min)
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    opt = _lm(graph, values, cfg)
     e0 = graph.error(values)
     result = opt.optimize()
     e1 = graph.error(result)
@@ -224,3 +256,170 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
     t3 = time.perf_counter()
     return BundleResult(traj, len(tracks), n_obs, float(e0), float(e1), int(opt.iterations()),
                         {"tracks": t1 - t0, "graph": t2 - t1, "optimise": t3 - t2})
+
+
+def windows(n: int, window: int, overlap: int) -> list[tuple[int, int]]:
+    """[start, end) of overlapping windows of `window` consecutive pairs covering 0..n-1, consecutive ones sharing
+    at least `overlap` pairs (the last one starts early rather than be short)."""
+    if window <= 0 or n <= window:
+        return [(0, n)]
+    if not 0 <= overlap < window:
+        raise ValueError(f"stereo.bundle.overlap_pairs must be in 0..window_pairs-1 ({window - 1}), got {overlap}")
+    out, s = [], 0
+    while True:
+        e = min(n, s + window)
+        out.append((s, e))
+        if e == n:
+            return out
+        s = min(e - overlap, n - window)
+
+
+def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
+                          rect: Rectification, cfg: BundleConfig = BundleConfig(), nav: NavFactors | None = None,
+                          separators: bool = True) -> BundleResult:
+    """`bundle_adjust` in overlapping windows of cfg.window_pairs pairs (cfg.overlap_pairs shared), in time order,
+    each with the variables that its factors share with the rest of the dive held at their current estimate (the
+    module's docstring says whence the method).
+
+    The navigation's variables are told apart by their gtsam.Symbol: 'x' keys are the graph's nodes in time order
+    (a window owns those from its first pair's node up to the node before the pair that follows its last), any
+    other key (the heading-bias nodes) is free in a window whose factors touch it. All of them must be Pose3. separators=False drops every factor that reaches outside the window instead (a control: the windows
+    are then not joined but by the navigation).
+
+    The result's errors and iterations are sums over the windows (overlaps counted in each), its `windows` the
+    size of each solve.
+    """
+    import gtsam
+
+    X = gtsam.symbol_shorthand.X
+    Lk = gtsam.symbol_shorthand.L
+    t0 = time.perf_counter()
+    n = len(initial)
+    spans = windows(n, cfg.window_pairs, cfg.overlap_pairs)
+    tracks = track_arrays(links, cfg.min_track_length, cfg.max_landmarks)
+    track, pair, uvl, uvr, landmarks = _observations(initial, pairs, tracks)
+    v_mid = 0.5 * (uvl[:, 1] + uvr[:, 1])
+    obs_start = np.r_[0, np.cumsum(tracks.ends - tracks.starts)]  # observations come in track order
+    # the navigation's factors and their keys; the current estimate of every navigation variable
+    current = gtsam.Values()
+    if nav is not None:
+        nav_factors = [nav.graph.at(i) for i in range(nav.graph.size())]
+        nav_factors = [f for f in nav_factors if f is not None]
+        current.insert(nav.values)
+        pose_key, cam_on_pose = nav.pose_key, np.asarray(nav.body_T_cam, float)
+        for k in range(n):
+            current.update(pose_key(k), gtsam.Pose3(initial.world_T_x[k] @ np.linalg.inv(cam_on_pose)))
+    else:
+        pose_key, cam_on_pose = X, np.eye(4)
+        nav_factors = []
+        for k in range(n):
+            current.insert(X(k), gtsam.Pose3(initial.world_T_x[k]))
+            cov = None if initial.covariance is None else initial.covariance[k]
+            nav_factors.append(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(initial.world_T_x[k]),
+                                                      _prior_noise(cov, cfg.nav_prior_scale)))
+    big = np.iinfo(np.int64).max
+    f_lo = np.full(len(nav_factors), big, np.int64)  # least and greatest node index of each factor's 'x' keys
+    f_hi = np.full(len(nav_factors), -1, np.int64)
+    f_other: list[list[int]] = []  # its other keys
+    for i, f in enumerate(nav_factors):
+        other = []
+        for key in f.keys():
+            sym = gtsam.Symbol(key)
+            if sym.chr() == ord("x"):
+                f_lo[i], f_hi[i] = min(f_lo[i], sym.index()), max(f_hi[i], sym.index())
+            else:
+                other.append(int(key))
+        f_other.append(other)
+    only_other = np.flatnonzero(f_hi < 0)
+    node = np.array([gtsam.Symbol(pose_key(k)).index() for k in range(n)], np.int64)
+    pose_keys = [pose_key(k) for k in range(n)]
+    # each pose comes from the window where it lies deepest inside (a dive border counts as far away)
+    depth = np.full(n, -1)
+    home = np.zeros(n, int)
+    for w, (s, e) in enumerate(spans):
+        k = np.arange(s, e)
+        d = np.minimum(k - s if s > 0 else n, e - 1 - k if e < n else n)
+        better = d > depth[s:e]
+        depth[s:e][better], home[s:e][better] = d[better], w
+    K, noise, body_P_sensor = _stereo_model(rect, cam_on_pose, cfg)
+    fixed_noise = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+    out = np.zeros((n, 4, 4))
+    stats, e0_sum, e1_sum, iters = [], 0.0, 0.0, 0
+    t1 = time.perf_counter()
+    t_graph = t_opt = 0.0
+    solved_other: set[int] = set()
+    for sweep, w, (s, e) in [(sw, w, se) for sw in range(max(1, cfg.window_sweeps)) for w, se in enumerate(spans)]:
+        ta = time.perf_counter()
+        lo = node[s] if s > 0 else -1
+        hi = node[e] - 1 if e < n else big  # the nodes up to the next pair's are this window's
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        touch = np.flatnonzero((f_hi >= lo) & (f_lo <= hi))
+        free_other = {key for i in touch for key in f_other[i]}  # the bias nodes this window's nodes hang on
+
+        def usable(key: int) -> bool:
+            """Free here, or solved already: the nodes before the window, bias nodes of earlier windows. A factor
+            that reaches the unsolved future is left to the window that solves it (held at the start, its
+            variables would pull this window's towards the SLAM's errors); after the first sweep all is solved."""
+            sym = gtsam.Symbol(key)
+            if sym.chr() == ord("x"):
+                return lo <= sym.index() <= hi or (separators and (sym.index() < lo or sweep > 0))
+            return key in free_other or (separators and (key in solved_other or sweep > 0))
+
+        candidates = list(touch) + [i for i in only_other if any(key in free_other for key in f_other[i])]
+        held: set[int] = set()
+        free: set[int] = set()
+        for i in sorted(candidates):
+            keys = [int(key) for key in nav_factors[i].keys()]
+            if not all(usable(key) for key in keys):
+                continue
+            graph.add(nav_factors[i])
+            for key in keys:
+                sym = gtsam.Symbol(key)
+                (free if key in free_other or (sym.chr() == ord("x") and lo <= sym.index() <= hi) else held).add(key)
+        # the landmarks this window's pairs see, with their views in the window and in the solved past (all, after
+        # the first sweep)
+        tw = np.unique(track[(pair >= s) & (pair < e)])
+        lengths = obs_start[tw + 1] - obs_start[tw]
+        rows = np.repeat(obs_start[tw] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(lengths.sum())
+        rows = rows[((pair[rows] >= s) & (pair[rows] < e)) | (separators & ((pair[rows] < s) | (sweep > 0)))]
+        rows = rows[np.bincount(track[rows], minlength=len(tracks))[track[rows]] >= 2]
+        tw = np.unique(track[rows])
+        for p in np.unique(pair[rows]).tolist():
+            (free if s <= p < e else held).add(int(pose_keys[p]))
+        held -= free
+        for key in free:
+            values.insert(key, current.atPose3(key))
+        for key in held:
+            values.insert(key, current.atPose3(key))
+            graph.add(gtsam.PriorFactorPose3(key, current.atPose3(key), fixed_noise))
+        add, Factor, Point = graph.add, gtsam.GenericStereoFactor3D, gtsam.StereoPoint2
+        for m, p, ul, ur, v in zip(track[rows].tolist(), pair[rows].tolist(), uvl[rows, 0].tolist(),
+                                   uvr[rows, 0].tolist(), v_mid[rows].tolist()):
+            add(Factor(Point(ul, ur, v), noise, pose_keys[p], Lk(m), K, body_P_sensor))
+        for m in tw.tolist():
+            values.insert(Lk(m), landmarks[m])
+        tb = time.perf_counter()
+        opt = _lm(graph, values, cfg)
+        e0 = graph.error(values)
+        result = opt.optimize()
+        e1 = graph.error(result)
+        for key in free:
+            current.update(key, result.atPose3(key))
+        solved_other |= free_other
+        for m in tw.tolist():
+            landmarks[m] = result.atPoint3(Lk(m))
+        for k in np.flatnonzero(home[s:e] == w) + s:
+            out[k] = result.atPose3(pose_keys[k]).matrix() @ cam_on_pose
+        tc = time.perf_counter()
+        t_graph, t_opt = t_graph + tb - ta, t_opt + tc - tb
+        e0_sum, e1_sum, iters = e0_sum + e0, e1_sum + e1, iters + opt.iterations()
+        stats.append({"sweep": sweep, "pairs": [int(s), int(e)], "free_poses": sum(gtsam.Symbol(k).chr() == ord("x") for k in free),
+                      "free_other": len(free) - sum(gtsam.Symbol(k).chr() == ord("x") for k in free),
+                      "held": len(held), "landmarks": len(tw), "factors": int(graph.size()),
+                      "iterations": int(opt.iterations()), "time_s": tc - ta})
+        logger.info("bundle adjustment sweep %d, window %d/%d (pairs %d-%d): %d free, %d held, %d landmarks, "
+                    "error %.4g -> %.4g in %d iterations", sweep + 1, w + 1, len(spans), s, e - 1, len(free),
+                    len(held), len(tw), e0, e1, opt.iterations())
+    traj = Trajectory(initial.stamp_s, out, initial.covariance, initial.ids, dict(initial.meta))
+    return BundleResult(traj, len(tracks), len(track), float(e0_sum), float(e1_sum), int(iters),
+                        {"tracks": t1 - t0, "graph": t_graph, "optimise": t_opt}, stats)

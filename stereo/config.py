@@ -168,6 +168,16 @@ class BundleConfig:
     marginals of one graph are correlated, so used as independent priors they would count the navigation N times;
     10 keeps the georeferencing while the stereo tracks set the local geometry (synthetic survey: aligned ATE
     8.4 mm pose graph -> 6.0 mm at 1, 1.8 mm at 10, 1.9 mm at 100)."""
+    window_pairs: int = 1500
+    """A dive of more pairs than this is adjusted in overlapping windows of this many consecutive pairs, each with
+    the poses around it held (stereo.bundle.bundle_adjust_windows), so that memory and the time of one solve follow
+    the window, not the dive; 0 = always the whole problem. Dives up to this size (the tiny, demo and survey
+    presets) are solved whole, as before."""
+    overlap_pairs: int = 300
+    """Pairs shared by consecutive windows (each pose is taken from the window where it lies deepest inside)."""
+    window_sweeps: int = 1
+    """Passes over the windows: the first holds what a window shares with the windows before it and leaves out
+    what it shares with those after; later ones hold both at the last pass's solution (block Gauss-Seidel)."""
 
 
 @dataclass(frozen=True)

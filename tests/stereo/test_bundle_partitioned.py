@@ -1,0 +1,157 @@
+"""The bundle adjustment in windows (stereo.bundle.bundle_adjust_windows) against the whole problem, on a synthetic
+lawnmower survey with a cross leg and known truth: the windows' solution must match the whole one, each solve must
+stay within its window, and windows that are not joined must do visibly worse."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.frames import make_pose, rot_z
+from core.trajectory import Trajectory
+from stereo.bundle import Link, NavFactors, bundle_adjust, bundle_adjust_windows, windows
+from stereo.config import BundleConfig
+from stereo.synthetic import make_survey
+
+# LM run to convergence in both, so that the comparison is of solutions, not of where each one stopped
+CFG = BundleConfig(relative_error_tol=1e-6, max_iterations=100)
+WINDOWED = replace(CFG, window_pairs=40, overlap_pairs=10, window_sweeps=1)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    """(survey, links, start trajectory): links are the simulator's true correspondences between neighbours (up to
+    2 pairs apart) and between pairs of different legs that share 30 landmarks (the closures); the start is the
+    truth with a random-walk drift and per-pose noise, as a pose graph leaves it."""
+    s = make_survey(seed=2)
+    n = len(s.pairs)
+    links = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            common, a, b = np.intersect1d(s.landmark_ids[i], s.landmark_ids[j], return_indices=True)
+            if (j - i <= 2 and len(common) >= 10) or (j - i > 10 and len(common) >= 30):
+                links.append(Link(i, j, a, b))
+    rng = np.random.default_rng(0)
+    walk = np.cumsum(rng.normal(scale=0.003, size=(n, 3)), axis=0)
+    T = np.array([s.truth.world_T_x[k] @ make_pose(rot_z(np.radians(rng.normal(scale=0.2))),
+                                                   walk[k] + rng.normal(scale=0.005, size=3)) for k in range(n)])
+    cov = np.tile(np.diag([np.radians(0.3) ** 2] * 3 + [0.02 ** 2] * 3), (n, 1, 1))
+    return s, links, Trajectory(s.truth.stamp_s, T, cov)
+
+
+def _ate_aligned(traj, truth):
+    A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    return float(np.sqrt(np.mean(np.sum(((A - ca) @ R.T + cb - B) ** 2, axis=1))))
+
+
+def _differences(a, b):
+    """Per-pose translation (m) and rotation (deg) between two trajectories."""
+    dt = np.linalg.norm(a.world_T_x[:, :3, 3] - b.world_T_x[:, :3, 3], axis=1)
+    R = np.einsum("nji,njk->nik", a.world_T_x[:, :3, :3], b.world_T_x[:, :3, :3])
+    return dt, np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
+def test_windows_cover_the_dive_with_their_overlap():
+    assert windows(42, 1500, 300) == [(0, 42)] and windows(5000, 0, 0) == [(0, 5000)]
+    w = windows(119, 40, 10)
+    assert w[0][0] == 0 and w[-1][1] == 119 and all(e - s == 40 for s, e in w)
+    assert all(s1 <= e0 - 10 for (_, e0), (s1, _) in zip(w[:-1], w[1:]))
+    with pytest.raises(ValueError, match="overlap_pairs"):
+        windows(119, 40, 40)
+
+
+def test_a_dive_within_one_window_is_solved_whole_as_before(problem):
+    s, links, start = problem
+    small = replace(BundleConfig(), max_iterations=3)
+    assert len(start) <= small.window_pairs  # the default window holds this dive (and the tiny and demo ones)
+    a = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect, small)
+    b = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect, replace(small, window_pairs=0))
+    assert a.windows == [] and np.array_equal(a.trajectory.world_T_x, b.trajectory.world_T_x)
+
+
+def test_windows_match_the_whole_bundle_and_not_joining_them_does_not(problem):
+    s, links, start = problem
+    pairs = lambda k: s.pairs[k]  # noqa: E731
+    whole = bundle_adjust(start, pairs, links, s.rect, CFG)
+    part = bundle_adjust(start, pairs, links, s.rect, WINDOWED)
+    alone = bundle_adjust_windows(start, pairs, links, s.rect, replace(WINDOWED, overlap_pairs=0),
+                                  separators=False)
+    assert len(part.windows) == 4 * WINDOWED.window_sweeps and part.n_tracks == whole.n_tracks
+    # each solve holds its window's poses free and no more
+    assert all(w["free_poses"] == w["pairs"][1] - w["pairs"][0] <= WINDOWED.window_pairs for w in part.windows)
+    assert all(w["landmarks"] < 0.6 * whole.n_tracks for w in part.windows)
+    ate_start, ate_whole = _ate_aligned(start, s.truth), _ate_aligned(whole.trajectory, s.truth)
+    ate_part, ate_alone = _ate_aligned(part.trajectory, s.truth), _ate_aligned(alone.trajectory, s.truth)
+    dt, dr = _differences(part.trajectory, whole.trajectory)
+    dt_alone, _ = _differences(alone.trajectory, whole.trajectory)
+    figures = (ate_start, ate_whole, ate_part, ate_alone, dt.max(), dr.max(), dt_alone.max())
+    print('priors: ATE start, whole, windows, not joined; max difference m, deg; not joined m', figures)
+    assert ate_whole < 0.5 * ate_start, figures
+    # the stated tolerance: aligned ATE within 40 % of the whole bundle's (measured: 4.5 mm against 3.4 mm, from
+    # 32 mm at the start), every pose within 15 mm and 0.3 deg of it (measured: 13 mm, 0.17 deg, a smooth bend)
+    assert ate_part < 1.4 * ate_whole, figures
+    assert dt.max() < 0.015 and dr.max() < 0.3, figures
+    # windows joined by nothing but their own priors lose the tracks across their borders and the closures
+    assert ate_alone > 1.3 * ate_whole and dt_alone.max() > 1.5 * dt.max(), figures
+
+
+def test_windows_with_navigation_factors_between_nodes_and_bias_nodes(problem):
+    """The navigation's own factors: body poses at every pair and one node between each two (a gap node), odometry
+    between consecutive nodes, loose ties of the nodes to a bias node per 20 nodes chained by a random walk."""
+    import gtsam
+
+    s, links, start = problem
+    n = len(s.pairs)
+    X, W = gtsam.symbol_shorthand.X, gtsam.symbol_shorthand.W
+    body_T_cam = make_pose(rot_z(0.1), [0.4, 0.05, 0.3])
+    truth_body = s.truth.world_T_x @ np.linalg.inv(body_T_cam)
+    rng = np.random.default_rng(1)
+
+    def with_gap_nodes(body):  # pair k at node 2k, a node halfway between each two
+        out = [body[0]]
+        for k in range(1, len(body)):
+            mid = body[k - 1].copy()
+            mid[:3, 3] = 0.5 * (body[k - 1][:3, 3] + body[k][:3, 3])
+            out += [mid, body[k]]
+        return out
+
+    nodes = with_gap_nodes(truth_body)
+    nodes_start = with_gap_nodes(start.world_T_x @ np.linalg.inv(body_T_cam))
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    sig = np.array([np.radians(0.1)] * 3 + [0.004] * 3)
+    g.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(nodes[0]), gtsam.noiseModel.Diagonal.Sigmas(sig * 5)))
+    for i, T in enumerate(nodes):
+        v.insert(X(i), gtsam.Pose3(nodes_start[i]))
+        if i:
+            step = np.linalg.inv(nodes[i - 1]) @ T @ make_pose(rot_z(rng.normal(scale=sig[2])),
+                                                                rng.normal(scale=sig[3:]))
+            g.add(gtsam.BetweenFactorPose3(X(i - 1), X(i), gtsam.Pose3(step), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        g.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(T @ make_pose(np.eye(3), rng.normal(scale=0.02, size=3))),
+                                     gtsam.noiseModel.Diagonal.Sigmas(np.array([1.0] * 3 + [0.02] * 3))))
+    loose = gtsam.noiseModel.Isotropic.Sigma(6, 10.0)
+    n_bias = len(nodes) // 20 + 1
+    for b in range(n_bias):
+        v.insert(W(b), gtsam.Pose3())
+        g.add(gtsam.BetweenFactorPose3(W(b - 1), W(b), gtsam.Pose3(), loose) if b else
+              gtsam.PriorFactorPose3(W(0), gtsam.Pose3(), loose))
+    for i in range(len(nodes)):
+        g.add(gtsam.BetweenFactorPose3(X(i), W(i // 20), gtsam.Pose3(np.linalg.inv(nodes[i])), loose))
+    nav = NavFactors(g, v, lambda k: X(2 * k), body_T_cam)
+    pairs = lambda k: s.pairs[k]  # noqa: E731
+    whole = bundle_adjust(start, pairs, links, s.rect, CFG, nav)
+    part = bundle_adjust(start, pairs, links, s.rect, replace(WINDOWED, window_sweeps=2), nav)
+    assert [w["sweep"] for w in part.windows] == [0] * 4 + [1] * 4
+    # a window's free nodes: its pairs' and the gap nodes up to the next window's first pair, and its bias nodes
+    assert all(w["free_poses"] <= 2 * (w["pairs"][1] - w["pairs"][0]) + 1 for w in part.windows)
+    assert all(1 <= w["free_other"] <= 2 * WINDOWED.window_pairs // 20 + 2 for w in part.windows)
+    ate_whole, ate_part = _ate_aligned(whole.trajectory, s.truth), _ate_aligned(part.trajectory, s.truth)
+    dt, dr = _differences(part.trajectory, whole.trajectory)
+    figures = (_ate_aligned(start, s.truth), ate_whole, ate_part, dt.max(), dr.max())
+    print('navigation factors: ATE start, whole, windows; max difference m, deg', figures)
+    # measured: aligned ATE 3.9 mm against the whole bundle's 2.8 mm; every pose within 17 mm and 0.33 deg of it
+    assert ate_part < 1.5 * ate_whole and dt.max() < 0.02 and dr.max() < 0.4, figures
