@@ -66,7 +66,8 @@ def one_run(n_poses: int, mode: str, window: int, overlap: int) -> dict:
     res = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect, cfg)
     wall = time.perf_counter() - t
     return {"poses": len(start), "tracks": res.n_tracks, "windows": len(res.windows) or 1, "wall_s": wall,
-            "ms_per_pose": 1000 * wall / len(start), "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
+            "ms_per_pose": 1000 * wall / len(start),
+            "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
             "peak_gb_before_bundle": rss_before, "ate_mm": 1000 * ate_aligned(res.trajectory, s.truth),
             "ate_start_mm": 1000 * ate_aligned(start, s.truth)}
 

@@ -12,10 +12,11 @@
 * Partitioned (`window_pairs` > 0 and a dive longer than a window): overlapping windows of consecutive pairs, solved
   in time order by block Gauss-Seidel with fixed separators (`bundle_adjust_windows`). A window's free variables are
   its own poses (with the navigation nodes between them), the heading-bias nodes its factors touch and the landmarks
-  its pairs see; every other variable that one of its factors touches (the poses of a track's views in other
-  windows, as at a loop closure across the survey, and the poses just past its borders) enters held at its current
-  estimate: the previous windows' solution, else the SLAM start, which already holds the loop closures. Each pose is
-  taken from the window where it lies deepest inside. This is the local bundle adjustment with fixed poses of
+  its pairs see. What its factors share with the solved past (the poses of earlier legs that a track reaches, as at
+  a loop closure across the survey; the node just before the window) enters held at that solution. The poses of
+  later windows that its tracks reach enter free, each under a prior from the SLAM start, which already holds the
+  loop closures, and its covariance (x `nav_prior_scale`): the navigation of the unsolved future, condensed. Each
+  pose is taken from the window where it lies deepest inside. This is the local bundle adjustment with fixed poses of
   Mouragnon et al. (2006, "Real time localization and 3D reconstruction", CVPR), over the submaps in time order of
   Ni, Steedly and Dellaert (2007, "Tectonic SAM", ICCV) but with one sweep instead of their global alignment: memory
   and the cost of one solve scale with the window, not the dive.
@@ -278,13 +279,14 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
                           rect: Rectification, cfg: BundleConfig = BundleConfig(), nav: NavFactors | None = None,
                           separators: bool = True) -> BundleResult:
     """`bundle_adjust` in overlapping windows of cfg.window_pairs pairs (cfg.overlap_pairs shared), in time order,
-    each with the variables that its factors share with the rest of the dive held at their current estimate (the
-    module's docstring says whence the method).
+    each with what it shares with the solved past held and the future's poses under the SLAM start's priors (the
+    module's docstring says how, and whence the method).
 
     The navigation's variables are told apart by their gtsam.Symbol: 'x' keys are the graph's nodes in time order
     (a window owns those from its first pair's node up to the node before the pair that follows its last), any
-    other key (the heading-bias nodes) is free in a window whose factors touch it. All of them must be Pose3. separators=False drops every factor that reaches outside the window instead (a control: the windows
-    are then not joined but by the navigation).
+    other key (the heading-bias nodes) is free in a window whose factors touch it. All of them must be Pose3.
+    separators=False drops every factor and view that reaches outside the window instead (a control: the windows
+    are then joined by nothing but their own navigation).
 
     The result's errors and iterations are sums over the windows (overlaps counted in each), its `windows` the
     size of each solve.
@@ -342,6 +344,7 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
         better = d > depth[s:e]
         depth[s:e][better], home[s:e][better] = d[better], w
     K, noise, body_P_sensor = _stereo_model(rect, cam_on_pose, cfg)
+    start_on_pose = initial.world_T_x @ np.linalg.inv(cam_on_pose)
     fixed_noise = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
     out = np.zeros((n, 4, 4))
     stats, e0_sum, e1_sum, iters = [], 0.0, 0.0, 0
@@ -357,9 +360,10 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
         free_other = {key for i in touch for key in f_other[i]}  # the bias nodes this window's nodes hang on
 
         def usable(key: int) -> bool:
-            """Free here, or solved already: the nodes before the window, bias nodes of earlier windows. A factor
-            that reaches the unsolved future is left to the window that solves it (held at the start, its
-            variables would pull this window's towards the SLAM's errors); after the first sweep all is solved."""
+            """Free here, or solved already: the nodes before the window, bias nodes of earlier windows. A
+            navigation factor that reaches the unsolved future is left to the window that solves it (held at the
+            start, its variables would pull this window's towards the SLAM's errors); after the first sweep all is
+            solved."""
             sym = gtsam.Symbol(key)
             if sym.chr() == ord("x"):
                 return lo <= sym.index() <= hi or (separators and (sym.index() < lo or sweep > 0))
@@ -376,16 +380,23 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
             for key in keys:
                 sym = gtsam.Symbol(key)
                 (free if key in free_other or (sym.chr() == ord("x") and lo <= sym.index() <= hi) else held).add(key)
-        # the landmarks this window's pairs see, with their views in the window and in the solved past (all, after
-        # the first sweep)
+        # the landmarks this window's pairs see, with all their views: in the window, held in the solved past, and
+        # in the unsolved future free under the SLAM start's prior (on the first sweep; held after)
         tw = np.unique(track[(pair >= s) & (pair < e)])
         lengths = obs_start[tw + 1] - obs_start[tw]
         rows = np.repeat(obs_start[tw] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(lengths.sum())
-        rows = rows[((pair[rows] >= s) & (pair[rows] < e)) | (separators & ((pair[rows] < s) | (sweep > 0)))]
+        if not separators:
+            rows = rows[(pair[rows] >= s) & (pair[rows] < e)]
         rows = rows[np.bincount(track[rows], minlength=len(tracks))[track[rows]] >= 2]
         tw = np.unique(track[rows])
         for p in np.unique(pair[rows]).tolist():
-            (free if s <= p < e else held).add(int(pose_keys[p]))
+            if sweep == 0 and p >= e:  # the future: free, its navigation stands in by the start's prior
+                free.add(int(pose_keys[p]))
+                cov = None if initial.covariance is None else initial.covariance[p]
+                graph.add(gtsam.PriorFactorPose3(pose_keys[p], gtsam.Pose3(start_on_pose[p]),
+                                                 _prior_noise(cov, cfg.nav_prior_scale)))
+            else:
+                (free if s <= p < e else held).add(int(pose_keys[p]))
         held -= free
         for key in free:
             values.insert(key, current.atPose3(key))
@@ -413,10 +424,12 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
         tc = time.perf_counter()
         t_graph, t_opt = t_graph + tb - ta, t_opt + tc - tb
         e0_sum, e1_sum, iters = e0_sum + e0, e1_sum + e1, iters + opt.iterations()
-        stats.append({"sweep": sweep, "pairs": [int(s), int(e)], "free_poses": sum(gtsam.Symbol(k).chr() == ord("x") for k in free),
-                      "free_other": len(free) - sum(gtsam.Symbol(k).chr() == ord("x") for k in free),
-                      "held": len(held), "landmarks": len(tw), "factors": int(graph.size()),
-                      "iterations": int(opt.iterations()), "time_s": tc - ta})
+        kinds = [gtsam.Symbol(k) for k in free]
+        own = sum(k.chr() == ord("x") and lo <= k.index() <= hi for k in kinds)
+        future = sum(k.chr() == ord("x") for k in kinds) - own
+        stats.append({"sweep": sweep, "pairs": [int(s), int(e)], "free_poses": own, "future_poses": future,
+                      "free_other": len(free) - own - future, "held": len(held), "landmarks": len(tw),
+                      "factors": int(graph.size()), "iterations": int(opt.iterations()), "time_s": tc - ta})
         logger.info("bundle adjustment sweep %d, window %d/%d (pairs %d-%d): %d free, %d held, %d landmarks, "
                     "error %.4g -> %.4g in %d iterations", sweep + 1, w + 1, len(spans), s, e - 1, len(free),
                     len(held), len(tw), e0, e1, opt.iterations())

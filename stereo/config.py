@@ -176,8 +176,9 @@ class BundleConfig:
     overlap_pairs: int = 300
     """Pairs shared by consecutive windows (each pose is taken from the window where it lies deepest inside)."""
     window_sweeps: int = 1
-    """Passes over the windows: the first holds what a window shares with the windows before it and leaves out
-    what it shares with those after; later ones hold both at the last pass's solution (block Gauss-Seidel)."""
+    """Passes over the windows: the first holds what a window shares with the windows before it and frees the later
+    poses its tracks reach under the SLAM start's priors; later ones hold both sides at the last pass's solution
+    (block Gauss-Seidel; on a synthetic survey a second pass changed the ATE by under 1 %)."""
 
 
 @dataclass(frozen=True)

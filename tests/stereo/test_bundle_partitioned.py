@@ -11,7 +11,7 @@ import pytest
 
 from core.frames import make_pose, rot_z
 from core.trajectory import Trajectory
-from stereo.bundle import Link, NavFactors, bundle_adjust, bundle_adjust_windows, windows
+from stereo.bundle import Link, NavFactors, bundle_adjust, bundle_adjust_windows, track_arrays, windows
 from stereo.config import BundleConfig
 from stereo.synthetic import make_survey
 
@@ -82,8 +82,16 @@ def test_windows_match_the_whole_bundle_and_not_joining_them_does_not(problem):
     alone = bundle_adjust_windows(start, pairs, links, s.rect, replace(WINDOWED, overlap_pairs=0),
                                   separators=False)
     assert len(part.windows) == 4 * WINDOWED.window_sweeps and part.n_tracks == whole.n_tracks
-    # each solve holds its window's poses free and no more
+    # each solve holds its window's poses free, and of the rest only the poses that share a landmark with it (a
+    # neighbourhood on the seafloor, not the dive; here, 4 legs 1 m apart, that is most of the survey)
     assert all(w["free_poses"] == w["pairs"][1] - w["pairs"][0] <= WINDOWED.window_pairs for w in part.windows)
+    t = track_arrays(links)
+    track, pair, _ = t.observations()
+    for w in part.windows:
+        s0, e0 = w["pairs"]
+        seen = np.isin(track, track[(pair >= s0) & (pair < e0)])
+        outside = np.unique(pair[seen & ((pair < s0) | (pair >= e0))])
+        assert w["future_poses"] == (outside >= e0).sum() and w["held"] == (outside < s0).sum(), w
     assert all(w["landmarks"] < 0.6 * whole.n_tracks for w in part.windows)
     ate_start, ate_whole = _ate_aligned(start, s.truth), _ate_aligned(whole.trajectory, s.truth)
     ate_part, ate_alone = _ate_aligned(part.trajectory, s.truth), _ate_aligned(alone.trajectory, s.truth)
@@ -92,10 +100,10 @@ def test_windows_match_the_whole_bundle_and_not_joining_them_does_not(problem):
     figures = (ate_start, ate_whole, ate_part, ate_alone, dt.max(), dr.max(), dt_alone.max())
     print('priors: ATE start, whole, windows, not joined; max difference m, deg; not joined m', figures)
     assert ate_whole < 0.5 * ate_start, figures
-    # the stated tolerance: aligned ATE within 40 % of the whole bundle's (measured: 4.5 mm against 3.4 mm, from
-    # 32 mm at the start), every pose within 15 mm and 0.3 deg of it (measured: 13 mm, 0.17 deg, a smooth bend)
-    assert ate_part < 1.4 * ate_whole, figures
-    assert dt.max() < 0.015 and dr.max() < 0.3, figures
+    # the stated tolerance: aligned ATE within 15 % of the whole bundle's (measured: 3.68 mm against 3.40 mm, from
+    # 32 mm at the start), every pose within 10 mm and 0.1 deg of it (measured: 8.8 mm, 0.07 deg, a smooth bend)
+    assert ate_part < 1.15 * ate_whole, figures
+    assert dt.max() < 0.010 and dr.max() < 0.1, figures
     # windows joined by nothing but their own priors lose the tracks across their borders and the closures
     assert ate_alone > 1.3 * ate_whole and dt_alone.max() > 1.5 * dt.max(), figures
 
@@ -153,5 +161,6 @@ def test_windows_with_navigation_factors_between_nodes_and_bias_nodes(problem):
     dt, dr = _differences(part.trajectory, whole.trajectory)
     figures = (_ate_aligned(start, s.truth), ate_whole, ate_part, dt.max(), dr.max())
     print('navigation factors: ATE start, whole, windows; max difference m, deg', figures)
-    # measured: aligned ATE 3.9 mm against the whole bundle's 2.8 mm; every pose within 17 mm and 0.33 deg of it
-    assert ate_part < 1.5 * ate_whole and dt.max() < 0.02 and dr.max() < 0.4, figures
+    # tolerance: aligned ATE within 35 % of the whole bundle's, every pose within 20 mm and 0.4 deg of it (measured:
+    # 3.64 mm against 2.82 mm, 16 mm and 0.30 deg: the future's poses enter under priors, not their own odometry)
+    assert ate_part < 1.35 * ate_whole and dt.max() < 0.02 and dr.max() < 0.4, figures
