@@ -287,6 +287,8 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
     other key (the heading-bias nodes) is free in a window whose factors touch it. All of them must be Pose3.
     separators=False drops every factor and view that reaches outside the window instead (a control: the windows
     are then joined by nothing but their own navigation).
+    With the navigation's factors, a later pose's prior is on the body pose, from the camera's start and the
+    camera's covariance (the rig's lever arm left out of a prior that nav_prior_scale makes 10 times wider).
 
     The result's errors and iterations are sums over the windows (overlaps counted in each), its `windows` the
     size of each solve.
