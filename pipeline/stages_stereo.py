@@ -403,8 +403,10 @@ def loop_closures(ctx) -> dict:
            "rounds": res.iterations, "reasons": reasons, "n_visual_odometry": len(fixed),
            "verify_time_s_median": float(np.median(verify_times)) if verify_times else None,
            "registration_error_median_m": {k: float(np.median(v)) if len(v) else None for k, v in reg.items()}}
+    reg_pg = out["registration_error_median_m"].get("slam_pose_graph")
     out["summary"] = (f"{len(acc)} of {len(res.hypotheses)} loop closures accepted in {len(res.iterations)} rounds, "
-                      f"registration error median {out['registration_error_median_m'].get('slam_pose_graph')} m")
+                      + ("no registration error (no closure)" if reg_pg is None
+                         else f"registration error median {reg_pg * 1000:.1f} mm"))
     return out
 
 
