@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from navigation.metrics import ate_m
 from core.frames import make_pose, rot_z
 from core.trajectory import Trajectory
 from stereo.bundle import Link, NavFactors, bundle_adjust, bundle_adjust_windows, track_arrays, windows
@@ -42,11 +43,7 @@ def problem():
 
 
 def _ate_aligned(traj, truth):
-    A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
-    ca, cb = A.mean(0), B.mean(0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-    return float(np.sqrt(np.mean(np.sum(((A - ca) @ R.T + cb - B) ** 2, axis=1))))
+    return ate_m(traj, truth, align=True)
 
 
 def _differences(a, b):

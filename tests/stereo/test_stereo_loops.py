@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from navigation.metrics import ate_m
 from stereo.config import LoopConfig, RelativePoseConfig
 from stereo.loops import close_loops, propose, registration_errors, relative_prior, verify_hypothesis
 from stereo.relative_pose import pose_error
@@ -104,11 +105,7 @@ def loop_run(survey):
 
 
 def _ate_aligned(traj, truth):
-    A, B = traj.world_T_x[:, :3, 3], truth.world_T_x[:, :3, 3]
-    ca, cb = A.mean(0), B.mean(0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-    return float(np.sqrt(np.mean(np.sum(((A - ca) @ R.T + cb - B) ** 2, axis=1))))
+    return ate_m(traj, truth, align=True)
 
 
 def test_close_loops_bounds_drift_and_closures_are_correct(survey, loop_run):
