@@ -64,6 +64,7 @@ def detect_oplab(det, files: list[Path], root: Path, origin, vehicle) -> bool:
         det.notes.append(f"images: mission.yaml image.timeoffset {m.image_timeoffset_s} s is in time_offsets_s.images")
     det.time_offset_images = m.image_timeoffset_s
     from core.formats.load import list_image_files
+    from core.formats.opencv_yaml import looks_like_stereo_yaml
 
     names = []
     for s in dict.fromkeys(sub):
@@ -71,7 +72,7 @@ def detect_oplab(det, files: list[Path], root: Path, origin, vehicle) -> bool:
         names += [(Path(s) / n).as_posix() if s != "." else n for n in list_image_files(d)]
     det.image_names, det.n_images = names, len(names)
     ymls = [p for p in files if p.is_file() and p.suffix.lower() in (".yaml", ".yml", ".xml")
-            and p.name not in ("dive.yaml", "config.yaml", "mission.yaml", "vehicle.yaml") and _stereo_yaml(p)]
+            and p.name not in ("dive.yaml", "config.yaml", "mission.yaml", "vehicle.yaml") and looks_like_stereo_yaml(p)]
     if ymls:
         det.calibration_format, det.calibration_file = "opencv_yaml", _rel(ymls[0], root)
         det.notes.append(f"calibration: {det.calibration_file} (OpenCV/oplab stereo YAML)")
@@ -83,14 +84,6 @@ def detect_oplab(det, files: list[Path], root: Path, origin, vehicle) -> bool:
         det.origin, det.origin_source = (m.latitude_deg, m.longitude_deg), "mission.yaml origin"
     _oplab_vehicle(det, root, vehicle, m.cameras[0].name if m.cameras else "camera1")
     return True
-
-
-def _stereo_yaml(p: Path) -> bool:
-    try:
-        head = p.read_text(encoding="utf-8", errors="replace")[:20000]
-    except OSError:
-        return False
-    return ("camera_matrix" in head and "extrinsics" in head) or ("M1" in head and "D1" in head)
 
 
 def _oplab_vehicle(det, root: Path, vehicle, camera: str) -> None:

@@ -142,14 +142,6 @@ def _first_gps_latlon(paths: list[Path]) -> tuple[float, float] | None:
     return None
 
 
-def _looks_like_stereo_yaml(path: Path) -> bool:
-    try:
-        head = path.read_text(encoding="utf-8", errors="replace")[:20000]
-    except OSError:
-        return False
-    return ("camera_matrix" in head and "extrinsics" in head) or ("M1" in head and "D1" in head)
-
-
 def _native_image_folder(images_csv: Path, dirs: list[Path]) -> Path:
     """The folder holding the first left image that images.csv names (else the csv's own folder)."""
     import csv
@@ -250,9 +242,11 @@ def detect_dive(root: str | Path, origin: tuple[float, float] | None = None, *, 
         if len(calibs) > 1:
             det.notes.append(f"calibration: {len(calibs)} .calib files; took {det.calibration_file}")
     else:
+        from core.formats.opencv_yaml import looks_like_stereo_yaml
+
         ymls = [p for p in files if p.is_file() and p.suffix.lower() in (".yaml", ".yml", ".xml")
                 and p.name not in ("dive.yaml", "config.yaml", "mission.yaml", "vehicle.yaml")
-                and _looks_like_stereo_yaml(p)]
+                and looks_like_stereo_yaml(p)]
         if ymls:
             det.calibration_format, det.calibration_file = "opencv_yaml", _rel(ymls[0], root)
         else:

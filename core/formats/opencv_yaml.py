@@ -213,6 +213,16 @@ def read_opencv_intrinsics(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return out
 
 
+def looks_like_stereo_yaml(path: str | os.PathLike) -> bool:
+    """Whether a YAML file holds a stereo calibration in one of the layouts read_opencv_stereo_yaml reads (a sniff of
+    its first 20 kB, for init's search of a dive folder; the reader checks it properly)."""
+    try:
+        head = Path(path).read_text(encoding="utf-8", errors="replace")[:20000]
+    except OSError:
+        return False
+    return ("camera_matrix" in head and "extrinsics" in head) or ("M1" in head and "D1" in head)
+
+
 def read_opencv_stereo_yaml(path: str | os.PathLike, *, extrinsics_path: str | os.PathLike | None = None,
                             image_size: tuple[int, int] | None = None) -> StereoCalibration:
     """Read a stereo calibration in the oplab (`left`/`right`/`extrinsics`) or OpenCV (M1 D1 M2 D2 R T) layout.
