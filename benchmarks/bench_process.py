@@ -3,6 +3,11 @@
 Run by hand (it asserts nothing):
     .venv/bin/python benchmarks/bench_process.py --preset survey --dir /tmp/bench-survey
     .venv/bin/python benchmarks/bench_process.py --dir /tmp/bench-survey --scheduler-loopback   # 2-worker cluster
+    # the scale benchmark (#17): three sizes at 340x256, then their table side by side
+    .venv/bin/python benchmarks/bench_process.py --preset survey --set resolution=340x256 --dir /tmp/s1
+    .venv/bin/python benchmarks/bench_process.py --preset dive5k --dir /tmp/s2
+    .venv/bin/python benchmarks/bench_process.py --preset dive4h --dir /tmp/s3
+    .venv/bin/python benchmarks/bench_process.py --sizes /tmp/s1 /tmp/s2 /tmp/s3
 
 It simulates the dive once (kept in --dir), then processes it into a fresh products folder and prints, per stage,
 wall time, pairs per second, the driver's peak RSS (from the stage reports) and the peak RSS of the driver and all
@@ -114,6 +119,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--scheduler-loopback", action="store_true", help="run on a separate 2-worker Dask cluster")
     ap.add_argument("--set", dest="sim_set", action="append", default=[], help="simulation overrides")
+    ap.add_argument("--sizes", nargs="+", metavar="DIVE",
+                    help="print the markdown table of earlier runs on these dives (sizes side by side) and exit")
     ap.add_argument("--table-only", action="store_true",
                     help="print the table of an earlier run (its reports and memory samples) without processing")
     args = ap.parse_args()
@@ -123,6 +130,9 @@ def main() -> None:
     from pipeline.runner import process_dive
 
     configure_logging(quiet=True)
+    if args.sizes:
+        print(sizes_table([Path(d) for d in args.sizes], "cluster" if args.scheduler_loopback else "local"))
+        return
     dive = Path(args.dir)
     if not (dive / "dive.yaml").exists():
         t = time.perf_counter()
@@ -155,29 +165,73 @@ def main() -> None:
             sampler.stop()
             for p in procs:
                 p.terminate()
-    rows = []
-    for path in sorted((out / "reports").glob("*.json")):
-        r = json.loads(path.read_text())
-        if "wall_time_s" not in r:  # sub-reports (report_previews, ...), not stages
-            continue
-        rows.append((r.get("finished_utc", ""), path.stem, r["wall_time_s"], r.get("peak_rss_mb")))
-    rows.sort()
-    from core.formats.load import load_nav
-    from core.dive_spec import load_dive_spec
-
-    n_pairs = len(load_nav(dive, load_dive_spec(dive / "dive.yaml")).images)
+    n_pairs, rows = stage_rows(dive, out, sampler)
     print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")
     print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver max so far MB':>21s} {'all processes peak MB':>22s}"
           f" {'cores busy':>10s}")
-    for finished, name, w, rss in rows:
-        t1 = datetime.strptime(finished, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc).timestamp() + 1.0
-        print(f"{name:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {rss or 0:21.0f} "
-              f"{sampler.peak_mb(t1 - w - 2.0, t1):22.0f} {sampler.mean_cores(t1 - w - 1.0, t1 - 1.0):10.2f}")
-    wall = wall or sum(w for _, _, w, _ in rows)  # --table-only: the stages' sum
+    for r in rows:
+        w = r["wall_s"]
+        print(f"{r['stage']:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {r['driver_mb']:21.0f} "
+              f"{r['peak_mb']:22.0f} {r['cores']:10.2f}")
+    wall = wall or sum(r["wall_s"] for r in rows)  # --table-only: the stages' sum
     print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f} "
           f"{sampler.mean_cores():10.2f}")
 
+
+def stage_rows(dive: Path, out: Path, sampler: "_MemorySampler") -> tuple[int, list[dict]]:
+    """The dive's pair count and, per stage in the order they ran, wall time, the driver's peak RSS so far (from
+    the stage report), the peak RSS of all processes and the mean busy cores over the stage (from the samples)."""
+    from core.dive_spec import load_dive_spec
+    from core.formats.load import load_nav
+
+    reports = []
+    for path in sorted((out / "reports").glob("*.json")):
+        r = json.loads(path.read_text())
+        if "wall_time_s" not in r:  # sub-reports (report_previews, ...), not stages
+            continue
+        reports.append((r.get("finished_utc", ""), path.stem, r["wall_time_s"], r.get("peak_rss_mb")))
+    reports.sort()
+    rows = []
+    for finished, name, w, rss in reports:
+        t1 = datetime.strptime(finished, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=timezone.utc).timestamp() + 1.0
+        rows.append({"stage": name, "wall_s": w, "driver_mb": rss or 0.0,
+                     "peak_mb": sampler.peak_mb(t1 - w - 2.0, t1), "cores": sampler.mean_cores(t1 - w - 1.0, t1 - 1.0)})
+    return len(load_nav(dive, load_dive_spec(dive / "dive.yaml")).images), rows
+
+
+def sizes_table(dives: list[Path], label: str = "local") -> str:
+    """Markdown: per stage, wall time, ms per pair and peak memory of all processes at each dive's size (runs made
+    earlier by this script, read from their reports and memory samples), and the largest's time per pair over the
+    smallest's."""
+    runs = []
+    for d in dives:
+        out, mem = d / f"products-bench-{label}", d / f"bench-memory-{label}.csv"
+        sampler = _MemorySampler.load(mem)
+        n, rows = stage_rows(d, out, sampler)
+        runs.append((d.name, n, {r["stage"]: r for r in rows}, sampler))
+    runs.sort(key=lambda r: r[1])
+    stages = list(runs[-1][2])
+    head = "| stage | " + " | ".join(f"{name} ({n:,} pairs): s, ms/pair, GB" for name, n, _, _ in runs)
+    head += f" | ms/pair, {runs[-1][0]} / {runs[0][0]} |"
+    lines = [head, "|---" * (len(runs) + 2) + "|"]
+
+    def cell(rows, st, n):
+        r = rows.get(st)
+        return "-" if r is None else f"{r['wall_s']:.0f} s, {1e3 * r['wall_s'] / n:.1f}, {r['peak_mb'] / 1e3:.1f}"
+
+    def ratio(st):
+        a, b = runs[0][2].get(st), runs[-1][2].get(st)
+        if not a or not b or a["wall_s"] <= 0:
+            return "-"
+        return f"{(b['wall_s'] / runs[-1][1]) / (a['wall_s'] / runs[0][1]):.2f}"
+
+    for st in stages:
+        lines.append(f"| {st} | " + " | ".join(cell(rows, st, n) for _, n, rows, _ in runs) + f" | {ratio(st)} |")
+    tot = [(sum(r["wall_s"] for r in rows.values()), n, s.peak_mb()) for _, n, rows, s in runs]
+    lines.append("| **total** | " + " | ".join(f"{w:.0f} s, {1e3 * w / n:.1f}, {m / 1e3:.1f}" for w, n, m in tot)
+                 + f" | {(tot[-1][0] / tot[-1][1]) / (tot[0][0] / tot[0][1]):.2f} |")
+    return "\n".join(lines)
 
 if __name__ == "__main__":
     main()

@@ -74,11 +74,15 @@ def plan_cells(pair_bounds_xy: list[tuple[float, float, float, float]], cfg: Mes
         for i in range(int(np.floor(b[0] / s)), int(np.floor(b[2] / s)) + 1):
             for j in range(int(np.floor(b[1] / s)), int(np.floor(b[3] / s)) + 1):
                 cells.setdefault((i, j), [])
+    # overlaps() with every pair's box at once: a loop in Python over cells x pairs grew with the square of a dive
+    B = np.asarray(pair_bounds_xy, float).reshape(-1, 4)
+    usable = np.all(np.isfinite(B), axis=1)
     out = []
     for (i, j) in sorted(cells):
         cell = Cell(i, j, s, cfg.cell_margin_m)
-        members = [k for k, b in enumerate(pair_bounds_xy) if np.all(np.isfinite(b)) and overlaps(b, cell.fuse_bounds)]
-        out.append((cell, members))
+        x0, y0, x1, y1 = cell.fuse_bounds
+        hit = usable & (B[:, 0] <= x1) & (x0 <= B[:, 2]) & (B[:, 1] <= y1) & (y0 <= B[:, 3])
+        out.append((cell, np.flatnonzero(hit).tolist()))
     return out
 
 

@@ -15,6 +15,10 @@ slope   a 7 x 7 m grid, 3 lines each way, ~200 pairs at 340x256, flown at one de
         mounds: the camera's altitude runs from 1.6 to 3.3 m (the colour model's range terms; benchmarks/bench_colour.py).
 nav4h   a whole ~4 hour dive: surface (GPS), descent to 40 m, a 100 x 100 m grid of 32 lines each way, ascent,
         surface; ~26,000 image times, no images (navigation benchmarks).
+dive4h  a whole dive with images: a 110 x 90 m grid of 32 lines each way (legs 2.9 and 3.6 m apart), ~26,700 pairs
+        at 340x256 (the scale benchmark's whole dive; benchmarks/bench_process.py --sizes).
+dive5k  the same line spacing over 50 x 40 m (15 lines each way): ~5,650 pairs (the scale benchmark's middle size).
+dive1k  the same line spacing over 21.4 x 17.1 m (7 lines each way): ~1,180 pairs (its smallest size).
 """
 
 from __future__ import annotations
@@ -104,6 +108,38 @@ PRESETS: dict[str, dict[str, Any]] = {
         "terrain": {"cell_m": 0.25, "margin_m": 6.0, "base_depth_m": 40.0},
         "vehicle": {"surface_time_s": 500.0},
         "noise": {"dvl_dropouts_per_hour": 2.0},
+    },
+    # The scale benchmark's dives (#17): the navigation, the survey geometry and the pair count of a real dive; the
+    # images at a quarter of Sirius' size in each direction, so that rendering the whole dive takes under an hour on
+    # 2 cores. Every stage still sees every pair, cell and tile of the real dive; only the pixels per pair shrink.
+    # The three sizes share the line spacing (so the overlaps, the closures and the views per pair and per cell
+    # are alike) and differ in extent only.
+    "dive4h": {
+        "name": "dive4h",
+        "camera": {"width_px": 340, "height_px": 256},
+        "survey": {"pattern": "lawnmower", "length_m": 110.0, "width_m": 90.0, "lines": 32, "cross_lines": True},
+        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
+        "vehicle": {"surface_time_s": 10.0},
+        "noise": {"dvl_dropouts_per_hour": 2.0},
+        "render": {"workers": 2},
+    },
+    "dive5k": {
+        "name": "dive5k",
+        "camera": {"width_px": 340, "height_px": 256},
+        "survey": {"pattern": "lawnmower", "length_m": 50.0, "width_m": 40.0, "lines": 15, "cross_lines": True},
+        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
+        "vehicle": {"surface_time_s": 10.0},
+        "noise": {"dvl_dropouts_per_hour": 2.0},
+        "render": {"workers": 2},
+    },
+    "dive1k": {
+        "name": "dive1k",
+        "camera": {"width_px": 340, "height_px": 256},
+        "survey": {"pattern": "lawnmower", "length_m": 21.4, "width_m": 17.1, "lines": 7, "cross_lines": True},
+        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
+        "vehicle": {"surface_time_s": 10.0},
+        "noise": {"dvl_dropouts_per_hour": 2.0},
+        "render": {"workers": 2},
     },
 }
 

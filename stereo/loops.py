@@ -103,41 +103,48 @@ def propose(traj: Trajectory, altitude_m: np.ndarray, half_size_m: np.ndarray, c
     sig_max = np.sqrt(np.maximum(np.linalg.eigvalsh(P)[:, -1], 0))
     d_overlap = 2 * (1 - cfg.footprint_overlap) * half[idx]
     radius = d_overlap + cfg.gate_sigma * (sig_max + sig_max.max())
-    tree = cKDTree(c)
-    exclude = exclude or set()
-    pa, pb = [], []
-    for a, near in enumerate(tree.query_ball_point(c, radius + d_overlap.max())):
-        for b in near:
-            i, j = int(idx[a]), int(idx[b])
-            if j > i and j - i >= cfg.min_index_gap and (i, j) not in exclude:
-                pa.append(a)
-                pb.append(b)
-    if not pa:
+    # Every pair within the largest reach at once, as arrays: a loop in Python over the pairs in reach (about 90 a
+    # pose at a survey's line spacing) grew to minutes at a whole dive's 26,000 poses
+    pairs = cKDTree(c).query_pairs(float(radius.max() + d_overlap.max()), output_type="ndarray")
+    if len(pairs) == 0:
         return []
-    pa, pb = np.asarray(pa), np.asarray(pb)
+    pa, pb = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)  # a < b, so i = idx[a] < j = idx[b]
     dvec = c[pb] - c[pa]
     d = np.linalg.norm(dvec, axis=1)
+    keep = (d <= radius[pa] + d_overlap.max()) & (idx[pb] - idx[pa] >= cfg.min_index_gap)
+    if exclude:
+        done = np.fromiter((i * n + j for i, j in exclude), np.int64, len(exclude))
+        keep &= ~np.isin(idx[pa] * n + idx[pb], done)
+    pa, pb, dvec, d = pa[keep], pb[keep], dvec[keep], d[keep]
+    if not len(pa):
+        return []
     excess = np.maximum(0.0, d - 0.5 * (d_overlap[pa] + d_overlap[pb]))
     u = dvec / np.maximum(d, 1e-12)[:, None]
     if traj.samples is not None and traj.covariance is not None:
         # The relative uncertainty of the two footprints from the joint posterior's samples: once loops have closed,
         # two poses far apart in time are known relative to each other far better than either is in the world.
+        # In blocks of pairs: the (pairs, samples, 2) differences of a whole dive at once would take gigabytes.
         dc = _footprint_errors(traj.world_T_x[idx], traj.samples[idx], alt[idx])  # (M, K, 2)
-        s2 = np.mean(np.einsum("pkd,pd->pk", dc[pb] - dc[pa], u) ** 2, axis=1)
+        s2 = np.empty(len(pa))
+        for k0 in range(0, len(pa), _PAIRS_PER_BLOCK):
+            k = slice(k0, k0 + _PAIRS_PER_BLOCK)
+            s2[k] = np.mean(np.einsum("pkd,pd->pk", dc[pb[k]] - dc[pa[k]], u[k]) ** 2, axis=1)
     else:
         s2 = np.einsum("pd,pde,pe->p", u, P[pa] + P[pb], u)  # the two marginals, ignoring their correlation
     with np.errstate(divide="ignore", invalid="ignore"):
         m = np.where(excess > 0, excess / np.sqrt(s2), 0.0)
     m[(excess > 0) & ~(s2 > 0)] = np.inf
-    out: dict[int, list[LoopCandidate]] = {}
-    for k in np.flatnonzero(m <= cfg.gate_sigma):
-        i = int(idx[pa[k]])
-        out.setdefault(i, []).append(LoopCandidate(i, int(idx[pb[k]]), float(d[k]), float(m[k])))
-    cands: list[LoopCandidate] = []
-    for i, lst in out.items():
-        lst.sort(key=lambda k: (k.mahalanobis, k.separation_m))
-        cands.extend(lst[: cfg.max_candidates_per_pair])
-    return cands
+    ok = np.flatnonzero(m <= cfg.gate_sigma)
+    # per first pose, its best max_candidates_per_pair by (Mahalanobis distance, separation), first poses in order
+    order = ok[np.lexsort((pb[ok], d[ok], m[ok], pa[ok]))]
+    first = pa[order]
+    start = np.r_[0, np.flatnonzero(np.diff(first)) + 1]
+    rank = np.arange(len(order)) - np.repeat(start, np.diff(np.r_[start, len(order)]))
+    sel = order[rank < cfg.max_candidates_per_pair]
+    return [LoopCandidate(int(idx[pa[k]]), int(idx[pb[k]]), float(d[k]), float(m[k])) for k in sel]
+
+
+_PAIRS_PER_BLOCK = 50_000
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""`seafloor simulate --preset tiny|demo|survey|reef|habitats|mosaic|slope|nav4h OUT`: write a synthetic Sirius-style dive with ground truth."""
+"""`seafloor simulate --preset tiny|demo|survey|reef|habitats|mosaic|slope|nav4h|dive1k|dive5k|dive4h OUT`: write a synthetic Sirius-style dive with ground truth."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import logging
 
 NAME = "simulate"
-HELP = "write a synthetic ACFR-layout dive with ground truth (presets tiny, demo, survey, reef, habitats, mosaic, slope, nav4h)"
+HELP = "write a synthetic ACFR-layout dive with ground truth (presets tiny, demo, survey, reef, habitats, mosaic, slope, nav4h, dive1k, dive5k, dive4h)"
 DESCRIPTION = (
     "Simulate a Sirius-style AUV dive over a synthetic reef: terrain, survey plan, vehicle motion, navigation "
     "sensors (DVL, depth, compass with deviation, USBL, GPS) and ray-traced stereo images, written in the ACFR "
@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT", help="dive folder to write (new or empty, or a partial run to resume)")
     parser.add_argument("--preset", default="tiny", help="tiny (~42 pairs, 340x256), demo (12x12 m grid, ~480 "
                         "pairs, 680x512), survey (40x40 m, ~1230 pairs, 1360x1024), reef, habitats, mosaic (5 "
-                        "strips, near-flat), slope (altitude 1.6-3.3 m), nav4h (4 h, no images)")
+                        "strips, near-flat), slope (altitude 1.6-3.3 m), nav4h (4 h, no images), dive1k, dive5k, "
+                        "dive4h (the scale benchmark: ~1,180, ~5,650 and ~26,700 pairs at 340x256)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (the dive is deterministic for a seed)")
     parser.add_argument("--no-images", action="store_true", help="navigation and truth only; no rendering")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

@@ -82,6 +82,68 @@ def test_propose_gates_on_the_relative_uncertainty_of_correlated_poses(survey):
     assert true <= {(k.i, k.j) for k in joint}
 
 
+@pytest.mark.parametrize("with_samples", [False, True])
+def test_propose_equals_a_brute_force_gate_over_all_pairs(survey, with_samples):
+    """propose's array form (every pair in reach at once, the samples in blocks, the best few per first pose) picks
+    exactly what the gate picks when every pair is evaluated one by one, with pairs excluded, unequal uncertainties,
+    poses without an altitude and blocks smaller than the pairs."""
+    from core.trajectory import Trajectory
+    from stereo import loops
+    from stereo.loops import _footprint_errors, footprint_centres
+
+    s = survey
+    n = len(s.pairs)
+    rng = np.random.default_rng(7)
+    alt = np.full(n, s.altitude_m)
+    alt[::23] = np.nan
+    half = np.full(n, s.half_size_m) * rng.uniform(0.9, 1.1, n)
+    cfg = LoopConfig(max_candidates_per_pair=2)
+    sig = rng.uniform(0.02, 0.3, n)
+    cov = np.zeros((n, 6, 6))
+    cov[:, :3, :3] = np.eye(3) * 1e-6
+    cov[:, 3:, 3:] = np.eye(3) * (sig ** 2)[:, None, None]
+    samples = rng.standard_normal((n, 32, 6)) * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))[:, None]
+    traj = Trajectory(s.dead_reckoning.stamp_s, s.dead_reckoning.world_T_x, cov,
+                      samples=samples if with_samples else None)
+    exclude = {(i, j) for i in range(0, n, 5) for j in range(i + cfg.min_index_gap, n, 7)}
+
+    old_block = loops._PAIRS_PER_BLOCK
+    loops._PAIRS_PER_BLOCK = 97
+    try:
+        got = [(k.i, k.j, k.separation_m, k.mahalanobis) for k in propose(traj, alt, half, cfg, exclude)]
+    finally:
+        loops._PAIRS_PER_BLOCK = old_block
+
+    # the same gate, pair by pair
+    ok = np.flatnonzero(np.isfinite(alt))
+    c = footprint_centres(traj.world_T_x[ok], alt[ok])[:, :2]
+    R = traj.world_T_x[ok, :3, :3]
+    P = (R @ cov[ok][:, 3:, 3:] @ np.swapaxes(R, 1, 2) + R @ cov[ok][:, :3, :3] @ np.swapaxes(R, 1, 2)
+         * (alt[ok] ** 2)[:, None, None])[:, :2, :2]
+    sig_max = np.sqrt(np.linalg.eigvalsh(P)[:, -1])
+    d_ov = 2 * (1 - cfg.footprint_overlap) * half[ok]
+    reach = d_ov + cfg.gate_sigma * (sig_max + sig_max.max()) + d_ov.max()
+    dc = _footprint_errors(traj.world_T_x[ok], samples[ok], alt[ok]) if with_samples else None
+    best: dict[int, list] = {}
+    for a in range(len(ok)):
+        for b in range(a + 1, len(ok)):
+            i, j = int(ok[a]), int(ok[b])
+            v = c[b] - c[a]
+            d = float(np.linalg.norm(v))
+            if j - i < cfg.min_index_gap or (i, j) in exclude or d > reach[a]:
+                continue
+            u = v / max(d, 1e-12)
+            s2 = float(np.mean(((dc[b] - dc[a]) @ u) ** 2)) if with_samples else float(u @ (P[a] + P[b]) @ u)
+            excess = max(0.0, d - 0.5 * (d_ov[a] + d_ov[b]))
+            m = excess / np.sqrt(s2) if excess > 0 else 0.0
+            if m <= cfg.gate_sigma:
+                best.setdefault(i, []).append((m, d, j))
+    want = [(i, j, d, m) for i in sorted(best) for m, d, j in sorted(best[i])[:cfg.max_candidates_per_pair]]
+    assert len(got) > 50
+    assert [(i, j) for i, j, _, _ in got] == [(i, j) for i, j, _, _ in want]
+    np.testing.assert_allclose([g[2:] for g in got], [w[2:] for w in want], rtol=1e-9, atol=1e-12)
+
+
 def test_relative_prior_matches_truth_within_covariance(survey):
     s = survey
     T, C = relative_prior(s.dead_reckoning, 5, 60)
