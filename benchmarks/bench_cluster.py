@@ -9,9 +9,8 @@ a loopback cluster of one scheduler and one `dask worker --nworkers 2 --nthreads
 fresh loopback cluster on which one worker process is killed with SIGKILL in the middle of stereo_pairs and, once its
 nanny has started a new one, in the middle of texture (products-cluster-killed). It prints each run's wall time, when
 each kill happened, and how many products (files outside reports/, logs/, .cache/, report*, and no .key files) differ
-from the local run's, byte for byte. The local run is a local cluster, not a serial run (--workers 1): items that run
-in the driver use an OpenBLAS thread per core, where a nanny's worker has one, and a threaded dot product rounds
-differently (evaluation/truth.json's colour RMSE with a gain alone, in its last digit).
+from the local run's, byte for byte. The local run is a local cluster of --workers workers (2; 1 is a serial run,
+whose items run in the driver under one BLAS thread, as on a worker).
 """
 
 from __future__ import annotations

@@ -3,11 +3,12 @@
 Run by hand (it asserts nothing):
     .venv/bin/python benchmarks/bench_process.py --preset survey --dir /tmp/bench-survey
     .venv/bin/python benchmarks/bench_process.py --dir /tmp/bench-survey --scheduler-loopback   # 2-worker cluster
-    # the scale benchmark (#17): three sizes at 340x256, then their table side by side
-    .venv/bin/python benchmarks/bench_process.py --preset survey --set resolution=340x256 --dir /tmp/s1
-    .venv/bin/python benchmarks/bench_process.py --preset dive5k --dir /tmp/s2
-    .venv/bin/python benchmarks/bench_process.py --preset dive4h --dir /tmp/s3
-    .venv/bin/python benchmarks/bench_process.py --sizes /tmp/s1 /tmp/s2 /tmp/s3
+    # the scale benchmark (#17): three sizes at 340x256 with a Sirius image's features per pixel, side by side
+    F="--process-set stereo.features.n_features=750 --label scale"
+    .venv/bin/python benchmarks/bench_process.py --preset dive1k --dir /tmp/s1 $F
+    .venv/bin/python benchmarks/bench_process.py --preset dive5k --dir /tmp/s2 $F
+    .venv/bin/python benchmarks/bench_process.py --preset dive4h --dir /tmp/s3 $F
+    .venv/bin/python benchmarks/bench_process.py --sizes /tmp/s1 /tmp/s2 /tmp/s3 --label scale
 
 It simulates the dive once (kept in --dir), then processes it into a fresh products folder and prints, per stage,
 wall time, pairs per second, the driver's peak RSS (from the stage reports) and the peak RSS of the driver and all
@@ -119,8 +120,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--scheduler-loopback", action="store_true", help="run on a separate 2-worker Dask cluster")
     ap.add_argument("--set", dest="sim_set", action="append", default=[], help="simulation overrides")
+    ap.add_argument("--process-set", dest="process_set", action="append", default=[], metavar="KEY=VALUE",
+                    help="processing overrides, as `seafloor process --set` (the same for every size compared)")
+    ap.add_argument("--label", default=None, help="products-bench-LABEL and bench-memory-LABEL.csv (default: "
+                    "local or cluster)")
     ap.add_argument("--sizes", nargs="+", metavar="DIVE",
-                    help="print the markdown table of earlier runs on these dives (sizes side by side) and exit")
+                    help="print the markdown table of earlier runs on these dives (sizes side by side) and exit; "
+                         "DIVE@LABEL reads that dive's run of another --label")
     ap.add_argument("--table-only", action="store_true",
                     help="print the table of an earlier run (its reports and memory samples) without processing")
     args = ap.parse_args()
@@ -131,7 +137,8 @@ def main() -> None:
 
     configure_logging(quiet=True)
     if args.sizes:
-        print(sizes_table([Path(d) for d in args.sizes], "cluster" if args.scheduler_loopback else "local"))
+        print(sizes_table([Path(d) for d in args.sizes], args.label or ("cluster" if args.scheduler_loopback
+                                                                         else "local")))
         return
     dive = Path(args.dir)
     if not (dive / "dive.yaml").exists():
@@ -143,7 +150,7 @@ def main() -> None:
         if rc:
             sys.exit(rc)
         print(f"simulated {args.preset} in {time.perf_counter() - t:.0f} s")
-    label = "cluster" if args.scheduler_loopback else "local"
+    label = args.label or ("cluster" if args.scheduler_loopback else "local")
     out = dive / f"products-bench-{label}"
     memory_csv = dive / f"bench-memory-{label}.csv"
     wall = None
@@ -159,14 +166,15 @@ def main() -> None:
         sampler.start()
         try:
             t0 = time.perf_counter()
-            process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers)
+            process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers,
+                         overrides=args.process_set)
             wall = time.perf_counter() - t0
         finally:
             sampler.stop()
             for p in procs:
                 p.terminate()
     n_pairs, rows = stage_rows(dive, out, sampler)
-    print(f"\n{args.preset}: {n_pairs} pairs, {os.cpu_count()} cores, "
+    print(f"\n{dive.name}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")
     print(f"{'stage':16s} {'wall s':>8s} {'pairs/s':>8s} {'driver max so far MB':>21s} {'all processes peak MB':>22s}"
           f" {'cores busy':>10s}")
@@ -206,7 +214,8 @@ def sizes_table(dives: list[Path], label: str = "local") -> str:
     smallest's."""
     runs = []
     for d in dives:
-        out, mem = d / f"products-bench-{label}", d / f"bench-memory-{label}.csv"
+        d, lab = (Path(str(d).rsplit("@", 1)[0]), str(d).rsplit("@", 1)[1]) if "@" in str(d) else (d, label)
+        out, mem = d / f"products-bench-{lab}", d / f"bench-memory-{lab}.csv"
         sampler = _MemorySampler.load(mem)
         n, rows = stage_rows(d, out, sampler)
         runs.append((d.name, n, {r["stage"]: r for r in rows}, sampler))

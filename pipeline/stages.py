@@ -182,14 +182,19 @@ class Context:
                    disable=None)
         try:
             if self.client is None:
+                from threadpoolctl import threadpool_limits
+
                 for it in items:
-                    if name is None:
-                        out = fn(it, *args)
-                    else:
-                        try:
+                    # one BLAS thread, as on a worker: a threaded BLAS splits long dot products differently, and
+                    # the serial run's figures would differ from a cluster's in the last digit
+                    with threadpool_limits(1, user_api="blas"):
+                        if name is None:
                             out = fn(it, *args)
-                        except Exception as e:  # noqa: BLE001 - one bad item never stops a dive
-                            out = self._failed(it, name, e)
+                        else:
+                            try:
+                                out = fn(it, *args)
+                            except Exception as e:  # noqa: BLE001 - one bad item never stops a dive
+                                out = self._failed(it, name, e)
                     bar.update(1)
                     yield out
                 return

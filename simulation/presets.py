@@ -114,33 +114,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 2 cores. Every stage still sees every pair, cell and tile of the real dive; only the pixels per pair shrink.
     # The three sizes share the line spacing (so the overlaps, the closures and the views per pair and per cell
     # are alike) and differ in extent only.
-    "dive4h": {
-        "name": "dive4h",
-        "camera": {"width_px": 340, "height_px": 256},
-        "survey": {"pattern": "lawnmower", "length_m": 110.0, "width_m": 90.0, "lines": 32, "cross_lines": True},
-        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
-        "vehicle": {"surface_time_s": 10.0},
-        "noise": {"dvl_dropouts_per_hour": 2.0},
-        "render": {"workers": 2},
-    },
-    "dive5k": {
-        "name": "dive5k",
-        "camera": {"width_px": 340, "height_px": 256},
-        "survey": {"pattern": "lawnmower", "length_m": 50.0, "width_m": 40.0, "lines": 15, "cross_lines": True},
-        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
-        "vehicle": {"surface_time_s": 10.0},
-        "noise": {"dvl_dropouts_per_hour": 2.0},
-        "render": {"workers": 2},
-    },
-    "dive1k": {
-        "name": "dive1k",
-        "camera": {"width_px": 340, "height_px": 256},
-        "survey": {"pattern": "lawnmower", "length_m": 21.4, "width_m": 17.1, "lines": 7, "cross_lines": True},
-        "terrain": {"cell_m": 0.04, "margin_m": 3.0},
-        "vehicle": {"surface_time_s": 10.0},
-        "noise": {"dvl_dropouts_per_hour": 2.0},
-        "render": {"workers": 2},
-    },
+    **{name: {"name": name, "camera": {"width_px": 340, "height_px": 256},
+              "survey": {"pattern": "lawnmower", "length_m": length, "width_m": width, "lines": lines,
+                         "cross_lines": True},
+              "terrain": {"cell_m": 0.04, "margin_m": 3.0}, "vehicle": {"surface_time_s": 10.0},
+              "noise": {"dvl_dropouts_per_hour": 2.0}, "render": {"workers": 2}}
+       for name, length, width, lines in [("dive4h", 110.0, 90.0, 32), ("dive5k", 50.0, 40.0, 15),
+                                          ("dive1k", 21.4, 17.1, 7)]},
 }
 
 

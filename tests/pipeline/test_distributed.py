@@ -1,45 +1,12 @@
 """A real Dask scheduler and workers as separate processes on loopback run per-item work like a serial run."""
 
 import os
-import subprocess
-import sys
-import time
 
 import numpy as np
-import pytest
 
 from pipeline.config import load_config
 from pipeline.dive import Dive
 from pipeline.stages import Context
-
-
-@pytest.fixture
-def loopback_cluster(tmp_path):
-    sched_file = tmp_path / "scheduler.json"
-    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
-    try:
-        for _ in range(200):
-            if sched_file.exists() and sched_file.stat().st_size > 0:
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail("dask scheduler did not start")
-        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
-                                       str(sched_file), "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
-                                       "--host", "127.0.0.1"],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
-        yield sched_file
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
 
 
 def test_map_on_separate_scheduler_and_workers_matches_serial(tmp_path, loopback_cluster):
@@ -55,7 +22,7 @@ def test_map_on_separate_scheduler_and_workers_matches_serial(tmp_path, loopback
     items = [rng.normal(size=(50, 3)) for _ in range(12)]
     rotations = rpy_to_matrix_batch(*rng.normal(size=(3, 4)))
     serial = ctx.map(_rotate_all, items, rotations)
-    address = json.loads(loopback_cluster.read_text())["address"]
+    address = loopback_cluster.address
     assert address.startswith("tcp://127.0.0.1:")
     with Client(address, timeout="30s") as client:
         client.wait_for_workers(2, timeout=60)
@@ -107,7 +74,7 @@ def test_process_on_loopback_cluster_matches_serial(tiny_dive, tmp_path, loopbac
 
     serial, cluster = tmp_path / "serial", tmp_path / "cluster"
     process_dive(str(tiny_dive), out=str(serial), stop="pair_meshes", workers=1)
-    address = json.loads(loopback_cluster.read_text())["address"]
+    address = loopback_cluster.address
     process_dive(str(tiny_dive), out=str(cluster), stop="pair_meshes", scheduler=address)
 
     def result(products, stage):

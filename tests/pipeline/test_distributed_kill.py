@@ -2,7 +2,6 @@
 byte for byte, also when a worker process is killed (SIGKILL) in the middle of stereo_pairs and of texture: the nanny
 starts a new worker and the scheduler reruns the tasks that the dead one held."""
 
-import hashlib
 import json
 import os
 import signal
@@ -15,20 +14,6 @@ import psutil
 import pytest
 
 from pipeline.dive import CELL_SUFFIXES, Dive
-
-# as tests/pipeline/test_interrupt.py: bookkeeping that differs between any two runs
-VOLATILE = ("reports/", "logs/", ".cache/", "report.html", "report/")
-
-
-def _digest(products: Path) -> dict[str, str]:
-    out = {}
-    for p in sorted(products.rglob("*")):
-        rel = p.relative_to(products).as_posix()
-        # .key files are bookkeeping (they hold the inputs' mtimes), not products.
-        if p.is_file() and not rel.startswith(VOLATILE) and rel not in VOLATILE and not rel.endswith(".key"):
-            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
 
 def _assert_same(got: dict[str, str], expected: dict[str, str]) -> None:
     assert sorted(got.keys() - expected.keys()) == [], "files that the local run did not write"
@@ -49,56 +34,26 @@ def _stderr(out: Path) -> str:
 
 
 @pytest.fixture(scope="module")
-def reference(tiny_dive, tmp_path_factory) -> dict[str, str]:
-    """The products of a run on a local cluster of two workers. Not a serial run: its items run in the driver, whose
-    OpenBLAS has a thread per core where a nanny's worker has one, and a threaded dot product rounds differently
-    (evaluation/truth.json's colour RMSE with a gain alone differs in its last digit)."""
+def reference(tiny_dive, tmp_path_factory, products_digest) -> dict[str, str]:
+    """The products of a serial run (--workers 1): its items run in the driver, under one BLAS thread as on a
+    worker (a threaded dot product rounds differently: evaluation/truth.json's colour RMSE with a gain alone
+    differed in its last digit before Context.imap's serial path held BLAS to one thread)."""
     out = tmp_path_factory.mktemp("kill") / "local"
-    p = _process(tiny_dive, out, "--workers", "2")
+    p = _process(tiny_dive, out, "--workers", "1")
     assert p.wait(timeout=900) == 0, _stderr(out)
-    digest = _digest(out)
+    digest = products_digest(out)
     assert "meshing/model.ply" in digest and "ortho/orthomosaic.tif" in digest
     return digest
 
 
-@pytest.fixture
-def cluster(tmp_path):
-    """(address, worker process-tree root): a scheduler and one `dask worker --nworkers 2 --nthreads 1`, whose two
-    nannies each run one worker process (as test_distributed.py's loopback_cluster)."""
-    sched_file = tmp_path / "scheduler.json"
-    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
-    try:
-        for _ in range(200):
-            if sched_file.exists() and sched_file.stat().st_size > 0:
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail("dask scheduler did not start")
-        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
-                                       str(sched_file), "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
-                                       "--host", "127.0.0.1"],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
-        yield json.loads(sched_file.read_text())["address"], procs[1]
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-
-
 @pytest.mark.slow
-def test_process_on_loopback_cluster_gives_local_products(tiny_dive, tmp_path, cluster, reference):
-    address, _ = cluster
+def test_process_on_loopback_cluster_gives_local_products(tiny_dive, tmp_path, loopback_cluster, reference,
+                                                          products_digest):
+    address = loopback_cluster.address
     out = tmp_path / "cluster"
     p = _process(tiny_dive, out, "--scheduler", address)
     assert p.wait(timeout=900) == 0, _stderr(out)
-    _assert_same(_digest(out), reference)
+    _assert_same(products_digest(out), reference)
 
 
 def _worker_pids(client, gone: str | None = None, timeout_s: float = 120) -> dict[str, int]:
@@ -128,13 +83,14 @@ def _kill_busy_worker(client, task_prefix: str, prefer: set[int]) -> tuple[str, 
 
 
 @pytest.mark.slow
-def test_worker_killed_mid_stage_on_loopback_cluster_gives_local_products(tiny_dive, tmp_path, cluster, reference):
+def test_worker_killed_mid_stage_on_loopback_cluster_gives_local_products(tiny_dive, tmp_path, loopback_cluster,
+                                                                          reference, products_digest):
     """One worker process is killed while stereo_pairs runs and, once the nanny has started its successor, one while
     texture runs; each kill must land inside the stage (some of its items done, not all, its report not written) on
     a worker that was running one of its tasks."""
     from dask.distributed import Client
 
-    address, worker_cli = cluster
+    address, worker_cli = loopback_cluster.address, loopback_cluster.worker
     out = tmp_path / "killed"
     dive = Dive(tiny_dive, out)
     n_pairs = sum(1 for k in reference if k.startswith("stereo/pairs/"))
@@ -186,4 +142,4 @@ def test_worker_killed_mid_stage_on_loopback_cluster_gives_local_products(tiny_d
     # the killed tasks were redone, not left out
     texture = json.loads(dive.stage_report("texture").read_text())["result"]
     assert texture["n_cells"] == n_cells and not texture.get("failed") and not texture["skipped"], texture
-    _assert_same(_digest(out), reference)
+    _assert_same(products_digest(out), reference)

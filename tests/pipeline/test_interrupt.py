@@ -1,6 +1,5 @@
 """Killing `seafloor process` at any point and running it again gives the products of an uninterrupted run."""
 
-import hashlib
 import os
 import signal
 import subprocess
@@ -9,19 +8,6 @@ import time
 from pathlib import Path
 
 import pytest
-
-VOLATILE = ("reports/", "logs/", ".cache/", "report.html", "report/")
-
-
-def _digest(products: Path) -> dict[str, str]:
-    out = {}
-    for p in sorted(products.rglob("*")):
-        rel = p.relative_to(products).as_posix()
-        # .key files are bookkeeping (they hold the inputs' mtimes), not products.
-        if p.is_file() and not rel.startswith(VOLATILE) and rel not in VOLATILE and not rel.endswith(".key"):
-            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
 
 def _process(dive: Path, out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "pipeline.cli", "-q", "process", str(dive), "--out", str(out),
@@ -45,11 +31,11 @@ def _n_files(folder: Path) -> int:
 
 
 @pytest.mark.slow
-def test_killed_runs_resume_to_identical_products(tiny_dive, tmp_path):
+def test_killed_runs_resume_to_identical_products(tiny_dive, tmp_path, products_digest):
     ref = tmp_path / "ref"
     p = _process(tiny_dive, ref)
     assert p.wait(timeout=900) == 0, p.stderr.read().decode()
-    expected = _digest(ref)
+    expected = products_digest(ref)
     assert "nav/slam.tum" in expected and "meshing/model.ply" in expected
 
     out = tmp_path / "killed"
@@ -70,7 +56,7 @@ def test_killed_runs_resume_to_identical_products(tiny_dive, tmp_path):
     assert killed >= 3
     p = _process(tiny_dive, out)
     assert p.wait(timeout=900) == 0, p.stderr.read().decode()
-    got = _digest(out)
+    got = products_digest(out)
     assert got.keys() == expected.keys()
     differ = [k for k in expected if got[k] != expected[k]]
     assert not differ, f"products differ from the uninterrupted run: {differ[:10]}"

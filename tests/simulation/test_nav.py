@@ -233,6 +233,23 @@ def test_nav4h_is_fast_and_long():
     assert wall < 30.0, f"nav4h took {wall:.1f} s"
 
 
+def test_scale_presets_share_the_line_spacing_and_grow_in_extent():
+    """dive1k, dive5k and dive4h (the scale benchmark) differ in extent only: the same legs' spacing both ways, the
+    same camera, and about 1.2k, 5.7k and 26.7k pairs (the whole dive: 3.5-4 h)."""
+    from simulation.presets import make_config
+
+    cfgs = [make_config(p) for p in ("dive1k", "dive5k", "dive4h")]
+    for c in cfgs:
+        assert (c.camera.width_px, c.camera.height_px) == (340, 256) and c.images and c.survey.cross_lines
+    spacing = [(c.survey.length_m / (c.survey.lines - 1), c.survey.width_m / (c.survey.lines - 1)) for c in cfgs]
+    np.testing.assert_allclose(spacing, [spacing[0]] * 3, rtol=0.03)
+    small = simulation.simulate_nav("dive1k", 0)
+    assert 1_000 < len(small.truth_cam) < 1_400
+    whole = simulation.simulate_nav("dive4h", 0)
+    hours = (whole.truth_cam.stamp_s[-1] - whole.truth_cam.stamp_s[0]) / 3600
+    assert 25_000 < len(whole.truth_cam) < 28_000 and 3.5 < hours < 4.0
+
+
 def test_every_config_field_has_a_docstring():
     import dataclasses
 
