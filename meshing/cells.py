@@ -45,6 +45,15 @@ def overlaps(a: tuple[float, float, float, float], b: tuple[float, float, float,
     return a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]
 
 
+def overlapping(boxes: np.ndarray, box: tuple[float, float, float, float]) -> list[int]:
+    """Indices of the finite boxes (N, 4) that overlap `box` (touching included): overlaps() on all at once, for
+    the loops over cells or tiles that test every pair's box (in Python they grew with the square of a dive)."""
+    B = np.asarray(boxes, float).reshape(-1, 4)
+    hit = np.all(np.isfinite(B), axis=1) & (B[:, 0] <= box[2]) & (box[0] <= B[:, 2]) & (B[:, 1] <= box[3]) \
+        & (box[1] <= B[:, 3])
+    return np.flatnonzero(hit).tolist()
+
+
 def occupied_cells(vertices_xy: np.ndarray, cell_size_m: float) -> np.ndarray:
     """(K, 2) int indices (i, j) of the cells that hold any of the points."""
     if len(vertices_xy) == 0:
@@ -74,15 +83,11 @@ def plan_cells(pair_bounds_xy: list[tuple[float, float, float, float]], cfg: Mes
         for i in range(int(np.floor(b[0] / s)), int(np.floor(b[2] / s)) + 1):
             for j in range(int(np.floor(b[1] / s)), int(np.floor(b[3] / s)) + 1):
                 cells.setdefault((i, j), [])
-    # overlaps() with every pair's box at once: a loop in Python over cells x pairs grew with the square of a dive
     B = np.asarray(pair_bounds_xy, float).reshape(-1, 4)
-    usable = np.all(np.isfinite(B), axis=1)
     out = []
     for (i, j) in sorted(cells):
         cell = Cell(i, j, s, cfg.cell_margin_m)
-        x0, y0, x1, y1 = cell.fuse_bounds
-        hit = usable & (B[:, 0] <= x1) & (x0 <= B[:, 2]) & (B[:, 1] <= y1) & (y0 <= B[:, 3])
-        out.append((cell, np.flatnonzero(hit).tolist()))
+        out.append((cell, overlapping(B, cell.fuse_bounds)))
     return out
 
 

@@ -764,7 +764,7 @@ def _ortho_tile_item(item: dict, grid, frame, cfg, settings: dict) -> dict:
 def ortho(ctx) -> dict:
     """Orthomosaic (RGB COG) and bathymetry (depth, uncertainty, count), each tile by tile (Dive.ortho_tile)."""
     from core.formats.ply import read_ply
-    from meshing.cells import overlaps
+    from meshing.cells import overlapping, overlaps
     from meshing.ortho import MapGrid, make_grid, tiles
 
     cfg = ctx.cfg.mesh
@@ -799,7 +799,6 @@ def ortho(ctx) -> dict:
                     grid.epsg)
     # Tiles chosen and blended from the views need a margin for the blending pyramid; atlas lookups do not
     margin_px = 2 ** cfg.blend_levels * 2 if cfg.ortho_source == "views" else 0
-    # every pair's box tested against a tile at once (a loop in Python over tiles x pairs grew with a dive's square)
     pair_bounds = np.asarray([r["bounds_xy"] for r in index], float).reshape(-1, 4)
     items = []
     for k, (rows, cols, inner_r, inner_c) in enumerate(tiles(grid, tile, margin_px)):
@@ -808,8 +807,7 @@ def ortho(ctx) -> dict:
         n, e = grid.local_ne(frame, rr, cc)
         tb = (float(n.min()), float(e.min()), float(n.max()), float(e.max()))
         near = _cells_near(cell_plys, tb, 0.3)
-        members = np.flatnonzero((pair_bounds[:, 0] <= tb[2]) & (tb[0] <= pair_bounds[:, 2])
-                                 & (pair_bounds[:, 1] <= tb[3]) & (tb[1] <= pair_bounds[:, 3])).tolist()
+        members = overlapping(pair_bounds, tb)
         r0, c0 = rows.start + inner_r.start, cols.start + inner_c.start
         br = (r0 // ratio, -(-(rows.start + inner_r.stop) // ratio))
         bc = (c0 // ratio, -(-(cols.start + inner_c.stop) // ratio))

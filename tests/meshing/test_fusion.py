@@ -104,3 +104,18 @@ def test_canonical_order_does_not_depend_on_vertex_order_even_with_coincident_ve
         inv = np.argsort(p)
         Vp, Fp = canonical_order(V2[p], inv[F2])
         assert np.array_equal(Vp, ref[0]) and np.array_equal(Fp, ref[1])
+
+
+def test_overlapping_is_overlaps_on_every_finite_box():
+    from meshing.cells import overlapping, overlaps
+
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(0, 10, (500, 2))
+    boxes = np.column_stack([lo, lo + rng.uniform(0, 3, (500, 2))])
+    boxes[::50] = (np.inf, np.inf, -np.inf, -np.inf)  # a pair without geometry
+    boxes[7] = (np.nan, 0, 1, 1)
+    boxes[8] = (2.0, 2.0, 4.0, 4.0)  # touches the query box's corner
+    for box in [(4.0, 4.0, 6.0, 5.0), (-1.0, -1.0, 0.0, 0.0), (0.0, 0.0, 20.0, 20.0)]:
+        want = [k for k, b in enumerate(boxes) if np.all(np.isfinite(b)) and overlaps(tuple(b), box)]
+        assert overlapping(boxes, box) == want
+    assert 8 in overlapping(boxes, (4.0, 4.0, 6.0, 5.0))
