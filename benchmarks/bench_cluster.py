@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import os
 import shutil
 import signal
@@ -26,7 +25,9 @@ import sys
 import time
 from pathlib import Path
 
-VOLATILE = ("reports/", "logs/", ".cache/", "report.html", "report/")  # as tests/pipeline/test_interrupt.py
+from bench_process import loopback_cluster, stop_cluster  # the script beside this one
+
+VOLATILE = ("reports/", "logs/", ".cache/", "report.html", "report/")  # as tests/pipeline/conftest.py
 
 
 def _digest(products: Path) -> dict[str, str]:
@@ -36,33 +37,6 @@ def _digest(products: Path) -> dict[str, str]:
         if p.is_file() and not rel.startswith(VOLATILE) and rel not in VOLATILE and not rel.endswith(".key"):
             out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out
-
-
-def _loopback_cluster(tmp: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
-    """As benchmarks/bench_process.py's."""
-    sched_file = tmp / "scheduler.json"
-    sched_file.unlink(missing_ok=True)
-    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
-    while not (sched_file.exists() and sched_file.stat().st_size):
-        time.sleep(0.1)
-    procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
-                                   str(sched_file), "--nworkers", str(n_workers), "--nthreads", "1",
-                                   "--no-dashboard", "--host", "127.0.0.1"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
-    return json.loads(sched_file.read_text())["address"], procs
-
-
-def _stop(procs: list[subprocess.Popen]) -> None:
-    for p in reversed(procs):
-        p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            p.kill()
 
 
 def _process(dive: Path, out: Path, *extra: str) -> subprocess.Popen:
@@ -133,18 +107,18 @@ def main() -> None:
     rcs["local"] = _process(dive, outs["local"], "--workers", str(args.workers)).wait()
     walls["local"] = time.perf_counter() - t0
 
-    address, procs = _loopback_cluster(dive, args.workers)
+    address, procs = loopback_cluster(dive, args.workers)
     try:
         t0 = time.perf_counter()
         rcs["plain"] = _process(dive, outs["plain"], "--scheduler", address).wait()
         walls["plain"] = time.perf_counter() - t0
     finally:
-        _stop(procs)
-    address, procs = _loopback_cluster(dive, args.workers)  # a fresh one: no worker restarted yet
+        stop_cluster(procs)
+    address, procs = loopback_cluster(dive, args.workers)  # a fresh one: no worker restarted yet
     try:
         rcs["killed"], walls["killed"], kills = _run_killing(dive, outs["killed"], address, args.workers)
     finally:
-        _stop(procs)
+        stop_cluster(procs)
 
     from pipeline.dive import CELL_SUFFIXES, Dive
 

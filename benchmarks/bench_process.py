@@ -98,19 +98,32 @@ class _MemorySampler:
         return sum(inside) / len(inside) if inside else float("nan")
 
 
-def _loopback_cluster(tmp: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
+def loopback_cluster(tmp: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
+    """A Dask scheduler and `dask worker --nworkers n_workers --nthreads 1` as separate processes on loopback: (the
+    scheduler's address, the processes; stop them with stop_cluster)."""
     sched_file = tmp / "scheduler.json"
     sched_file.unlink(missing_ok=True)
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
     procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
                                "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
     while not (sched_file.exists() and sched_file.stat().st_size):
         time.sleep(0.1)
     procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
                                    str(sched_file), "--nworkers", str(n_workers), "--nthreads", "1",
                                    "--no-dashboard", "--host", "127.0.0.1"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
     return json.loads(sched_file.read_text())["address"], procs
+
+
+def stop_cluster(procs: list[subprocess.Popen]) -> None:
+    for p in reversed(procs):
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
 
 
 def main() -> None:
@@ -161,7 +174,7 @@ def main() -> None:
         procs: list[subprocess.Popen] = []
         scheduler = None
         if args.scheduler_loopback:
-            scheduler, procs = _loopback_cluster(dive, args.workers)
+            scheduler, procs = loopback_cluster(dive, args.workers)
         sampler = _MemorySampler(memory_csv)
         sampler.start()
         try:
@@ -171,8 +184,7 @@ def main() -> None:
             wall = time.perf_counter() - t0
         finally:
             sampler.stop()
-            for p in procs:
-                p.terminate()
+            stop_cluster(procs)
     n_pairs, rows = stage_rows(dive, out, sampler)
     print(f"\n{dive.name}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")
