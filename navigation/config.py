@@ -57,8 +57,11 @@ class NavConfig:
     """Where dead reckoning starts: the first USBL/GPS fix (median of the first few) or the dive origin (0, 0)."""
 
     # --- graph ---
-    usbl_mode: Literal["all", "descent_ascent", "none"] = "descent_ascent"
-    """Which USBL fixes the nav-only SLAM uses: all, only those before the first / after the last image, or none."""
+    usbl_mode: Literal["all", "descent_ascent", "none"] = "all"
+    """Which USBL fixes the nav-only SLAM uses: all, only those before the first / after the last image, or none.
+    With fixes only at the ends, the dead reckoning's heading-dependent compass error goes unchecked over the survey
+    and its covariance does not cover it, so the loop-closure proposals search the wrong places on long dives
+    (docs/navigation.md, "USBL modes")."""
     robust_kernel: Literal["huber", "cauchy", "geman_mcclure"] = "cauchy"
     """M-estimator of the USBL and loop-closure factors."""
     robust_k: float = 3.0

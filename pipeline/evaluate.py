@@ -151,6 +151,12 @@ def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray,
     It stands in for a raycasting scene of the model, whose build for a survey model (15 M triangles) costs far more
     than a few 100,000 vertical rays are worth: the model's triangles (~1 cm) are far smaller than the lattice, so
     most hold no node."""
+    return lattice_depths_of([(vertices, faces)], north_m, east_m, grid_m)
+
+
+def lattice_depths_of(meshes, north_m: np.ndarray, east_m: np.ndarray, grid_m: float) -> np.ndarray:
+    """lattice_depths of the first surface from above of several meshes together ((vertices, faces) each, one at a
+    time in memory: a generator may read them)."""
     from meshing.raster import barycentric, lattice_candidates
 
     ne = np.column_stack([north_m, east_m]).astype(float)
@@ -162,18 +168,19 @@ def lattice_depths(vertices: np.ndarray, faces: np.ndarray, north_m: np.ndarray,
         raise ValueError(f"lattice_depths: the points are not on a lattice of {grid_m} m")
     shape = ij.max(axis=0) + 1
     z_first = np.full(shape, np.inf)
-    V = np.asarray(vertices, float)
-    va, vb = (V[:, 0] - origin[0]) / grid_m, (V[:, 1] - origin[1]) / grid_m  # lattice units: nodes are integers
-    for c0 in range(0, len(faces), 2_000_000):  # bounds the corner arrays (a survey model has 15 M triangles)
-        f = np.asarray(faces[c0:c0 + 2_000_000], np.int64).T
-        ca, cb = va[f], vb[f]
-        for t, i, j in lattice_candidates(ca, cb, tuple(shape)):
-            w1, w2 = barycentric(ca[:, t], cb[:, t], i, j)
-            eps = 1e-9  # a node on an edge belongs to both triangles (triangles seen edge-on have NaN weights)
-            ok = (w1 >= -eps) & (w2 >= -eps) & (w1 + w2 <= 1 + eps)
-            z = V[f[:, t[ok]], 2]
-            z = z[0] + w1[ok] * (z[1] - z[0]) + w2[ok] * (z[2] - z[0])
-            np.minimum.at(z_first, (i[ok], j[ok]), z)  # z down: the first surface from above is the least z
+    for vertices, faces in meshes:
+        V = np.asarray(vertices, float)
+        va, vb = (V[:, 0] - origin[0]) / grid_m, (V[:, 1] - origin[1]) / grid_m  # lattice units: nodes are integers
+        for c0 in range(0, len(faces), 2_000_000):  # bounds the corner arrays (a survey model has 15 M triangles)
+            f = np.asarray(faces[c0:c0 + 2_000_000], np.int64).T
+            ca, cb = va[f], vb[f]
+            for t, i, j in lattice_candidates(ca, cb, tuple(shape)):
+                w1, w2 = barycentric(ca[:, t], cb[:, t], i, j)
+                eps = 1e-9  # a node on an edge belongs to both triangles (triangles seen edge-on have NaN weights)
+                ok = (w1 >= -eps) & (w2 >= -eps) & (w1 + w2 <= 1 + eps)
+                z = V[f[:, t[ok]], 2]
+                z = z[0] + w1[ok] * (z[1] - z[0]) + w2[ok] * (z[2] - z[0])
+                np.minimum.at(z_first, (i[ok], j[ok]), z)  # z down: the first surface from above is the least z
     z = z_first[ij[:, 0], ij[:, 1]]
     z[~np.isfinite(z)] = np.nan
     return z
@@ -468,6 +475,13 @@ def model_colour_error(vertices: np.ndarray, colours: np.ndarray, truth_texture_
     for the map: in 4 cm ground blocks (mean vertex colour against the mean albedo at the vertices), per channel
     after a gain and offset. vertices: (N, 3) local NED in the truth's frame (aligned); unseen (black) vertices are
     left out."""
+    return model_colour_figures([model_colour_blocks(vertices, colours, truth_texture_path, frame)])
+
+
+def model_colour_blocks(vertices: np.ndarray, colours: np.ndarray, truth_texture_path: Path, frame) -> dict | None:
+    """model_colour_error's sums over the 4 cm blocks of some of the model's vertices (a cell's), which
+    model_colour_figures joins: block keys (B, 2), vertex counts (B,), colour and albedo sums (3, B); None when no
+    vertex is seen."""
     from pyproj import Transformer
     from scipy.ndimage import map_coordinates
 
@@ -476,7 +490,7 @@ def model_colour_error(vertices: np.ndarray, colours: np.ndarray, truth_texture_
     seen = col.sum(axis=1) > 0
     v, col = v[seen], col[seen]
     if len(v) == 0:
-        return {}
+        return None
     with open_geotiff(truth_texture_path) as t:
         x, y = Transformer.from_crs(frame.proj4, t.crs, always_xy=True).transform(v[:, 1], v[:, 0])
         cc, rr = ~t.transform * (np.asarray(x), np.asarray(y))
@@ -487,15 +501,122 @@ def model_colour_error(vertices: np.ndarray, colours: np.ndarray, truth_texture_
                       for b in range(3)])
     ok = truth.sum(axis=0) > 0
     key = np.floor(v[ok, :2] / COLOUR_BLOCK_M).astype(np.int64)
-    _, block = np.unique(key, axis=0, return_inverse=True)
+    keys, block = np.unique(key, axis=0, return_inverse=True)
     block = block.ravel()
-    n = np.bincount(block)
+    return {"keys": keys, "n": np.bincount(block, minlength=len(keys)),
+            "est": np.stack([np.bincount(block, col[ok, c], len(keys)) for c in range(3)]),
+            "truth": np.stack([np.bincount(block, truth[c, ok], len(keys)) for c in range(3)])}
+
+
+def model_colour_figures(parts) -> dict:
+    """model_colour_error's figures from the block sums of the model's parts (model_colour_blocks; a block that
+    straddles two parts is joined): blocks of at least 3 vertices."""
+    parts = [p for p in parts if p is not None and len(p["keys"])]
+    if not parts:
+        return {}
+    keys, block = np.unique(np.concatenate([p["keys"] for p in parts]), axis=0, return_inverse=True)
+    block = block.ravel()
+    n = np.bincount(block, np.concatenate([p["n"] for p in parts]), len(keys))
     keep = n >= 3
-    est = np.stack([np.bincount(block, col[ok, c]) for c in range(3)])[:, keep] / n[keep]
-    tru = np.stack([np.bincount(block, truth[c, ok]) for c in range(3)])[:, keep] / n[keep]
+    est, tru = (np.stack([np.bincount(block, np.concatenate([p[k][c] for p in parts]), len(keys))
+                          for c in range(3)])[:, keep] / n[keep] for k in ("est", "truth"))
     out = _affine_rmse(est, tru, "model")
     out["model colour blocks compared"] = int(keep.sum())
     return out
+
+
+def model_part_figures(cells, terrain_path: str | Path, imaged: np.ndarray, left_only: np.ndarray,
+                       truth_T_est: np.ndarray | None, truth_texture_path: Path | None, frame, share: float,
+                       grid_m: float = IMAGED_GRID_M, margin_m: float = 1.0) -> dict:
+    """The model's figures for some of its cells, for model_figures to join, so that no process holds the whole
+    model (a whole dive's is over 100 M vertices).
+
+    cells: (k, path) of each cell's coloured mesh, k its place among all the model's cells (it seeds the cell's
+    sample). share: the share of the model's vertices that mesh_error's sample takes (each cell samples its own,
+    so the sample does not depend on how the cells are grouped). The true terrain is cropped to the cells' extent
+    plus margin_m: a vertex's distance is exact while it is under margin_m.
+
+    Returns the sampled vertices' distances to the truth (unaligned and aligned), the depths of the model on the
+    lattice nodes of imaged + left_only inside the cells' extent (indices into their concatenation), and the
+    colour block sums (model_colour_blocks)."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    from core.formats.ply import read_ply
+
+    R, t = (np.eye(3), np.zeros(3)) if truth_T_est is None else (truth_T_est[:3, :3], truth_T_est[:3, 3])
+    meshes, samples = [], []
+    for k, path in cells:
+        V, F, C = read_ply(path)
+        pick = np.random.default_rng([0, int(k)]).random(len(V)) < share if share < 1 else slice(None)
+        samples.append(V[pick])
+        Va = V @ R.T + t
+        meshes.append((Va, F, C))
+    if not meshes or not sum(len(v) for v, _, _ in meshes):
+        return {}
+    lo = np.min([v[:, :2].min(axis=0) for v, _, _ in meshes if len(v)] +
+                [s[:, :2].min(axis=0) for s in samples if len(s)], axis=0)
+    hi = np.max([v[:, :2].max(axis=0) for v, _, _ in meshes if len(v)] +
+                [s[:, :2].max(axis=0) for s in samples if len(s)], axis=0)
+
+    def inside(p: np.ndarray, pad: float) -> np.ndarray:
+        return np.all((p[:, :2] >= lo - pad) & (p[:, :2] <= hi + pad), axis=1)
+
+    TV, TF, _ = read_ply(terrain_path)
+    scene = terrain_scene(Mesh(TV, TF[inside(TV, margin_m)[TF].any(axis=1)]))
+    near = imaged[inside(imaged, grid_m)]
+    tree = cKDTree(near[:, :2]) if len(near) else None
+
+    def distances(v: np.ndarray) -> np.ndarray:
+        if tree is None or not len(v):
+            return np.zeros(0, np.float32)
+        d_near, _ = tree.query(v[:, :2], distance_upper_bound=grid_m)
+        v = v[np.isfinite(d_near)].astype(np.float32)
+        return scene.compute_distance(o3d.core.Tensor(v)).numpy().astype(np.float32) if len(v) else v[:, 0]
+
+    sample_a = [s @ R.T + t for s in samples]
+    out = {"dist_unaligned": np.concatenate([distances(s) for s in samples]),
+           "dist": np.concatenate([distances(s) for s in sample_a])}
+    both = np.concatenate([imaged, left_only])
+    nodes = np.flatnonzero(inside(both, 0.0))
+    z = lattice_depths_of(((v, f) for v, f, _ in meshes), both[nodes, 0], both[nodes, 1], grid_m)
+    hit = np.isfinite(z)
+    out["z_nodes"], out["z"] = nodes[hit], z[hit]
+    out["colour"] = []
+    if truth_texture_path is not None:
+        for v, _, c in meshes:
+            if c is None:
+                continue
+            try:
+                out["colour"].append(model_colour_blocks(v, c, truth_texture_path, frame))
+            except (ValueError, np.linalg.LinAlgError) as e:  # the colour figures must not cost the others
+                logger.warning("evaluate: model colour blocks failed: %s", e)
+    return out
+
+
+def model_figures(parts: list[dict], imaged: np.ndarray, left_only: np.ndarray,
+                  grid_m: float = IMAGED_GRID_M) -> dict:
+    """The model's figures (mesh_error's, both coverage shares, the colour figures) from model_part_figures of
+    all its cells."""
+    parts = [p for p in parts if p]
+    figures: dict = {}
+    du = np.concatenate([p["dist_unaligned"] for p in parts]) if parts else np.zeros(0)
+    d = np.concatenate([p["dist"] for p in parts]) if parts else np.zeros(0)
+    figures["mesh_error_unaligned_median_m"] = float(np.median(du)) if len(du) else float("nan")
+    figures.update({"mesh_vertices_compared": int(len(d)),
+                    "mesh_error_median_m": float(np.median(d)) if len(d) else float("nan"),
+                    "mesh_error_p95_m": float(np.percentile(d, 95)) if len(d) else float("nan"),
+                    "imaged_area_m2": float(len(imaged) * grid_m**2)})
+    z = np.full(len(imaged) + len(left_only), np.nan)
+    for p in parts:
+        z[p["z_nodes"]] = np.fmin(z[p["z_nodes"]], p["z"])
+    figures["coverage_share"] = covered_share(z[:len(imaged)], imaged)
+    figures["coverage_share_of_left_image_area"] = covered_share(z[len(imaged):], left_only)
+    try:
+        figures.update(model_colour_figures([b for p in parts for b in p["colour"]]))
+    except (ValueError, np.linalg.LinAlgError) as e:  # the colour figures must not cost the others
+        logger.warning("evaluate: model colour figures failed: %s", e)
+    return figures
 
 
 def loop_closure_truth(rows, truth_cam, footprint_m: float, min_gap: int) -> dict:

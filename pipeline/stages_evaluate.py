@@ -13,8 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from core.atomic import atomic_write_text
+from core.errors import SeafloorError
 from pipeline.dive import TRAJECTORIES
 from pipeline.stages import Stage
+from pipeline.stages_mesh import CELL_PLAN_SETTINGS
 
 logger = logging.getLogger(__name__)
 
@@ -168,11 +170,22 @@ def evaluate(ctx) -> dict:
                 truth_T_est = metrics.umeyama_rigid(est.positions_xyz[ie], truth.positions_xyz[it])
                 figures["model placed by"] = stem
                 break
-        # Independent parts, one task each: two workers finish them together
-        parts = [k for k, p in products.items() if p.exists()]
-        for part in ctx.map(_evaluate_part, parts, products, str(terrain), _truth(dive, "texture"), grids,
-                            truth_T_est, dive.local_frame, truth.positions_xyz[:, :2], desc="evaluate", unit="part"):
-            figures.update(part)
+        # Independent parts, one task each: two workers finish them together. The model goes in groups of its
+        # cells, whose figures are joined here: no process holds the whole model.
+        parts: list = [k for k in ("ortho", "bathymetry") if products[k].exists()]
+        if products["model"].exists():
+            try:
+                groups, share = _model_groups(ctx)
+                parts += [{"cells": g, "share": share} for g in groups]
+            except SeafloorError as e:  # the other figures still count
+                logger.warning("evaluate: no model figures: %s", e)
+        model_parts = []
+        for part, got in zip(parts, ctx.map(_evaluate_part, parts, products, str(terrain), _truth(dive, "texture"),
+                                             grids, truth_T_est, dive.local_frame, truth.positions_xyz[:, :2],
+                                             desc="evaluate", unit="part")):
+            (model_parts.append if isinstance(part, dict) else figures.update)(got)
+        if model_parts:
+            figures.update(ev.model_figures(model_parts, grids["imaged"], grids["left_only"]))
 
     habitat = _habitat_figures(dive)
     figures.update(habitat)
@@ -269,17 +282,50 @@ def prepare_evaluate(ctx) -> list:
     return ctx.submit_map(_imaged_task, [str(ctx.dive.root)], str(ctx.dive.products))
 
 
-def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_texture: Path | None, grids: dict,
+MODEL_SAMPLE_VERTICES = 1_000_000
+"""mesh_error's sample of the model's vertices: a survey model has 8 M, a whole dive's over 100 M; the sample's
+median and 95th percentile are within about 0.1 % of the whole's."""
+
+MODEL_GROUP_VERTICES = 3_000_000
+"""The model's cells go to evaluate's tasks in groups of about this many vertices (one task's memory and time)."""
+
+
+def _model_groups(ctx) -> tuple[list[list[tuple[int, str]]], float]:
+    """The textured cells (those that model.ply joins) in groups of consecutive cells for _evaluate_part, and the
+    share of their vertices that mesh_error's sample takes."""
+    from core.formats.ply import ply_counts
+    from pipeline.stages_mesh import textured_cells
+
+    cells = textured_cells(ctx.dive, ctx.cfg.mesh)
+    sizes = [ply_counts(p)[0] for _, p in cells]
+    share = min(1.0, MODEL_SAMPLE_VERTICES / max(1, sum(sizes)))
+    groups: list[list[tuple[int, str]]] = []
+    n = MODEL_GROUP_VERTICES
+    for (k, p), size in zip(cells, sizes):
+        if n + size > MODEL_GROUP_VERTICES and (not groups or groups[-1]):
+            groups.append([])
+            n = 0
+        groups[-1].append((k, str(p)))
+        n += size
+    return groups, share
+
+
+def _evaluate_part(part, products: dict[str, Path], terrain: str, truth_texture: Path | None, grids: dict,
                    truth_T_est: np.ndarray | None, frame, camera_ne: np.ndarray | None = None) -> dict:
-    """The figures of the model ("model": error against the terrain, coverage), of the bathymetry or of the
-    orthomosaic (its placement, and its colours against the true albedo), each against the truth (products: the
-    paths of the three, by kind; grids: _imaged_task's; camera_ne: the true cameras' north/east)."""
+    """The figures of the bathymetry or of the orthomosaic (its placement, and its colours against the true
+    albedo), or a group of the model's cells' part of its figures (error against the terrain, coverage, colours;
+    ev.model_part_figures), each against the truth (part: "ortho", "bathymetry" or {"cells": [(k, path), ...],
+    "share": mesh_error's sample share}; products: the paths of the three, by kind; grids: _imaged_task's;
+    camera_ne: the true cameras' north/east)."""
     from core.formats.ply import read_ply
     from pipeline import evaluate as ev
 
     imaged, left_only = grids["imaged"], grids["left_only"]
+    if isinstance(part, dict):
+        return ev.model_part_figures(part["cells"], terrain, imaged, left_only, truth_T_est, truth_texture, frame,
+                                     part["share"])
     figures: dict = {}
-    if kind == "ortho":
+    if part == "ortho":
         if truth_texture is not None:
             figures.update(ev.ortho_geometric_error(products["ortho"], truth_texture, frame, truth_T_est,
                                                    grids["seafloor_depth_m"]))
@@ -291,29 +337,12 @@ def _evaluate_part(kind: str, products: dict[str, Path], terrain: str, truth_tex
                     logger.warning("evaluate: ortho colour figures failed: %s", e)
         return figures
     scene = ev.terrain_scene(ev.Mesh(*read_ply(terrain)[:2]))
-    if kind == "model":
-        v, f, colours = read_ply(products["model"])
-        figures["mesh_error_unaligned_median_m"] = ev.mesh_error(v, scene, imaged)["mesh_error_median_m"]
-        if truth_T_est is not None:
-            v = v @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
-        figures.update(ev.mesh_error(v, scene, imaged))
-        # both coverage figures from one rasterisation of the model onto the imaged points' lattice, in place of a
-        # raycasting scene of its triangles (slow to build for a survey's model)
-        both = np.concatenate([imaged, left_only])
-        z = ev.lattice_depths(v, f, both[:, 0], both[:, 1], ev.IMAGED_GRID_M)
-        figures["coverage_share"] = ev.covered_share(z[:len(imaged)], imaged)
-        figures["coverage_share_of_left_image_area"] = ev.covered_share(z[len(imaged):], left_only)
-        if truth_texture is not None and colours is not None:
-            try:
-                figures.update(ev.model_colour_error(v, colours, truth_texture, frame))
-            except (ValueError, np.linalg.LinAlgError) as e:  # the colour figures must not cost the others
-                logger.warning("evaluate: model colour figures failed: %s", e)
-        return figures
     figures.update(ev.bathymetry_error(products["bathymetry"], frame, scene, imaged,
                                        truth_T_est=truth_T_est))
     return figures
 
 
 STAGES = [Stage("evaluate", evaluate, [], OUTPUTS,
-                ["stereo.loops.min_index_gap", "nav.rpe_distance_m", "nav.crossover_radius_m"], True, prepare=prepare_evaluate,
+                ["stereo.loops.min_index_gap", "nav.rpe_distance_m", "nav.crossover_radius_m", *CELL_PLAN_SETTINGS],
+                True, prepare=prepare_evaluate,
                prepare_after="lod")]

@@ -363,6 +363,13 @@ def _cell_plan(dive, cfg) -> tuple[list[dict], list]:
     return index, plan
 
 
+def textured_cells(dive, cfg) -> list[tuple[int, Path]]:
+    """The coloured mesh of each textured cell (the parts that model.ply joins), with its place in the cell plan."""
+    _, plan = _cell_plan(dive, cfg)
+    cells = [(k, dive.cell_product(cell.name, "colour")) for k, (cell, _) in enumerate(plan)]
+    return [(k, p) for k, p in cells if p.exists()]
+
+
 def fuse(ctx) -> dict:
     """TSDF fusion in cells (Dive.cell_product(cell, "mesh")), stitched into the fused mesh."""
     from dataclasses import asdict

@@ -100,6 +100,22 @@ def _read_own_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | No
     return V, np.ascontiguousarray(faces["i"], np.int32).reshape(-1, 3), C
 
 
+def ply_counts(path) -> tuple[int, int]:
+    """The vertex and face counts in a PLY's header, without reading its body."""
+    import re
+
+    from core.errors import SensorDataError
+
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    end = head.find(b"end_header")
+    v = re.search(rb"element vertex (\d+)", head[:end])
+    fc = re.search(rb"element face (\d+)", head[:end])
+    if end < 0 or v is None:
+        raise SensorDataError(f"{path}: not a PLY mesh (no 'element vertex' in its header)")
+    return int(v[1]), int(fc[1]) if fc else 0
+
+
 def read_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Vertices (N, 3), triangles (M, 3) and vertex colours (N, 3) uint8 or None, of a PLY (any writer)."""
     import trimesh

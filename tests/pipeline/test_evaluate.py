@@ -76,3 +76,74 @@ def test_the_terrain_is_read_by_our_own_reader_as_trimesh_reads_it(tiny_dive):
     mesh = trimesh.load(path, process=False)
     assert np.array_equal(own[0], np.asarray(mesh.vertices, float)) and np.array_equal(own[1], mesh.faces)
     assert np.array_equal(own[2], np.asarray(mesh.visual.vertex_colors)[:, :3])
+
+
+def _cells_of(v, f, colours, out_dir, n=2):
+    """The mesh cut into n x n cells by its triangles' centres, each written as a cell's coloured PLY (the vertices
+    on a cut are in both cells, as the fused cells' are)."""
+    from core.formats.ply import write_ply
+
+    centre = v[f].mean(axis=1)
+    edges = [np.quantile(centre[:, a], np.linspace(0, 1, n + 1)[1:-1]) for a in (0, 1)]
+    cell = np.searchsorted(edges[0], centre[:, 0]) * n + np.searchsorted(edges[1], centre[:, 1])
+    paths = []
+    for k in range(n * n):
+        fk = f[cell == k]
+        used, inv = np.unique(fk, return_inverse=True)
+        p = out_dir / f"cell_{k}.colour.ply"
+        write_ply(p, v[used], inv.reshape(-1, 3), colours[used])
+        paths.append((k, p))
+    return paths
+
+
+def test_the_model_figures_cell_by_cell_are_the_whole_models(truth, tiny_dive, tmp_path):
+    """evaluate takes the model's figures in groups of its cells (no process holds a whole dive's model): with every
+    vertex sampled they are the whole model's, however the cells are grouped; with a sample, close to them."""
+    mesh, scene, imaged, _ = truth
+    v, f = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
+    rng = np.random.default_rng(3)
+    # a model that is the terrain with noise and a hole, moved by a known rigid transform that the alignment undoes
+    model = v + rng.normal(0, 0.004, v.shape)
+    centre = model[f].mean(axis=1)
+    f = f[np.hypot(*(centre[:, :2] - imaged[len(imaged) // 3, :2]).T) > 0.4]
+    a = np.deg2rad(2.0)
+    est_T_truth = np.eye(4)
+    est_T_truth[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    est_T_truth[:3, 3] = [0.05, -0.03, 0.01]
+    truth_T_est = np.linalg.inv(est_T_truth)
+    placed = model @ est_T_truth[:3, :3].T + est_T_truth[:3, 3]
+    colours = rng.integers(1, 255, (len(v), 3)).astype(np.uint8)
+    cells = _cells_of(placed, f, colours, tmp_path)
+    left_only = imaged[::7] + [0.0, 0.0, 0.0]  # any lattice points: their share is taken the same way
+    terrain = tiny_dive / "truth" / "terrain.ply"
+
+    # the whole model, as evaluate took it before: its cells joined (the cut vertices twice)
+    from core.formats.ply import read_ply
+
+    parts = [read_ply(p) for _, p in cells]
+    V = np.concatenate([p[0] for p in parts])
+    F = np.concatenate([p[1] + off for p, off in zip(parts, np.cumsum([0] + [len(p[0]) for p in parts[:-1]]))])
+    Va = V @ truth_T_est[:3, :3].T + truth_T_est[:3, 3]
+    whole_unaligned = ev.mesh_error(V, scene, imaged, max_vertices=10**9)
+    whole = ev.mesh_error(Va, scene, imaged, max_vertices=10**9)
+    both = np.concatenate([imaged, left_only])
+    z = ev.lattice_depths(Va, F, both[:, 0], both[:, 1], ev.IMAGED_GRID_M)
+
+    for grouping in ([[0, 1, 2, 3]], [[0], [1, 2], [3]]):
+        got = ev.model_figures([ev.model_part_figures([cells[k] for k in g], terrain, imaged, left_only,
+                                                      truth_T_est, None, None, 1.0) for g in grouping],
+                               imaged, left_only)
+        assert got["mesh_vertices_compared"] == whole["mesh_vertices_compared"]
+        for k in ("mesh_error_median_m", "mesh_error_p95_m"):
+            assert got[k] == pytest.approx(whole[k], abs=1e-6)
+        assert got["mesh_error_unaligned_median_m"] == pytest.approx(whole_unaligned["mesh_error_median_m"],
+                                                                     abs=1e-6)
+        assert got["coverage_share"] == ev.covered_share(z[:len(imaged)], imaged)
+        assert got["coverage_share_of_left_image_area"] == ev.covered_share(z[len(imaged):], left_only)
+    # the figures measure the model: the noise's median distance, the hole out of the coverage, the placement off
+    assert 0.001 < got["mesh_error_median_m"] < 0.006 < got["mesh_error_unaligned_median_m"]
+    assert 0.8 < got["coverage_share"] < 0.99
+    sampled = ev.model_figures([ev.model_part_figures(cells, terrain, imaged, left_only, truth_T_est, None, None,
+                                                      0.2)], imaged, left_only)
+    assert 0.15 < sampled["mesh_vertices_compared"] / whole["mesh_vertices_compared"] < 0.25
+    assert sampled["mesh_error_median_m"] == pytest.approx(whole["mesh_error_median_m"], rel=0.05)

@@ -92,3 +92,27 @@ def test_model_vertex_colours_against_the_albedo(rasters):
                              d / "truth.tif", FRAME)
     assert good["model colour RMSE, mean of channels (albedo x 255)"] < 2.0
     assert off["model colour RMSE, mean of channels (albedo x 255)"] > 8.0
+
+
+def test_model_colour_blocks_join_across_parts(rasters):
+    """The model's colour figures from block sums of its parts (evaluate takes them cell by cell) are those of
+    the whole, blocks that straddle two parts included."""
+    from pipeline.evaluate import model_colour_blocks, model_colour_error, model_colour_figures
+
+    d, albedo = rasters
+    rng = np.random.default_rng(2)
+    ne = rng.uniform(-1.9, 1.9, (100_000, 2))
+    r = ((2.0 - ne[:, 0]) / RES).astype(int)
+    c = ((ne[:, 1] + 2.0) / RES).astype(int)
+    col = np.clip(albedo[:, r, c].T * (1 + 0.2 * (ne[:, :1] > 0.3)) + rng.normal(0, 3, (len(ne), 3)), 0, 255)
+    col = col.astype(np.uint8)
+    v = np.column_stack([ne, np.full(len(ne), 30.0)])
+    whole = model_colour_error(v, col, d / "truth.tif", FRAME)
+    # cut off the 4 cm block grid, so that blocks straddle the parts
+    cut = (ne[:, 0] > 0.013) * 1 + (ne[:, 1] > -0.51) * 2
+    parts = [model_colour_blocks(v[cut == k], col[cut == k], d / "truth.tif", FRAME) for k in range(4)]
+    joined = model_colour_figures(parts + [None])
+    assert joined.keys() == whole.keys()
+    for k in whole:
+        assert joined[k] == pytest.approx(whole[k], rel=1e-9, abs=1e-9), k
+    assert whole["model colour RMSE, mean of channels (albedo x 255)"] > 3.0
