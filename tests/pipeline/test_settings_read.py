@@ -29,8 +29,8 @@ SMALL = ["run.workers=1", "stereo.features.n_features=400", "stereo.loops.max_it
          "mesh.ortho_resolution_m=0.02", "mesh.bathymetry_resolution_m=0.1", "mesh.ortho_tile_px=128"]
 """Fewer features and iterations and coarse meshing, for a quick run; no setting chooses another code path."""
 OTHER_BRANCHES = ["nav.solver=isam2", "nav.usbl_mode=descent_ascent", "stereo.bundle.neighbour_links=2",
-                  "mesh.dense=true", "mesh.ortho_source=views", "stereo.bundle.window_pairs=20", "stereo.bundle.overlap_pairs=5",
-                  "stereo.bundle.window_sweeps=2"]
+                  "mesh.dense=true", "mesh.ortho_source=views", "stereo.bundle.window_pairs=20",
+                  "stereo.bundle.overlap_pairs=5", "stereo.bundle.window_sweeps=2"]
 """The second run's: the code paths that read the settings the defaults leave unread (the iSAM2 solver, the USBL
 fixes of the descent and ascent alone, bundle links beyond the visual odometry's, the bundle adjustment in
 windows, the SGBM points of mesh.dense, the orthomosaic blended from the views)."""
