@@ -8,7 +8,8 @@
   world_T_cam of the original left camera. Huber-robust.
 * Navigation: the navigation keeps the solution metric-georeferenced: a prior on every pose from the SLAM
   trajectory and its marginal covariance (times `nav_prior_scale`), or the caller's own navigation factors.
-* Memory: at most `max_landmarks` tracks (the longest), so the problem size is bounded whatever the dive length.
+* Memory: at most `max_landmarks` tracks (the longest) in one solve, so its size is bounded whatever the dive length;
+  a dive adjusted in windows keeps as many per pair over the whole dive (max_landmarks x pairs / window_pairs).
 * Partitioned (`window_pairs` > 0 and a dive longer than a window): overlapping windows of consecutive pairs, solved
   in time order by block Gauss-Seidel with fixed separators (`bundle_adjust_windows`). A window's free variables are
   its own poses (with the navigation nodes between them), the heading-bias nodes its factors touch and the landmarks
@@ -92,6 +93,14 @@ class Tracks:
         lengths = self.ends - self.starts
         idx = np.repeat(self.starts - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(lengths.sum())
         return np.repeat(np.arange(len(self)), lengths), self.pair[idx], self.feature[idx]
+
+
+def window_landmarks(cfg: BundleConfig, n_pairs: int) -> int:
+    """The most tracks a dive of n_pairs keeps: cfg.max_landmarks for a whole solve; in windows, as many per pair
+    as one window's max_landmarks (the solves then stay near max_landmarks each)."""
+    if cfg.window_pairs <= 0 or n_pairs <= cfg.window_pairs:
+        return cfg.max_landmarks
+    return int(round(cfg.max_landmarks * n_pairs / cfg.window_pairs))
 
 
 def track_arrays(links: Sequence[Link], min_length: int = 2, max_tracks: int | None = None) -> Tracks:
@@ -300,7 +309,9 @@ def bundle_adjust_windows(initial: Trajectory, pairs: Callable[[int], StereoPoin
     t0 = time.perf_counter()
     n = len(initial)
     spans = windows(n, cfg.window_pairs, cfg.overlap_pairs)
-    tracks = track_arrays(links, cfg.min_track_length, cfg.max_landmarks)
+    # max_landmarks bounds one solve: over the dive, as many per pair as a whole window has. A cap on the dive
+    # would thin every window as the dive grows (200,000 tracks over 5,651 pairs left 80,000 to a window).
+    tracks = track_arrays(links, cfg.min_track_length, window_landmarks(cfg, n))
     track, pair, uvl, uvr, landmarks = _observations(initial, pairs, tracks)
     v_mid = 0.5 * (uvl[:, 1] + uvr[:, 1])
     obs_start = np.r_[0, np.cumsum(tracks.ends - tracks.starts)]  # observations come in track order

@@ -147,7 +147,8 @@ class BundleConfig:
     huber_k: float = 1.345
     """Huber threshold of the projection factors (in sigmas)."""
     max_landmarks: int = 200000
-    """Most landmarks in the problem (tracks beyond are dropped, longest first kept); bounds memory."""
+    """Most landmarks in one solve (tracks beyond are dropped, longest first kept); bounds memory. A dive adjusted in
+    windows keeps as many per pair: max_landmarks x pairs / window_pairs over the dive."""
     min_track_length: int = 2
     """Fewest pairs a track must be seen in."""
     max_iterations: int = 30

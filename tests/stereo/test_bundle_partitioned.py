@@ -12,7 +12,8 @@ import pytest
 from navigation.metrics import ate_m
 from core.frames import make_pose, rot_z
 from core.trajectory import Trajectory
-from stereo.bundle import Link, NavFactors, bundle_adjust, bundle_adjust_windows, track_arrays, windows
+from stereo.bundle import (Link, NavFactors, bundle_adjust, bundle_adjust_windows, track_arrays, window_landmarks,
+                           windows)
 from stereo.config import BundleConfig
 from stereo.synthetic import make_survey
 
@@ -69,6 +70,26 @@ def test_a_dive_within_one_window_is_solved_whole_as_before(problem):
     a = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect, small)
     b = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect, replace(small, window_pairs=0))
     assert a.windows == [] and np.array_equal(a.trajectory.world_T_x, b.trajectory.world_T_x)
+
+
+def test_the_landmark_cap_bounds_each_window_not_the_dive(problem):
+    """stereo.bundle.max_landmarks bounds one solve: a dive in windows keeps as many tracks per pair as a window
+    does, so its windows are not thinned as the dive grows."""
+    s, links, start = problem
+    n, n_all = len(start), len(track_arrays(links))
+    cap = n_all // 8
+    assert window_landmarks(replace(WINDOWED, max_landmarks=cap), WINDOWED.window_pairs) == cap
+    assert window_landmarks(replace(CFG, max_landmarks=cap), n) == cap  # whole: the cap is the dive's
+    quick = replace(WINDOWED, max_landmarks=cap, max_iterations=2)
+    part = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect, quick)
+    assert part.n_tracks == round(cap * n / WINDOWED.window_pairs) < n_all
+    # each window sees at least its share of the cap (here more: 4 legs 1 m apart, so that a window's tracks reach
+    # most of the survey); a cap on the whole dive left each window its share of that one cap
+    seen = [w["landmarks"] for w in part.windows]
+    assert all(cap <= m for m in seen), (cap, seen)
+    old = bundle_adjust(start, lambda k: s.pairs[k], links, s.rect,
+                        replace(quick, max_landmarks=round(cap * WINDOWED.window_pairs / n)))
+    assert abs(old.n_tracks - cap) <= 2 and all(w["landmarks"] < m for w, m in zip(old.windows, seen))
 
 
 def test_windows_match_the_whole_bundle_and_not_joining_them_does_not(problem):
