@@ -9,6 +9,8 @@ Run by hand (it asserts nothing):
     .venv/bin/python benchmarks/bench_process.py --preset dive5k --dir /tmp/s2 $F
     .venv/bin/python benchmarks/bench_process.py --preset dive4h --dir /tmp/s3 $F
     .venv/bin/python benchmarks/bench_process.py --sizes /tmp/s1 /tmp/s2 /tmp/s3 --label scale
+    # a run that stopped (or one made over several sittings) goes on from a stage, into the same products
+    .venv/bin/python benchmarks/bench_process.py --dir /tmp/s3 $F --from texture
 
 It simulates the dive once (kept in --dir), then processes it into a fresh products folder and prints, per stage,
 wall time, pairs per second, the driver's peak RSS (from the stage reports) and the peak RSS of the driver and all
@@ -28,16 +30,19 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 
-def _sample(parent_pid: int, path: str, period_s: float) -> None:
-    """Sampler process: one CSV row every `period_s` until the parent exits or the row file's stop flag appears."""
+def _sample(parent_pid: int, path: str, period_s: float, append: bool = False) -> None:
+    """Sampler process: one CSV row every `period_s` until the parent exits or the row file's stop flag appears
+    (append: after the rows of an earlier part of the run)."""
     import psutil
 
     parent, me = psutil.Process(parent_pid), os.getpid()
     stop = Path(path + ".stop")
     last = psutil.cpu_times()
+    append = append and Path(path).exists()
     # written as it goes, so that the figures survive a run that dies (e.g. killed for memory)
-    with open(path, "w") as f:
-        f.write("unix_time_s,total_rss_mb,cores_busy\n")
+    with open(path, "a" if append else "w") as f:
+        if not append:
+            f.write("unix_time_s,total_rss_mb,cores_busy\n")
         while parent.is_running() and not stop.exists():
             time.sleep(period_s)
             now = psutil.cpu_times()
@@ -74,12 +79,12 @@ class _MemorySampler:
         s.samples = [x if len(x) == 3 else (*x, float("nan")) for x in s.samples]  # files from before cores_busy
         return s
 
-    def start(self) -> None:
+    def start(self, append: bool = False) -> None:
         import multiprocessing
 
         Path(str(self.path) + ".stop").unlink(missing_ok=True)
         self._proc = multiprocessing.get_context("spawn").Process(
-            target=_sample, args=(os.getpid(), str(self.path), self.period_s), daemon=True)
+            target=_sample, args=(os.getpid(), str(self.path), self.period_s, append), daemon=True)
         self._proc.start()
 
     def stop(self) -> None:
@@ -140,6 +145,9 @@ def main() -> None:
     ap.add_argument("--sizes", nargs="+", metavar="DIVE",
                     help="print the markdown table of earlier runs on these dives (sizes side by side) and exit; "
                          "DIVE@LABEL reads that dive's run of another --label")
+    ap.add_argument("--from", dest="start", metavar="STAGE", default=None,
+                    help="go on with a run from this stage, in the same products folder (the memory samples are "
+                         "appended): a run that stopped, or one made stage by stage over several sittings")
     ap.add_argument("--table-only", action="store_true",
                     help="print the table of an earlier run (its reports and memory samples) without processing")
     args = ap.parse_args()
@@ -170,17 +178,18 @@ def main() -> None:
     if args.table_only:
         sampler = _MemorySampler.load(memory_csv)
     else:
-        shutil.rmtree(out, ignore_errors=True)
+        if args.start is None:
+            shutil.rmtree(out, ignore_errors=True)
         procs: list[subprocess.Popen] = []
         scheduler = None
         if args.scheduler_loopback:
             scheduler, procs = loopback_cluster(dive, args.workers)
         sampler = _MemorySampler(memory_csv)
-        sampler.start()
+        sampler.start(append=args.start is not None)
         try:
             t0 = time.perf_counter()
             process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers,
-                         overrides=args.process_set)
+                         overrides=args.process_set, start=args.start)
             wall = time.perf_counter() - t0
         finally:
             sampler.stop()
@@ -194,7 +203,8 @@ def main() -> None:
         w = r["wall_s"]
         print(f"{r['stage']:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {r['driver_mb']:21.0f} "
               f"{r['peak_mb']:22.0f} {r['cores']:10.2f}")
-    wall = wall or sum(r["wall_s"] for r in rows)  # --table-only: the stages' sum
+    if args.start is not None or wall is None:  # --from, --table-only: the stages' sum
+        wall = sum(r["wall_s"] for r in rows)
     print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f} "
           f"{sampler.mean_cores():10.2f}")
 

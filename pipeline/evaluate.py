@@ -581,7 +581,8 @@ def model_part_figures(cells, terrain_path: str | Path, imaged: np.ndarray, left
     nodes = np.flatnonzero(inside(both, 0.0))
     z = lattice_depths_of(((v, f) for v, f, _ in meshes), both[nodes, 0], both[nodes, 1], grid_m)
     hit = np.isfinite(z)
-    out["z_nodes"], out["z"] = nodes[hit], z[hit]
+    out["z_nodes"], out["z"], out["z_truth"] = nodes[hit], z[hit], both[nodes[hit], 2]
+    out["n_imaged"], out["n_left_only"] = len(imaged), len(left_only)
     out["colour"] = []
     if truth_texture_path is not None:
         for v, _, c in meshes:
@@ -594,11 +595,14 @@ def model_part_figures(cells, terrain_path: str | Path, imaged: np.ndarray, left
     return out
 
 
-def model_figures(parts: list[dict], imaged: np.ndarray, left_only: np.ndarray,
-                  grid_m: float = IMAGED_GRID_M) -> dict:
-    """The model's figures (mesh_error's, both coverage shares, the colour figures) from model_part_figures of
-    all its cells."""
+def model_figures(parts: list[dict], grid_m: float = IMAGED_GRID_M, tol_m: float = 0.10) -> dict:
+    """The model's figures (mesh_error's, both coverage shares as covered_share takes them, the colour figures)
+    from model_part_figures of all its cells. Only the parts are needed: the imaged points may stay on the cluster
+    worker that made them."""
     parts = [p for p in parts if p]
+    if not parts:
+        return {}
+    n_imaged, n_left = parts[0]["n_imaged"], parts[0]["n_left_only"]
     figures: dict = {}
     du = np.concatenate([p["dist_unaligned"] for p in parts]) if parts else np.zeros(0)
     d = np.concatenate([p["dist"] for p in parts]) if parts else np.zeros(0)
@@ -606,12 +610,14 @@ def model_figures(parts: list[dict], imaged: np.ndarray, left_only: np.ndarray,
     figures.update({"mesh_vertices_compared": int(len(d)),
                     "mesh_error_median_m": float(np.median(d)) if len(d) else float("nan"),
                     "mesh_error_p95_m": float(np.percentile(d, 95)) if len(d) else float("nan"),
-                    "imaged_area_m2": float(len(imaged) * grid_m**2)})
-    z = np.full(len(imaged) + len(left_only), np.nan)
+                    "imaged_area_m2": float(n_imaged * grid_m**2)})
+    z, z_truth = np.full(n_imaged + n_left, np.nan), np.full(n_imaged + n_left, np.nan)
     for p in parts:
         z[p["z_nodes"]] = np.fmin(z[p["z_nodes"]], p["z"])
-    figures["coverage_share"] = covered_share(z[:len(imaged)], imaged)
-    figures["coverage_share_of_left_image_area"] = covered_share(z[len(imaged):], left_only)
+        z_truth[p["z_nodes"]] = p["z_truth"]
+    covered = np.isfinite(z) & (np.abs(z - z_truth) < tol_m)
+    figures["coverage_share"] = float(covered[:n_imaged].mean()) if n_imaged else 0.0
+    figures["coverage_share_of_left_image_area"] = float(covered[n_imaged:].mean()) if n_left else 0.0
     try:
         figures.update(model_colour_figures([b for p in parts for b in p["colour"]]))
     except (ValueError, np.linalg.LinAlgError) as e:  # the colour figures must not cost the others

@@ -185,7 +185,7 @@ def evaluate(ctx) -> dict:
                                              desc="evaluate", unit="part")):
             (model_parts.append if isinstance(part, dict) else figures.update)(got)
         if model_parts:
-            figures.update(ev.model_figures(model_parts, grids["imaged"], grids["left_only"]))
+            figures.update(ev.model_figures(model_parts))
 
     habitat = _habitat_figures(dive)
     figures.update(habitat)

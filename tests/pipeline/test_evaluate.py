@@ -132,7 +132,7 @@ def test_the_model_figures_cell_by_cell_are_the_whole_models(truth, tiny_dive, t
     for grouping in ([[0, 1, 2, 3]], [[0], [1, 2], [3]]):
         got = ev.model_figures([ev.model_part_figures([cells[k] for k in g], terrain, imaged, left_only,
                                                       truth_T_est, None, None, 1.0) for g in grouping],
-                               imaged, left_only)
+                               )
         assert got["mesh_vertices_compared"] == whole["mesh_vertices_compared"]
         for k in ("mesh_error_median_m", "mesh_error_p95_m"):
             assert got[k] == pytest.approx(whole[k], abs=1e-6)
@@ -144,6 +144,6 @@ def test_the_model_figures_cell_by_cell_are_the_whole_models(truth, tiny_dive, t
     assert 0.001 < got["mesh_error_median_m"] < 0.006 < got["mesh_error_unaligned_median_m"]
     assert 0.8 < got["coverage_share"] < 0.99
     sampled = ev.model_figures([ev.model_part_figures(cells, terrain, imaged, left_only, truth_T_est, None, None,
-                                                      0.2)], imaged, left_only)
+                                                      0.2)])
     assert 0.15 < sampled["mesh_vertices_compared"] / whole["mesh_vertices_compared"] < 0.25
     assert sampled["mesh_error_median_m"] == pytest.approx(whole["mesh_error_median_m"], rel=0.05)
