@@ -148,6 +148,8 @@ def main() -> None:
     ap.add_argument("--from", dest="start", metavar="STAGE", default=None,
                     help="go on with a run from this stage, in the same products folder (the memory samples are "
                          "appended): a run that stopped, or one made stage by stage over several sittings")
+    ap.add_argument("--force", action="store_true", help="with --from: redo those stages even when fresh (a change "
+                                                         "in the code, which no fingerprint sees)")
     ap.add_argument("--table-only", action="store_true",
                     help="print the table of an earlier run (its reports and memory samples) without processing")
     args = ap.parse_args()
@@ -189,7 +191,7 @@ def main() -> None:
         try:
             t0 = time.perf_counter()
             process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers,
-                         overrides=args.process_set, start=args.start)
+                         overrides=args.process_set, start=args.start, force=args.force)
             wall = time.perf_counter() - t0
         finally:
             sampler.stop()
