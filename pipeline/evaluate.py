@@ -122,19 +122,32 @@ def mesh_error(model_vertices: np.ndarray, truth_scene, imaged_pts: np.ndarray, 
     """Distance of the model's vertices over the imaged area to the truth (median, p95), on a seeded random sample
     of at most max_vertices vertices (a survey model has 8 M; the sample's median and 95th percentile are within
     about 0.1 % of the whole's)."""
-    import open3d as o3d
     from scipy.spatial import cKDTree
 
     v = np.asarray(model_vertices)
     if len(v) > max_vertices:
         v = v[np.sort(np.random.default_rng(0).choice(len(v), max_vertices, replace=False))]
-    d_near, _ = cKDTree(imaged_pts[:, :2]).query(v[:, :2], distance_upper_bound=grid_m)
+    dist = _imaged_distances(v, truth_scene, cKDTree(imaged_pts[:, :2]), grid_m).astype(float)
+    return _error_figures(dist, len(imaged_pts), grid_m)
+
+
+def _imaged_distances(v: np.ndarray, truth_scene, imaged_tree, grid_m: float) -> np.ndarray:
+    """float32 distances to the truth of the vertices within grid_m of an imaged point (imaged_tree: a cKDTree of
+    their north/east, None for none)."""
+    import open3d as o3d
+
+    if imaged_tree is None or not len(v):
+        return np.zeros(0, np.float32)
+    d_near, _ = imaged_tree.query(v[:, :2], distance_upper_bound=grid_m)
     v = v[np.isfinite(d_near)].astype(np.float32)
-    dist = truth_scene.compute_distance(o3d.core.Tensor(v)).numpy().astype(float) if len(v) else np.zeros(0)
-    return {"mesh_vertices_compared": int(len(v)),
+    return truth_scene.compute_distance(o3d.core.Tensor(v)).numpy() if len(v) else np.zeros(0, np.float32)
+
+
+def _error_figures(dist: np.ndarray, n_imaged: int, grid_m: float) -> dict:
+    return {"mesh_vertices_compared": int(len(dist)),
             "mesh_error_median_m": float(np.median(dist)) if len(dist) else float("nan"),
             "mesh_error_p95_m": float(np.percentile(dist, 95)) if len(dist) else float("nan"),
-            "imaged_area_m2": float(len(imaged_pts) * grid_m**2)}
+            "imaged_area_m2": float(n_imaged * grid_m**2)}
 
 
 def covered_share(z_model: np.ndarray, imaged_pts: np.ndarray, tol_m: float = 0.10) -> float:
@@ -539,7 +552,6 @@ def model_part_figures(cells, terrain_path: str | Path, imaged: np.ndarray, left
     Returns the sampled vertices' distances to the truth (unaligned and aligned), the depths of the model on the
     lattice nodes of imaged + left_only inside the cells' extent (indices into their concatenation), and the
     colour block sums (model_colour_blocks)."""
-    import open3d as o3d
     from scipy.spatial import cKDTree
 
     from core.formats.ply import read_ply
@@ -567,16 +579,9 @@ def model_part_figures(cells, terrain_path: str | Path, imaged: np.ndarray, left
     near = imaged[inside(imaged, grid_m)]
     tree = cKDTree(near[:, :2]) if len(near) else None
 
-    def distances(v: np.ndarray) -> np.ndarray:
-        if tree is None or not len(v):
-            return np.zeros(0, np.float32)
-        d_near, _ = tree.query(v[:, :2], distance_upper_bound=grid_m)
-        v = v[np.isfinite(d_near)].astype(np.float32)
-        return scene.compute_distance(o3d.core.Tensor(v)).numpy().astype(np.float32) if len(v) else v[:, 0]
-
     sample_a = [s @ R.T + t for s in samples]
-    out = {"dist_unaligned": np.concatenate([distances(s) for s in samples]),
-           "dist": np.concatenate([distances(s) for s in sample_a])}
+    out = {"dist_unaligned": np.concatenate([_imaged_distances(s, scene, tree, grid_m) for s in samples]),
+           "dist": np.concatenate([_imaged_distances(s, scene, tree, grid_m) for s in sample_a])}
     both = np.concatenate([imaged, left_only])
     nodes = np.flatnonzero(inside(both, 0.0))
     z = lattice_depths_of(((v, f) for v, f, _ in meshes), both[nodes, 0], both[nodes, 1], grid_m)
@@ -607,10 +612,7 @@ def model_figures(parts: list[dict], grid_m: float = IMAGED_GRID_M, tol_m: float
     du = np.concatenate([p["dist_unaligned"] for p in parts]) if parts else np.zeros(0)
     d = np.concatenate([p["dist"] for p in parts]) if parts else np.zeros(0)
     figures["mesh_error_unaligned_median_m"] = float(np.median(du)) if len(du) else float("nan")
-    figures.update({"mesh_vertices_compared": int(len(d)),
-                    "mesh_error_median_m": float(np.median(d)) if len(d) else float("nan"),
-                    "mesh_error_p95_m": float(np.percentile(d, 95)) if len(d) else float("nan"),
-                    "imaged_area_m2": float(n_imaged * grid_m**2)})
+    figures.update(_error_figures(d, n_imaged, grid_m))
     z, z_truth = np.full(n_imaged + n_left, np.nan), np.full(n_imaged + n_left, np.nan)
     for p in parts:
         z[p["z_nodes"]] = np.fmin(z[p["z_nodes"]], p["z"])
