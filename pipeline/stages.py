@@ -35,6 +35,8 @@ logger = logging.getLogger(__name__)
 VERSION = "0.1.0"
 PREPARE_PRIORITY = -10
 """Dask priority of prepare steps: below every stage's own tasks (priority 0), so they only take idle cores."""
+# a shared argument above this size goes to the workers once (Context._shared), not in every task
+SCATTER_BYTES = 16_000
 
 # Modules that contribute stages. Each defines STAGES = [Stage(name, fn, inputs, outputs, settings, ...)].
 STAGE_MODULES = ["pipeline.stages_check", "pipeline.stages_nav", "pipeline.stages_stereo", "pipeline.stages_mesh",
@@ -124,8 +126,11 @@ class Context:
             self.deferred.pop(0)()
 
     def _shared(self, args: Sequence) -> list:
-        """Shared arguments, the big ones scattered to every worker once instead of pickled into every task."""
-        return [self.client.scatter(a, broadcast=True) if _is_big(a) else a for a in args]
+        """Shared arguments, the big ones scattered to every worker once instead of pickled into every task (a
+        list of 26,000 file names in each of 50,000 tasks is 100 GB on the scheduler and the workers).
+
+        Each is scattered whole, as one future: scattering a list or dict itself would make a future per element."""
+        return [self.client.scatter([a], broadcast=True)[0] if _is_big(a) else a for a in args]
 
     def submit_map(self, fn: Callable, items: Sequence, *args: Any, priority: int = PREPARE_PRIORITY) -> list:
         """Futures of fn(item, *args) on the cluster, not waited for (a stage's prepare step); [] when serial."""
@@ -223,6 +228,7 @@ class Context:
                         results[k] = fut.result()
                     except Exception as e:  # noqa: BLE001 - a raising task or a worker killed too often
                         results[k] = self._failed(items[k], name, e)
+                futures[k] = fut = None  # the last reference: the worker may drop its copy of the result
                 bar.update(1)
                 while nxt in results:
                     yield results.pop(nxt)
@@ -285,15 +291,24 @@ def reason_counts(reasons: Iterable[str]) -> dict[str, int]:
 
 
 def _is_big(a: Any) -> bool:
-    import sys
+    return _nbytes(a) > SCATTER_BYTES
 
-    if isinstance(a, dict):
-        return any(_is_big(v) for v in a.values())
+
+def _nbytes(a: Any) -> int:
+    """An argument's size in a task: arrays by their bytes, anything else by its pickled size (sys.getsizeof of a
+    list counts only its pointers, not the strings in it)."""
+    import pickle
+
     import numpy as np
 
     if isinstance(a, np.ndarray):
-        return a.nbytes > 1_000_000
-    return sys.getsizeof(a) > 1_000_000
+        return a.nbytes
+    if isinstance(a, dict):
+        return sum(_nbytes(v) for v in a.values())
+    try:
+        return len(pickle.dumps(a, protocol=pickle.HIGHEST_PROTOCOL))
+    except Exception:  # noqa: BLE001 - what pickle cannot take, Dask's own serialisation may: not scattered
+        return 0
 
 
 def _load_module_stages(module_name: str) -> list[Stage]:

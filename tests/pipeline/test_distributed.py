@@ -93,3 +93,48 @@ def test_process_on_loopback_cluster_matches_serial(tiny_dive, tmp_path, loopbac
         with np.load(p) as a, np.load(cluster / "meshing/surfaces" / p.name) as b:
             for k in ("points_cam_m", "triangles"):
                 np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_a_long_shared_list_goes_to_the_workers_once(tmp_path, loopback_cluster):
+    """A stage's list of 26,000 pair files, shared by every task of a map: pickled into each task it made 3,000
+    tasks 12.5 GB on the scheduler and the workers; scattered once, each task carries a reference."""
+    import time
+
+    from dask.distributed import Client, Event, Future
+
+    (tmp_path / "dive.yaml").write_text("origin: {latitude_deg: 0, longitude_deg: 0}\n")
+    ctx = Context(Dive(tmp_path), load_config("default"))
+    files = [f"/dive/products/stereo/pairs/PR_20240512_{k:06d}_500_LC16.npz" for k in range(26_000)]
+    with Client(loopback_cluster.address, timeout="30s") as client:
+        client.wait_for_workers(2, timeout=60)
+        ctx.client = client
+        shared = ctx._shared([files, ctx.cfg.stereo, 3])
+        assert isinstance(shared[0], Future) and client.gather(shared[0]) == files
+        assert shared[1] is ctx.cfg.stereo and shared[2] == 3  # small arguments go in the tasks
+        del shared
+        go = Event("go")  # the tasks wait for it, so that the scheduler still holds them when measured
+        futures = client.map(_name_length, list(range(0, 26_000, 1_000)),
+                             *[[a] * 26 for a in ctx._shared([files, ctx.cfg.stereo])], pure=False)
+        sizes: list[int] = []
+        for _ in range(300):  # the graph reaches the scheduler a moment after map returns
+            sizes = client.run_on_scheduler(_task_bytes)
+            if len(sizes) >= len(futures):
+                break
+            time.sleep(0.1)
+        go.set()
+        distributed = client.gather(futures)
+    assert distributed == [len(files[k]) for k in range(0, 26_000, 1_000)]
+    assert len(sizes) >= len(futures) and max(sizes) < 20_000, sizes  # the list pickles to 1.7 MB
+
+
+def _name_length(k, files, cfg):
+    from dask.distributed import Event
+
+    Event("go").wait(timeout=60)
+    return len(files[k])
+
+
+def _task_bytes(dask_scheduler):
+    import pickle
+
+    return [len(pickle.dumps(ts.run_spec)) for ts in dask_scheduler.tasks.values() if ts.run_spec is not None]
