@@ -11,6 +11,7 @@ Run by hand (it asserts nothing):
     .venv/bin/python benchmarks/bench_process.py --sizes /tmp/s1 /tmp/s2 /tmp/s3 --label scale
     # a run that stopped (or one made over several sittings) goes on from a stage, into the same products
     .venv/bin/python benchmarks/bench_process.py --dir /tmp/s3 $F --from texture
+    .venv/bin/python benchmarks/bench_process.py --preset dive4h --dir /tmp/s3 $F --to stereo_pairs  # in sittings
 
 It simulates the dive once (kept in --dir), then processes it into a fresh products folder and prints, per stage,
 wall time, pairs per second, the driver's peak RSS (from the stage reports) and the peak RSS of the driver and all
@@ -148,6 +149,8 @@ def main() -> None:
     ap.add_argument("--from", dest="start", metavar="STAGE", default=None,
                     help="go on with a run from this stage, in the same products folder (the memory samples are "
                          "appended): a run that stopped, or one made stage by stage over several sittings")
+    ap.add_argument("--to", dest="stop", metavar="STAGE", default=None,
+                    help="stop after this stage (go on later with --from the next one)")
     ap.add_argument("--force", action="store_true", help="with --from: redo those stages even when fresh (a change "
                                                          "in the code, which no fingerprint sees)")
     ap.add_argument("--table-only", action="store_true",
@@ -191,7 +194,7 @@ def main() -> None:
         try:
             t0 = time.perf_counter()
             process_dive(str(dive), out=str(out), scheduler=scheduler, workers=args.workers,
-                         overrides=args.process_set, start=args.start, force=args.force)
+                         overrides=args.process_set, start=args.start, stop=args.stop, force=args.force)
             wall = time.perf_counter() - t0
         finally:
             sampler.stop()
@@ -205,7 +208,7 @@ def main() -> None:
         w = r["wall_s"]
         print(f"{r['stage']:16s} {w:8.1f} {n_pairs / w if w else float('inf'):8.1f} {r['driver_mb']:21.0f} "
               f"{r['peak_mb']:22.0f} {r['cores']:10.2f}")
-    if args.start is not None or wall is None:  # --from, --table-only: the stages' sum
+    if args.start is not None or args.stop is not None or wall is None:  # --from, --to, --table-only: the sum
         wall = sum(r["wall_s"] for r in rows)
     print(f"{'total':16s} {wall:8.1f} {n_pairs / wall:8.2f} {'':21s} {sampler.peak_mb():22.0f} "
           f"{sampler.mean_cores():10.2f}")
