@@ -297,6 +297,19 @@ def _caption(fig: str, stage: str = "") -> str:
     return text[:-1] + ", against the truth." if stage == "evaluate" else text
 
 
+def _failed_stages(reports: dict, order: list[str]) -> list[str]:
+    """The stages of the last run that failed, and those left out because they needed a product of one: their
+    products are missing (or are an earlier run's), which the reader must know before anything else."""
+    bad = [(s, reports[s]) for s in order if reports[s].get("status") in ("failed", "blocked")]
+    if not bad:
+        return []
+    out = ["<h2>Stages that did not run to the end</h2>",
+           "<p>Their products are missing, or are those of an earlier run; every other stage ran.</p>", "<ul>"]
+    out += [f"<li class='warn'><b>{html.escape(_title(s))}</b> {'failed' if r['status'] == 'failed' else 'was'}: "
+            f"{html.escape(str(r.get('error', '')))}</li>" for s, r in bad]
+    return out + ["</ul>"]
+
+
 def _skipped_section(reports: dict, order: list[str], max_rows: int = 50) -> list[str]:
     """What the dive lost: per stage, the items (pairs, images, cells, tiles) skipped or failed, how many of each
     reason and which, so that a degraded product is never mistaken for a complete one."""
@@ -597,6 +610,9 @@ def _section(dive, stage: str, rep: dict, said: set) -> list[str]:
     products = dive.products
     res = rep.get("result") or {}
     parts = [f"<h2>{html.escape(_title(stage))}</h2>"]
+    if rep.get("status") in ("failed", "blocked"):
+        parts.append(f"<div class='warn'>{'Failed' if rep['status'] == 'failed' else 'Not run'}: "
+                     f"{html.escape(str(rep.get('error', '')))}</div>")
     if res.get("summary"):
         parts.append(f"<p>{prose(res['summary'])}</p>")
     for frag in res.get("html", []):
@@ -654,6 +670,7 @@ def build_report(dive, dive_name: str = "dive", stage_order: list[str] | None = 
         parts.append("<h2>Warnings</h2>")
         parts += [f"<div class='warn'><b>{html.escape(_title(s))}</b>: {prose(w)}</div>"
                   for s, w in dict.fromkeys(warnings)]
+    parts += _failed_stages(reports, order)
     parts += _skipped_section(reports, order)
     said: set = set()
     for stage in order:

@@ -455,8 +455,14 @@ def _release_memory() -> float:
 
 
 def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False, client: Any = None) -> list[dict]:
-    """Run `stages` in order, skipping fresh ones; returns one summary dict per stage."""
+    """Run `stages` in order, skipping fresh ones; returns one summary dict per stage.
+
+    A stage that raises does not end the job (except `check`, whose errors say the input cannot be used): its
+    report says why it failed, the stages that need one of its products are left out (their reports say which),
+    and every other stage runs. The job then raises StageError naming the stages that failed."""
     cache = HashCache(dive.cache_dir / "hashes.json")
+    lost: dict[str, str] = {}  # product -> the stage that failed (or was left out) and so did not make it
+    failed: dict[str, str] = {}  # stage -> why
     summaries = []
     made_by = {o: s.name for s in stages for o in s.outputs}
     to_prepare = {s.name: s for s in stages if s.prepare is not None and client is not None}
@@ -504,64 +510,110 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
                 finished.add(stage.name)
                 deferred += ready_prepares()
                 continue
-            for s in [s for s in deferred if s.name == stage.name]:
-                launch(s)
-            deferred = [s for s in deferred if s.name != stage.name]
-            for rel in stage.inputs:
-                if rel.startswith(("raw:", "file:")) or rel.endswith("?"):
-                    continue
-                if not dive.path(rel, make_parent=False).exists():
-                    raise StageError(f"{stage.name}: input {dive.path(rel, make_parent=False)} is missing "
-                                     f"(run the stage that makes it first, or drop --from)")
-            # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release
-            # the GIL), not before it: hashing every pair product would otherwise hold up the driver
-            fp_future = hasher.submit(fingerprint, dive, stage, cfg, cache) if fp is None else None
-            stage_log = logging.getLogger(f"seafloor.{stage.name}")
-            said = SummarySeen(stage.name)  # the stage's own summary line makes the runner's a debug line
-            stage_log.addFilter(said)
-            ctx = Context(dive=dive, cfg=cfg, force=force, client=client, log=stage_log, stage=stage.name,
-                          settings_read=stage.settings, prepared=prepared.pop(stage.name, None), deferred=[partial(launch, s) for s in deferred])
-            deferred = []
-            logger.debug("%s: settings %s", stage.name, settings_dict(cfg, stage.settings))
-            t0 = time.perf_counter()
-            cpu0 = time.process_time()
-            # (a stage that raises leaves through the executor, which waits for the hashing first)
-            result = stage.fn(ctx) or {}
-            if fp_future is not None:
-                fp = fp_future.result()
-            if ctx.failures and isinstance(result, dict):
-                result = {**result, "n_failed": len(ctx.failures), "failed": ctx.failures}
-            ctx.start_deferred()  # the stage queued no tasks of its own
-            wall = time.perf_counter() - t0
-            del ctx
-            rss_after = _release_memory()
-            report = {
-                "stage": stage.name,
-                "status": "done",
-                "version": VERSION,
-                "fingerprint": fp,
-                "wall_time_s": round(wall, 3),
-                "cpu_time_s": round(time.process_time() - cpu0, 3),
-                "peak_rss_mb": round(peak_rss_mb(), 1),
-                "rss_after_mb": round(rss_after, 1),
-                "settings": settings_dict(cfg, stage.settings),
-                "result": result,
-                "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            }
-            # a stage may leave out a declared output it cannot make for this dive, saying why under
-            # result["not_made"] (evaluate without truth/): the job still makes every product it can
-            not_made = result.get("not_made") or {} if isinstance(result, dict) else {}
-            missing = [o for o in stage.outputs if not dive.path(o, make_parent=False).exists() and o not in not_made]
-            if missing:
-                raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
-            dive.save_report(stage.name, report)
-            cache.save()
-            summary = result.get("summary") if isinstance(result, dict) else None
-            stage_log.removeFilter(said)
-            logger.log(logging.DEBUG if said.seen else logging.INFO, "%s: %s in %.1f s", stage.name,
-                       summary or "done", wall)
-            summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
+            needs = [rel for rel in stage.inputs if rel in lost]
+            if needs:
+                why = f"left out: it needs {needs[0]}, which {lost[needs[0]]} did not make"
+                _record_failure(dive, stage, "blocked", why, lost, failed)
+                summaries.append({"stage": stage.name, "skipped": True, "blocked": why})
+                deferred = [s for s in deferred if s.name != stage.name]
+                continue
+            try:
+                deferred = _run_one(dive, cfg, stage, force, client, cache, hasher, fp, summaries, launch, deferred,
+                                    prepared)
+            except Exception as e:  # noqa: BLE001 - one failed stage never stops the dive; check's does
+                if stage.name == "check":
+                    raise
+                why = f"{type(e).__name__}: {str(e).strip()}"
+                logger.error("%s failed: %s (the stages that need its products are left out; the others go on)",
+                             stage.name, why)
+                logger.debug("%s failed", stage.name, exc_info=e)
+                _record_failure(dive, stage, "failed", why, lost, failed)
+                summaries.append({"stage": stage.name, "skipped": False, "failed": why})
+                deferred = []
+                continue
             finished.add(stage.name)
             deferred += ready_prepares()
     cache.save()
+    if failed:
+        raised = {k: v for k, v in failed.items() if not v.startswith("left out")}
+        left = [k for k in failed if k not in raised]
+        raise StageError(f"{len(raised)} stage{'s' if len(raised) > 1 else ''} failed: "
+                         + "; ".join(f"{k}: {v[:300]}" for k, v in raised.items())
+                         + (f"; left out for want of their products: {', '.join(left)}" if left else "")
+                         + f". Every other product was made; the reports are in {dive.reports_dir}")
     return summaries
+
+
+def _record_failure(dive: Dive, stage: Stage, status: str, why: str, lost: dict[str, str],
+                    failed: dict[str, str]) -> None:
+    failed[stage.name] = why
+    for o in stage.outputs:
+        lost.setdefault(o, stage.name)
+    dive.save_report(stage.name, {"stage": stage.name, "status": status, "version": VERSION, "error": why,
+                                  "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+
+
+def _run_one(dive: Dive, cfg: Any, stage: Stage, force: bool, client: Any, cache: "HashCache", hasher,
+             fp: str | None, summaries: list, launch: Callable, deferred: list, prepared: dict) -> list:
+    """Run one stage that is not fresh and save its report; returns the prepare steps deferred to the next."""
+    for s in [s for s in deferred if s.name == stage.name]:
+        launch(s)
+    deferred = [s for s in deferred if s.name != stage.name]
+    for rel in stage.inputs:
+        if rel.startswith(("raw:", "file:")) or rel.endswith("?"):
+            continue
+        if not dive.path(rel, make_parent=False).exists():
+            raise StageError(f"{stage.name}: input {dive.path(rel, make_parent=False)} is missing "
+                             f"(run the stage that makes it first, or drop --from)")
+    # A stage that runs anyway has its inputs hashed as it starts, in a thread (hashlib and file reads release
+    # the GIL), not before it: hashing every pair product would otherwise hold up the driver
+    fp_future = hasher.submit(fingerprint, dive, stage, cfg, cache) if fp is None else None
+    stage_log = logging.getLogger(f"seafloor.{stage.name}")
+    said = SummarySeen(stage.name)  # the stage's own summary line makes the runner's a debug line
+    stage_log.addFilter(said)
+    try:
+        ctx = Context(dive=dive, cfg=cfg, force=force, client=client, log=stage_log, stage=stage.name,
+                      settings_read=stage.settings, prepared=prepared.pop(stage.name, None),
+                      deferred=[partial(launch, s) for s in deferred])
+        deferred = []
+        logger.debug("%s: settings %s", stage.name, settings_dict(cfg, stage.settings))
+        t0 = time.perf_counter()
+        cpu0 = time.process_time()
+        # (a stage that raises leaves through the executor, which waits for the hashing first)
+        result = stage.fn(ctx) or {}
+        if fp_future is not None:
+            fp = fp_future.result()
+        if ctx.failures and isinstance(result, dict):
+            result = {**result, "n_failed": len(ctx.failures), "failed": ctx.failures}
+        ctx.start_deferred()  # the stage queued no tasks of its own
+        wall = time.perf_counter() - t0
+        del ctx
+        rss_after = _release_memory()
+        report = {
+            "stage": stage.name,
+            "status": "done",
+            "version": VERSION,
+            "fingerprint": fp,
+            "wall_time_s": round(wall, 3),
+            "cpu_time_s": round(time.process_time() - cpu0, 3),
+            "peak_rss_mb": round(peak_rss_mb(), 1),
+            "rss_after_mb": round(rss_after, 1),
+            "settings": settings_dict(cfg, stage.settings),
+            "result": result,
+            "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        # a stage may leave out a declared output it cannot make for this dive, saying why under
+        # result["not_made"] (evaluate without truth/): the job still makes every product it can
+        not_made = result.get("not_made") or {} if isinstance(result, dict) else {}
+        missing = [o for o in stage.outputs if not dive.path(o, make_parent=False).exists() and o not in not_made]
+        if missing:
+            raise StageError(f"{stage.name}: finished without writing {', '.join(missing)}")
+        dive.save_report(stage.name, report)
+        cache.save()
+        summary = result.get("summary") if isinstance(result, dict) else None
+        logger.log(logging.DEBUG if said.seen else logging.INFO, "%s: %s in %.1f s", stage.name,
+                   summary or "done", wall)
+        summaries.append({"stage": stage.name, "skipped": False, "wall_time_s": wall})
+        return deferred
+    finally:
+        stage_log.removeFilter(said)

@@ -122,17 +122,18 @@ def test_classify_gives_classes_and_a_class_map_and_a_changed_classifier_setting
 
 @pytest.mark.slow  # the tiny dive through bundle_adjust first: minutes
 def test_labels_with_a_bad_line_name_it(processed, tmp_path):
-    from core.errors import SensorDataError
+    from core.errors import StageError
 
     dive, _ = processed
     stem = Path(dive.nav.images.left[0]).stem
     bad = tmp_path / "bad.csv"
     bad.write_text(f"image,class\n{stem},sand\n{stem}2,sand,extra\n")
-    with pytest.raises(SensorDataError, match=r"bad.csv:3: 3 fields, expected 2"):
+    # the habitat stage fails with the line, and the job goes on without it
+    with pytest.raises(StageError, match=r"habitat: SensorDataError: .*bad.csv:3: 3 fields, expected 2"):
         _run(dive, _cfg(dive.root, f"habitat.labels_csv={bad}"))
     unknown = tmp_path / "unknown.csv"
     unknown.write_text(f"{stem},sand\nno_such_image,reef\n")
-    with pytest.raises(SensorDataError, match=r"unknown.csv:2: image no_such_image is not a left image"):
+    with pytest.raises(StageError, match=r"unknown.csv:2: image no_such_image is not a left image"):
         _run(dive, _cfg(dive.root, f"habitat.labels_csv={unknown}"))
     from pipeline.cli import main
 

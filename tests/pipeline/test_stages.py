@@ -246,3 +246,53 @@ def test_a_file_named_by_a_setting_is_an_input(dive):
     os.utime(labels, ns=(labels.stat().st_atime_ns, labels.stat().st_mtime_ns + 10**9))
     run_stages(dive, cfg, [stage])
     assert CALLS == ["a", "b", "b"]
+
+
+def _fail(ctx):
+    CALLS.append("fail")
+    raise RuntimeError("cell 3_4: out of memory")
+
+
+def _make_c(ctx):
+    CALLS.append("c")
+    atomic_write_text(ctx.dive.path("c"), "c")
+    return {}
+
+
+def _make_d(ctx):
+    CALLS.append("d")
+    atomic_write_text(ctx.dive.path("d"), ctx.dive.require("c").read_text() + "d")
+    return {}
+
+
+def test_a_failed_stage_leaves_out_what_needs_it_and_the_others_run(dive):
+    """One stage that raises costs its products and those made from them, not the job: the stages after it that
+    do not need them run, and the job ends with an error naming it."""
+    from pipeline.report import build_report
+
+    stages = [Stage("a", _make_a, ["raw:raw.txt"], ["a_out"], "run"), Stage("b", _fail, ["a_out"], ["b"]),
+              Stage("c", _make_c, ["raw:raw.txt"], ["c"]), Stage("d", _make_d, ["b", "c"], ["d"])]
+    with pytest.raises(StageError, match="1 stage failed: b: RuntimeError: cell 3_4: out of memory; left out for "
+                                         "want of their products: d"):
+        run_stages(dive, load_config("default"), stages)
+    assert CALLS == ["a", "fail", "c"]
+    assert dive.path("c").read_text() == "c" and not dive.path("d").exists()
+    reports = {s: json.loads((dive.products / "reports" / f"{s}.json").read_text()) for s in "abcd"}
+    assert [reports[s]["status"] for s in "abcd"] == ["done", "failed", "done", "blocked"]
+    assert reports["b"]["error"] == "RuntimeError: cell 3_4: out of memory"
+    assert reports["d"]["error"] == "left out: it needs b, which b did not make"
+    html = build_report(Dive(dive.root), stage_order=list("abcd"))  # the real layout, for the report's own reads
+    assert "Stages that did not run to the end" in html and "cell 3_4: out of memory" in html
+    # fixed, the next run redoes the failed stage and the one left out, and keeps the rest
+    stages[1] = Stage("b", _make_b, ["a_out"], ["b"])
+    run_stages(dive, load_config("default"), stages)
+    assert CALLS == ["a", "fail", "c", "b", "d"] and dive.path("d").read_text() == "cd"
+    assert "did not run to the end" not in build_report(Dive(dive.root), stage_order=list("abcd"))
+
+
+def test_a_failed_check_ends_the_job(dive):
+    """check's errors say that the input cannot be used: nothing after it runs."""
+    stages = [Stage("check", _fail, ["raw:raw.txt"], ["a_out"]), Stage("c", _make_c, ["raw:raw.txt"], ["c"])]
+    with pytest.raises(RuntimeError, match="out of memory"):
+        run_stages(dive, load_config("default"), stages)
+    assert CALLS == ["fail"]
