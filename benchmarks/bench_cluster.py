@@ -25,7 +25,6 @@ import sys
 import time
 from pathlib import Path
 
-from bench_process import loopback_cluster, stop_cluster  # the script beside this one
 
 VOLATILE = ("reports/", "logs/", ".cache/", "report.html", "report/")  # as tests/pipeline/conftest.py
 
@@ -99,6 +98,8 @@ def main() -> None:
     ap.add_argument("--dive", required=True, type=Path, help="an existing (simulated) dive")
     ap.add_argument("--workers", type=int, default=2, help="workers of the local run and of each loopback cluster")
     args = ap.parse_args()
+    from pipeline.runner import start_loopback_cluster, stop_loopback_cluster
+
     dive = args.dive.resolve()
     outs = {k: dive / f"products-cluster-{k}" for k in ("local", "plain", "killed")}
     walls, rcs, kills = {}, {}, []
@@ -107,18 +108,18 @@ def main() -> None:
     rcs["local"] = _process(dive, outs["local"], "--workers", str(args.workers)).wait()
     walls["local"] = time.perf_counter() - t0
 
-    address, procs = loopback_cluster(dive, args.workers)
+    address, procs = start_loopback_cluster(dive, args.workers)
     try:
         t0 = time.perf_counter()
         rcs["plain"] = _process(dive, outs["plain"], "--scheduler", address).wait()
         walls["plain"] = time.perf_counter() - t0
     finally:
-        stop_cluster(procs)
-    address, procs = loopback_cluster(dive, args.workers)  # a fresh one: no worker restarted yet
+        stop_loopback_cluster(procs)
+    address, procs = start_loopback_cluster(dive, args.workers)  # a fresh one: no worker restarted yet
     try:
         rcs["killed"], walls["killed"], kills = _run_killing(dive, outs["killed"], address, args.workers)
     finally:
-        stop_cluster(procs)
+        stop_loopback_cluster(procs)
 
     from pipeline.dive import CELL_SUFFIXES, Dive
 

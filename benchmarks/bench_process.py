@@ -104,34 +104,6 @@ class _MemorySampler:
         return sum(inside) / len(inside) if inside else float("nan")
 
 
-def loopback_cluster(tmp: Path, n_workers: int) -> tuple[str, list[subprocess.Popen]]:
-    """A Dask scheduler and `dask worker --nworkers n_workers --nthreads 1` as separate processes on loopback: (the
-    scheduler's address, the processes; stop them with stop_cluster)."""
-    sched_file = tmp / "scheduler.json"
-    sched_file.unlink(missing_ok=True)
-    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
-    while not (sched_file.exists() and sched_file.stat().st_size):
-        time.sleep(0.1)
-    procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
-                                   str(sched_file), "--nworkers", str(n_workers), "--nthreads", "1",
-                                   "--no-dashboard", "--host", "127.0.0.1"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
-    return json.loads(sched_file.read_text())["address"], procs
-
-
-def stop_cluster(procs: list[subprocess.Popen]) -> None:
-    for p in reversed(procs):
-        p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            p.kill()
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="survey")
@@ -159,7 +131,7 @@ def main() -> None:
 
     from pipeline.cli import main as cli_main
     from pipeline.logs import configure_logging
-    from pipeline.runner import process_dive
+    from pipeline.runner import process_dive, start_loopback_cluster, stop_loopback_cluster
 
     configure_logging(quiet=True)
     if args.sizes:
@@ -188,7 +160,7 @@ def main() -> None:
         procs: list[subprocess.Popen] = []
         scheduler = None
         if args.scheduler_loopback:
-            scheduler, procs = loopback_cluster(dive, args.workers)
+            scheduler, procs = start_loopback_cluster(dive, args.workers)
         sampler = _MemorySampler(memory_csv)
         sampler.start(append=args.start is not None)
         try:
@@ -198,7 +170,7 @@ def main() -> None:
             wall = time.perf_counter() - t0
         finally:
             sampler.stop()
-            stop_cluster(procs)
+            stop_loopback_cluster(procs)
     n_pairs, rows = stage_rows(dive, out, sampler)
     print(f"\n{dive.name}: {n_pairs} pairs, {os.cpu_count()} cores, "
           f"{'loopback cluster' if args.scheduler_loopback else 'local cluster'} with {args.workers} workers")

@@ -121,3 +121,46 @@ def process_dive(dive_path: str, *, out: str | None = None, preset: str = "defau
         summaries = run_stages(dive, cfg, stages, force=force, client=client)
     logger.info("all stages done in %.1f s; products in %s", time.perf_counter() - t0, dive.products)
     return summaries
+
+
+def start_loopback_cluster(folder: str | os.PathLike, n_workers: int = 2, timeout_s: float = 60.0
+                           ) -> tuple[str, list]:
+    """A Dask scheduler and one `dask worker --nworkers n_workers --nthreads 1` (a nanny and a worker process
+    each), as separate processes on loopback: what `--scheduler` is given on a real cluster, for the cluster
+    benchmarks and tests. Returns (the scheduler's address, the processes: scheduler first, then the worker
+    command); stop them with stop_loopback_cluster. The scheduler file is written in `folder`."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    sched_file = Path(folder) / "scheduler.json"
+    sched_file.unlink(missing_ok=True)
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    t0 = time.monotonic()
+    while not (sched_file.exists() and sched_file.stat().st_size):
+        if time.monotonic() - t0 > timeout_s or procs[0].poll() is not None:
+            stop_loopback_cluster(procs)
+            raise RuntimeError(f"the dask scheduler did not start within {timeout_s:.0f} s")
+        time.sleep(0.1)
+    procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                                   str(sched_file), "--nworkers", str(n_workers), "--nthreads", "1",
+                                   "--no-dashboard", "--host", "127.0.0.1"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
+    return json.loads(sched_file.read_text())["address"], procs
+
+
+def stop_loopback_cluster(procs: list) -> None:
+    """Stop the processes of start_loopback_cluster: terminate, then kill what has not stopped within 20 s."""
+    import subprocess
+
+    for p in reversed(procs):
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()

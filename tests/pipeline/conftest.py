@@ -2,10 +2,7 @@
 
 import hashlib
 import json
-import os
 import subprocess
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,28 +41,13 @@ class LoopbackCluster:
 def loopback_cluster(tmp_path):
     """A real Dask scheduler and one `dask worker --nworkers 2 --nthreads 1` (two nannies, one worker process each),
     as separate processes on loopback."""
-    sched_file = tmp_path / "scheduler.json"
-    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
+    from pipeline.runner import start_loopback_cluster, stop_loopback_cluster
+
     try:
-        for _ in range(200):
-            if sched_file.exists() and sched_file.stat().st_size > 0:
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail("dask scheduler did not start")
-        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
-                                       str(sched_file), "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
-                                       "--host", "127.0.0.1"],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env))
-        yield LoopbackCluster(sched_file, procs[1])
+        _, procs = start_loopback_cluster(tmp_path, 2)
+    except RuntimeError as e:
+        pytest.fail(str(e))
+    try:
+        yield LoopbackCluster(tmp_path / "scheduler.json", procs[1])
     finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_loopback_cluster(procs)
