@@ -462,7 +462,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     and every other stage runs. The job then raises StageError naming the stages that failed."""
     cache = HashCache(dive.cache_dir / "hashes.json")
     lost: dict[str, str] = {}  # product -> the stage that failed (or was left out) and so did not make it
-    failed: dict[str, str] = {}  # stage -> why
+    failed: dict[str, dict[str, str]] = {"failed": {}, "blocked": {}}  # status -> {stage: why}
     summaries = []
     made_by = {o: s.name for s in stages for o in s.outputs}
     to_prepare = {s.name: s for s in stages if s.prepare is not None and client is not None}
@@ -534,9 +534,8 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
             finished.add(stage.name)
             deferred += ready_prepares()
     cache.save()
-    if failed:
-        raised = {k: v for k, v in failed.items() if not v.startswith("left out")}
-        left = [k for k in failed if k not in raised]
+    if failed["failed"]:
+        raised, left = failed["failed"], list(failed["blocked"])
         raise StageError(f"{len(raised)} stage{'s' if len(raised) > 1 else ''} failed: "
                          + "; ".join(f"{k}: {v[:300]}" for k, v in raised.items())
                          + (f"; left out for want of their products: {', '.join(left)}" if left else "")
@@ -545,8 +544,8 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
 
 
 def _record_failure(dive: Dive, stage: Stage, status: str, why: str, lost: dict[str, str],
-                    failed: dict[str, str]) -> None:
-    failed[stage.name] = why
+                    failed: dict[str, dict[str, str]]) -> None:
+    failed[status][stage.name] = why
     for o in stage.outputs:
         lost.setdefault(o, stage.name)
     dive.save_report(stage.name, {"stage": stage.name, "status": status, "version": VERSION, "error": why,
