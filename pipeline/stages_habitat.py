@@ -394,7 +394,7 @@ def habitat(ctx) -> dict:
     # (docs/performance.md); the problems here are small enough for one core
     with threadpool_limits(1):
         vocab = learn_vocabulary(with_words, cfg)
-        hist = np.stack([vocab.histogram(descs[k]) if len(descs[k]) else np.zeros(len(vocab.words)) for k in use])
+        hist = vocab.histograms([descs[k] for k in use])  # one nearest-word search per batch of images
         topics, _ = fit_topics(hist, cfg)
         feats = image_features(hist, topics, np.stack([stats[k] for k in use]))
         clusters_u, pcs = cluster(feats, cfg)
