@@ -561,9 +561,14 @@ def bundle_adjust(ctx) -> dict:
            "error_initial": res.initial_error, "error_final": res.final_error, "iterations": res.iterations,
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None,
            "timings_s": {"neighbour_links": t_links, **res.timings_s},
+           "sigma_px": res.sigma_px, "sigma_pilot": res.sigma_pilot,
            "windows": res.windows}  # empty when solved whole (stereo.bundle.window_pairs)
-    out["summary"] = (f"{res.n_tracks} tracks, {res.n_observations} observations, error {res.initial_error:.3g} -> "
-                      f"{res.final_error:.3g}" + (f" over {len(res.windows)} window solves" if res.windows else ""))
+    if res.sigma_pilot.get("reason"):
+        ctx.log.warning("bundle_adjust: %s", res.sigma_pilot["reason"])
+    out["summary"] = (f"{res.n_tracks} tracks, {res.n_observations} observations, stereo noise "
+                      f"{res.sigma_px:.3g} px{' (from the pilot)' if res.sigma_pilot.get('sigma_px') else ''}, "
+                      f"error {res.initial_error:.3g} -> {res.final_error:.3g}"
+                      + (f" over {len(res.windows)} window solves" if res.windows else ""))
     return out
 
 

@@ -74,6 +74,9 @@ class BundleResult:
     iterations: int
     timings_s: dict = field(default_factory=dict)  # tracks, graph, optimise
     windows: list[dict] = field(default_factory=list)  # partitioned: one dict per window (its pairs, its sizes)
+    sigma_px: float = float("nan")  # the stereo noise the factors were weighted with
+    residual_sigma_px: float = float("nan")  # the robust residual scale at the solution (solved whole)
+    sigma_pilot: dict = field(default_factory=dict)  # with cfg.estimate_sigma: the pilot solve that set sigma_px
 
 
 @dataclass
@@ -214,9 +217,106 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
         nav: the navigation graph's factors, kept as they are (the cameras then hang from its body poses, and
             its other variables are re-estimated too); when None, a prior per pose from `initial` and its
             covariance (standard deviations x cfg.nav_prior_scale).
+
+    With cfg.estimate_sigma the stereo noise is read from the data first (`estimate_sigma_px`: a pilot solve of
+    cfg.sigma_pilot_pairs pairs) and cfg.sigma_px is only where that pilot starts.
     """
+    from dataclasses import replace
+
+    pilot: dict = {}
+    if cfg.estimate_sigma:
+        pilot = estimate_sigma_px(initial, pairs, links, rect, cfg)
+        if pilot.get("sigma_px"):
+            cfg = replace(cfg, sigma_px=pilot["sigma_px"])
     if cfg.window_pairs > 0 and len(initial) > cfg.window_pairs:
-        return bundle_adjust_windows(initial, pairs, links, rect, cfg, nav)
+        res = bundle_adjust_windows(initial, pairs, links, rect, cfg, nav)
+    else:
+        res = _bundle_whole(initial, pairs, links, rect, cfg, nav)
+    res.sigma_px, res.sigma_pilot = cfg.sigma_px, pilot
+    return res
+
+
+MIN_PILOT_OBSERVATIONS = 2000
+"""Fewest observations a pilot solve must have for its residuals to set the noise (else cfg.sigma_px stays)."""
+
+
+def estimate_sigma_px(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
+                      rect: Rectification, cfg: BundleConfig) -> dict:
+    """The stereo measurement noise of this dive, from the residuals of a pilot bundle adjustment.
+
+    The pilot is the whole bundle (cfg.sigma_px, Huber) over the cfg.sigma_pilot_pairs consecutive pairs in the
+    middle of the dive, held only by weak priors from `initial` (the navigation left out, so that its weight
+    cannot bend the residuals). The noise is the a-posteriori standard deviation of unit weight of geodesy
+    (Helmert's variance-component estimate; Foerstner 1979): the root of the residuals' sum of squares (over
+    u_left, u_right, v) over the degrees of freedom (observations less 3 per landmark and 6 per pose), gross errors
+    (`GROSS_SIGMAS`) left out. Why: the noise follows the images (their resolution, blur, the detector) and
+    weighs the stereo against the navigation's factors; the fixed 0.7 px was six times the residuals of 340x256
+    images and made the bundle worse than its start (docs/performance.md).
+
+    Returns {"sigma_px", "pairs", "observations", "landmarks", "time_s"}; "sigma_px" is None (with "reason") when
+    the pilot has too few observations."""
+    from dataclasses import replace
+
+    t0 = time.perf_counter()
+    n = len(initial)
+    p = min(n, max(2, cfg.sigma_pilot_pairs))
+    s = (n - p) // 2
+    e = s + p
+    sub = Trajectory(initial.stamp_s[s:e], initial.world_T_x[s:e],
+                     None if initial.covariance is None else initial.covariance[s:e],
+                     None if initial.ids is None else initial.ids[s:e], dict(initial.meta))
+    sub_links = [Link(ln.i - s, ln.j - s, ln.idx_i, ln.idx_j) for ln in links if s <= ln.i < e and s <= ln.j < e]
+    pilot_cfg = replace(cfg, window_pairs=0, estimate_sigma=False)
+    out = {"pairs": [int(s), int(e)], "start_sigma_px": cfg.sigma_px}
+    res = _bundle_whole(sub, lambda k: pairs(k + s), sub_links, rect, pilot_cfg, None)
+    out.update(observations=res.n_observations, landmarks=res.n_tracks, time_s=time.perf_counter() - t0)
+    if res.n_observations < MIN_PILOT_OBSERVATIONS or not np.isfinite(res.residual_sigma_px):
+        out.update(sigma_px=None, reason=f"{res.n_observations} observations in the pilot's {p} pairs, fewer than "
+                                         f"{MIN_PILOT_OBSERVATIONS}: stereo.bundle.sigma_px kept")
+        return out
+    out["sigma_px"] = float(np.clip(res.residual_sigma_px, SIGMA_PX_RANGE[0], SIGMA_PX_RANGE[1]))
+    logger.info("bundle adjustment: stereo noise %.3f px from a pilot of pairs %d-%d (%d observations; "
+                "stereo.bundle.sigma_px %.3g)", out["sigma_px"], s, e - 1, res.n_observations, cfg.sigma_px)
+    return out
+
+
+GROSS_SIGMAS = 10.0
+"""Residuals beyond this many robust sigmas (1.4826 x their median absolute value) are gross errors, left out of
+the noise estimate."""
+SIGMA_PX_RANGE = (0.03, 5.0)
+"""Bounds of an estimated noise (a pilot of perfect synthetic matches would otherwise weigh them without limit)."""
+
+
+def _residual_sigma_px(track: np.ndarray, pair: np.ndarray, uvl: np.ndarray, uvr: np.ndarray, v: np.ndarray,
+                       world_T_cam: np.ndarray, landmarks: np.ndarray, rect: Rectification) -> float:
+    """The a-posteriori noise (px) of the stereo residuals at a solution: sqrt(sum r^2 / (n - u)), u the parameters
+    fitted (3 per landmark, 6 per pose), gross errors left out."""
+    cam_T_rect = np.eye(4)
+    cam_T_rect[:3, :3] = rect.R1.T
+    world_T_rect = world_T_cam @ cam_T_rect
+    R, t = world_T_rect[pair, :3, :3], world_T_rect[pair, :3, 3]
+    q = np.einsum("nji,nj->ni", R, landmarks[track] - t)  # rect_R_world (L - t)
+    z = q[:, 2]
+    ok = z > 1e-6
+    if ok.sum() < 10:
+        return float("nan")
+    q, z = q[ok], z[ok]
+    f, cx, cy, b = rect.f_px, rect.cx_px, rect.cy_px, rect.baseline_m
+    r = np.concatenate([f * q[:, 0] / z + cx - uvl[ok, 0], f * (q[:, 0] - b) / z + cx - uvr[ok, 0],
+                        f * q[:, 1] / z + cy - v[ok]])
+    n_par = 3 * len(np.unique(track[ok])) + 6 * len(np.unique(pair[ok]))
+    # gross errors (beyond GROSS_SIGMAS robust sigmas) left out; the rest kept as they are: the residuals have
+    # heavy tails, and their median-based scale alone (half the RMS on synthetic 340x256 pairs) over-weights them
+    keep = np.abs(r) <= GROSS_SIGMAS * 1.4826 * np.median(np.abs(r))
+    dof = int(keep.sum()) - n_par
+    if dof <= 0:
+        return float("nan")
+    return float(np.sqrt(np.sum(r[keep] ** 2) / dof))
+
+
+def _bundle_whole(initial: Trajectory, pairs: Callable[[int], StereoPoints], links: Sequence[Link],
+                  rect: Rectification, cfg: BundleConfig, nav: NavFactors | None) -> BundleResult:
+    """`bundle_adjust` in one solve."""
     import gtsam
 
     X = gtsam.symbol_shorthand.X
@@ -264,8 +364,11 @@ def bundle_adjust(initial: Trajectory, pairs: Callable[[int], StereoPoints], lin
                 n, len(tracks), n_obs, e0, e1, opt.iterations())
     traj = Trajectory(initial.stamp_s, out, initial.covariance, initial.ids, dict(initial.meta))
     t3 = time.perf_counter()
+    lm = np.array([result.atPoint3(k) for k in land_keys]).reshape(-1, 3)
+    sigma = _residual_sigma_px(track, pair, uvl, uvr, v_mid, out, lm, rect) if n_obs else float("nan")
     return BundleResult(traj, len(tracks), n_obs, float(e0), float(e1), int(opt.iterations()),
-                        {"tracks": t1 - t0, "graph": t2 - t1, "optimise": t3 - t2})
+                        {"tracks": t1 - t0, "graph": t2 - t1, "optimise": t3 - t2}, residual_sigma_px=sigma,
+                        sigma_px=cfg.sigma_px)
 
 
 def windows(n: int, window: int, overlap: int) -> list[tuple[int, int]]:

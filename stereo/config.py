@@ -143,7 +143,14 @@ class BundleConfig:
     enabled: bool = True
     """Refine the SLAM trajectory by stereo bundle adjustment over SIFT feature tracks."""
     sigma_px: float = 0.7
-    """Stereo measurement noise (rectified pixels at feature scale)."""
+    """Stereo measurement noise (rectified pixels at feature scale); with estimate_sigma only the pilot's start."""
+    estimate_sigma: bool = True
+    """Read the stereo noise from the dive (stereo.bundle.estimate_sigma_px: the residual scale of a pilot bundle
+    over sigma_pilot_pairs pairs) instead of taking sigma_px: it sets how the stereo weighs against the
+    navigation, and follows the images (340x256 synthetic images: 0.13 px, where 0.7 made the bundle worse than
+    its start)."""
+    sigma_pilot_pairs: int = 300
+    """Consecutive pairs in the middle of the dive that the pilot solve of estimate_sigma adjusts."""
     huber_k: float = 1.345
     """Huber threshold of the projection factors (in sigmas)."""
     max_landmarks: int = 200000
