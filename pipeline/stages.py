@@ -88,6 +88,14 @@ class ItemFailure:
     reason: str
 
 
+class HeldFutures(list):
+    """Futures that keep the scattered arguments they depend on (`held`) for as long as the list lives: a scattered
+    future that its client releases while the scheduler does not yet hold the tasks that need it is forgotten, and
+    those tasks are cancelled for "lost dependencies" (seen on a busy 2-core machine; dask/distributed#2039)."""
+
+    held: list = []
+
+
 @dataclass
 class Context:
     dive: Dive
@@ -129,15 +137,22 @@ class Context:
         """Shared arguments, the big ones scattered to every worker once instead of pickled into every task (a
         list of 26,000 file names in each of 50,000 tasks is 100 GB on the scheduler and the workers).
 
-        Each is scattered whole, as one future: scattering a list or dict itself would make a future per element."""
-        return [self.client.scatter([a], broadcast=True)[0] if _is_big(a) else a for a in args]
+        Each is scattered whole, as one future: scattering a list or dict itself would make a future per element.
+        Under a key of its own (hash=False): scatter names data by its hash, so the next map's scatter of the same
+        list (every map of a stage shares the pair files) would reuse the key that the last map's future releases,
+        and the release, which travels behind the new scatter, makes the scheduler forget the data its new tasks
+        need ("lost dependencies")."""
+        return [self.client.scatter([a], broadcast=True, hash=False)[0] if _is_big(a) else a for a in args]
 
     def submit_map(self, fn: Callable, items: Sequence, *args: Any, priority: int = PREPARE_PRIORITY) -> list:
         """Futures of fn(item, *args) on the cluster, not waited for (a stage's prepare step); [] when serial."""
         if self.client is None or not items:
             return []
         shared = self._shared(args)
-        return self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False, priority=priority)
+        out = HeldFutures(self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False,
+                                          priority=priority))
+        out.held = [a for a in shared if a is not None and type(a).__name__ == "Future"]
+        return out
 
     def wait_prepared(self) -> list:
         """Wait for the prepare step's futures; returns those that finished without error (a failed one is only
@@ -146,7 +161,7 @@ class Context:
             return []
         from dask.distributed import wait
 
-        wait(self.prepared)
+        wait(list(self.prepared))  # a plain list: dask's futures_of looks inside list, tuple and set only
         done = [f for f in self.prepared if f.status == "finished"]
         for f in [f for f in self.prepared if f.status != "finished"][:3]:
             self.log.warning("%s: a prepared item failed (%s); the stage redoes it", self.stage, f.exception())

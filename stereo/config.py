@@ -149,7 +149,7 @@ class BundleConfig:
     over sigma_pilot_pairs pairs) instead of taking sigma_px: it sets how the stereo weighs against the
     navigation, and follows the images (340x256 synthetic images: 0.13 px, where 0.7 made the bundle worse than
     its start)."""
-    sigma_pilot_pairs: int = 300
+    sigma_pilot_pairs: int = 100
     """Consecutive pairs in the middle of the dive that the pilot solve of estimate_sigma adjusts."""
     huber_k: float = 1.345
     """Huber threshold of the projection factors (in sigmas)."""

@@ -113,8 +113,11 @@ def test_a_long_shared_list_goes_to_the_workers_once(tmp_path, loopback_cluster)
         assert shared[1] is ctx.cfg.stereo and shared[2] == 3  # small arguments go in the tasks
         del shared
         go = Event("go")  # the tasks wait for it, so that the scheduler still holds them when measured
-        futures = client.map(_name_length, list(range(0, 26_000, 1_000)),
-                             *[[a] * 26 for a in ctx._shared([files, ctx.cfg.stereo])], pure=False)
+        # the same list scattered again right after the first future was let go, as consecutive maps do: under the
+        # same (hashed) key the release overtook it and the tasks failed for "lost dependencies". Held until the
+        # tasks are done, as Context.imap and submit_map hold theirs (pipeline.stages.HeldFutures)
+        shared = ctx._shared([files, ctx.cfg.stereo])
+        futures = client.map(_name_length, list(range(0, 26_000, 1_000)), *[[a] * 26 for a in shared], pure=False)
         sizes: list[int] = []
         for _ in range(300):  # the graph reaches the scheduler a moment after map returns
             sizes = client.run_on_scheduler(_task_bytes)
@@ -123,6 +126,7 @@ def test_a_long_shared_list_goes_to_the_workers_once(tmp_path, loopback_cluster)
             time.sleep(0.1)
         go.set()
         distributed = client.gather(futures)
+        del shared
     assert distributed == [len(files[k]) for k in range(0, 26_000, 1_000)]
     assert len(sizes) >= len(futures) and max(sizes) < 20_000, sizes  # the list pickles to 1.7 MB
 
