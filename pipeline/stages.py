@@ -151,7 +151,7 @@ class Context:
         shared = self._shared(args)
         out = HeldFutures(self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False,
                                           priority=priority))
-        out.held = [a for a in shared if a is not None and type(a).__name__ == "Future"]
+        out.held = shared
         return out
 
     def wait_prepared(self) -> list:

@@ -562,6 +562,7 @@ def bundle_adjust(ctx) -> dict:
            "registration_error_median_m": float(np.median(reg)) if len(reg) else None,
            "timings_s": {"neighbour_links": t_links, **res.timings_s},
            "sigma_px": res.sigma_px, "sigma_pilot": res.sigma_pilot,
+           "residual_sigma_px": res.residual_sigma_px if np.isfinite(res.residual_sigma_px) else None,
            "windows": res.windows}  # empty when solved whole (stereo.bundle.window_pairs)
     if res.sigma_pilot.get("reason"):
         ctx.log.warning("bundle_adjust: %s", res.sigma_pilot["reason"])
