@@ -552,7 +552,7 @@ def run_stages(dive: Dive, cfg: Any, stages: list[Stage], *, force: bool = False
     if failed["failed"]:
         raised, left = failed["failed"], list(failed["blocked"])
         raise StageError(f"{len(raised)} stage{'s' if len(raised) > 1 else ''} failed: "
-                         + "; ".join(f"{k}: {v[:300]}" for k, v in raised.items())
+                         + "; ".join(f"{k}: {v}" for k, v in raised.items())  # whole: the end says what to do
                          + (f"; left out for want of their products: {', '.join(left)}" if left else "")
                          + f". Every other product was made; the reports are in {dive.reports_dir}")
     return summaries
