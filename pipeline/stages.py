@@ -88,14 +88,6 @@ class ItemFailure:
     reason: str
 
 
-class HeldFutures(list):
-    """Futures that keep the scattered arguments they depend on (`held`) for as long as the list lives: a scattered
-    future that its client releases while the scheduler does not yet hold the tasks that need it is forgotten, and
-    those tasks are cancelled for "lost dependencies" (seen on a busy 2-core machine; dask/distributed#2039)."""
-
-    held: list = []
-
-
 @dataclass
 class Context:
     dive: Dive
@@ -149,10 +141,7 @@ class Context:
         if self.client is None or not items:
             return []
         shared = self._shared(args)
-        out = HeldFutures(self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False,
-                                          priority=priority))
-        out.held = shared
-        return out
+        return self.client.map(fn, list(items), *[[a] * len(items) for a in shared], pure=False, priority=priority)
 
     def wait_prepared(self) -> list:
         """Wait for the prepare step's futures; returns those that finished without error (a failed one is only
@@ -161,7 +150,7 @@ class Context:
             return []
         from dask.distributed import wait
 
-        wait(list(self.prepared))  # a plain list: dask's futures_of looks inside list, tuple and set only
+        wait(self.prepared)
         done = [f for f in self.prepared if f.status == "finished"]
         for f in [f for f in self.prepared if f.status != "finished"][:3]:
             self.log.warning("%s: a prepared item failed (%s); the stage redoes it", self.stage, f.exception())

@@ -114,8 +114,7 @@ def test_a_long_shared_list_goes_to_the_workers_once(tmp_path, loopback_cluster)
         del shared
         go = Event("go")  # the tasks wait for it, so that the scheduler still holds them when measured
         # the same list scattered again right after the first future was let go, as consecutive maps do: under the
-        # same (hashed) key the release overtook it and the tasks failed for "lost dependencies". Held until the
-        # tasks are done, as Context.imap and submit_map hold theirs (pipeline.stages.HeldFutures)
+        # same (hashed) key the release overtook it and the tasks failed for "lost dependencies"
         shared = ctx._shared([files, ctx.cfg.stereo])
         futures = client.map(_name_length, list(range(0, 26_000, 1_000)), *[[a] * 26 for a in shared], pure=False)
         sizes: list[int] = []
